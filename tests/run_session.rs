@@ -115,25 +115,18 @@ fn start_sim_process(extra: &[&str]) -> (Guard, String) {
 }
 
 /// The staircase of the issue: 0, 2.5, 5, 7.5, 5, 2.5 N·m, 0.8 s each,
-/// each level reached by a 0.25 s ramp (10 N·m/s). With bare steps (slewed
-/// at the paper's 50 N·m/s) the ARC over the device servo, tuned in
-/// lockstep, sometimes rings up to an over-torque trip when the teeth close
-/// in real time on a loaded machine: a controller matter, not this test's.
+/// the steps slewed at 50 N·m/s as in the paper's experiments (see
+/// docs/reproduction.md).
 const STAIRCASE_CSV: &str = "\
 # load adding and shedding, N·m
-kind,duration_s,value
+kind,duration_s,value,max_rate
 start,,0
 hold,0.8
-ramp,0.25,2.5
-hold,0.55
-ramp,0.25,5
-hold,0.55
-ramp,0.25,7.5
-hold,0.55
-ramp,0.25,5
-hold,0.55
-ramp,0.25,2.5
-hold,0.55
+step,0.8,2.5,50
+step,0.8,5,50
+step,0.8,7.5,50
+step,0.8,5,50
+step,0.8,2.5,50
 ";
 
 /// (a) A 5 s torque staircase with `--sim` through the binary: every
@@ -147,10 +140,9 @@ fn torque_staircase_on_the_simulated_rig() {
     std::fs::write(&profile, STAIRCASE_CSV).expect("profile written");
     let duration_s = 5.0;
     // This machine is a VM whose vCPUs stall for tens of milliseconds now
-    // and then, and the controller's gains were tuned in lockstep: a run
-    // the device had to stop (its watchdog, an over-torque trip) or that
-    // lost its link says nothing about the recording, so it is run again
-    // (at most twice more), loudly.
+    // and then: a run whose link was lost or whose device's watchdog fired
+    // says nothing about the recording, so it is run again (at most twice
+    // more), loudly. Any other fault (an over-torque trip) fails the test.
     let mut attempt = 0;
     let (record, summary) = loop {
         attempt += 1;
@@ -176,9 +168,13 @@ fn torque_staircase_on_the_simulated_rig() {
         if status.success() {
             break (record, summary);
         }
-        let environment = stderr
+        let environment = |l: &String| {
+            l.contains("] link_loss:") || (l.contains("] fault:") && l.contains("watchdog"))
+        };
+        let other_fault = stderr
             .iter()
-            .any(|l| l.contains("] fault:") || l.contains("] link_loss:"));
+            .any(|l| l.contains("] fault:") && !l.contains("watchdog"));
+        let environment = !other_fault && stderr.iter().any(environment);
         assert!(
             environment && attempt < 3,
             "the run failed ({status}, attempt {attempt}):\n{}\n{summary}",

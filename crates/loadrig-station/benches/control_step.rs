@@ -47,6 +47,7 @@ fn case(name: &'static str, config: ChainConfig, torque: bool, gains: &GainSets)
         settle_s: if torque { CLUTCH_SETTLE_S } else { 0.1 },
         duration_s: 2.0,
         servo_gains: torque.then(|| gains.device.to_wire()),
+        host_stalls: None,
     };
     let plan = MotionPlan::new(0.0, 1.5, &MotionLimits::trapezoidal(6.0, 60.0)).expect("plan");
     let trace = run(&setup, &config, |t| {

@@ -21,6 +21,7 @@ fn closed_position_loop(c: &mut Criterion) {
         settle_s: 0.0,
         duration_s: 1.0,
         servo_gains: None,
+        host_stalls: None,
     };
     let plan =
         MotionPlan::new(0.0, 1.0, &MotionLimits::trapezoidal(6.0, 60.0)).expect("valid plan");

@@ -183,10 +183,8 @@ fn position_session_from_connect_to_review() {
 }
 
 /// Torque loading: clutch, tare, arm, start the staircase profile and see
-/// the measured torque follow it. The ARC runs over the PC's PD (the
-/// paper's figure 15): over the device's servo the real-time loop trips
-/// the device's over-torque at the first step in about 2 runs out of 5 on
-/// this machine, with or without the window (a session issue, reported).
+/// the measured torque follow it, with the ARC over the device's servo (the
+/// station's default torque chain).
 #[test]
 fn staircase_profile_is_followed() {
     let _one = serial();
@@ -194,7 +192,7 @@ fn staircase_profile_is_followed() {
     let app = StationApp::new(options(
         dir.path(),
         ControlMode::TorqueArc {
-            lower: ArcLower::Pd,
+            lower: ArcLower::Device,
         },
     ));
     let mut h = harness(app);

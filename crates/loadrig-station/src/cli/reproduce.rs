@@ -306,6 +306,32 @@ pub fn tables(r: &Reproduction) -> String {
         "max Δ angle {:.4}°, max Δ torque {:.5} N·m",
         c.max_angle_diff_deg, c.max_torque_diff_nm
     );
+    let b = &r.robustness;
+    let _ = writeln!(
+        s,
+        "\nRobustness: drive trips over {} held-out seeds ({}-{}), slewed steps as above; with a prompt host and with the host stalls measured on this machine (3/s, 3-40 ms)\n",
+        b.seeds,
+        b.first_seed,
+        b.first_seed + b.seeds - 1
+    );
+    for row in &b.rows {
+        let _ = writeln!(
+            s,
+            "{:>20}, {:<16} {:<13} {:>3} of {:>3} tripped{}",
+            row.controller,
+            row.experiment,
+            if row.host_stalls {
+                "host stalls"
+            } else {
+                "prompt host"
+            },
+            row.trips,
+            row.runs,
+            row.first_trip
+                .as_ref()
+                .map_or(String::new(), |t| format!("  (first: {t})"))
+        );
+    }
     let _ = writeln!(
         s,
         "\n{:.0} s of rig time simulated in {:.2} s of wall time",

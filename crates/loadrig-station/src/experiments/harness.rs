@@ -26,6 +26,78 @@ pub struct RunSetup {
     pub duration_s: f64,
     /// Gains for the device's own servo loops, sent before enabling.
     pub servo_gains: Option<loadrig_proto::ServoGains>,
+    /// The station's thread now and then late, as it is on a real PC (None:
+    /// a host that answers every frame at once).
+    pub host_stalls: Option<HostStalls>,
+}
+
+/// A host that is now and then late, the way the live session is on this
+/// machine: while it is stalled the device keeps the last set point; when
+/// it wakes it steps once, on the newest frame, with the whole gap as the
+/// step (the session skips stale frames the same way).
+///
+/// The defaults are what `loadrig run --sim` recordings showed on the 2-core
+/// VM this project is developed on (72 s armed over ten torque runs: a set
+/// point held for 3 ms or more about 3 times a second; of those 72 % for
+/// 3-4 ms, 20 % for 5-9 ms, 5 % for 10-19 ms, 3 % for 20-39 ms).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HostStalls {
+    /// Seed of the stall draws (independent of the rig's noise seed).
+    pub seed: u64,
+    /// Chance that a stall starts at any one frame.
+    pub per_frame_probability: f64,
+}
+
+impl HostStalls {
+    /// The measured stalls, seeded.
+    pub fn measured(seed: u64) -> Self {
+        Self {
+            seed,
+            per_frame_probability: 0.003,
+        }
+    }
+}
+
+/// The draws of a [`HostStalls`] (SplitMix64: small, deterministic).
+struct StallDraws {
+    state: u64,
+    p: f64,
+}
+
+impl StallDraws {
+    fn new(s: &HostStalls) -> Self {
+        Self {
+            state: s.seed ^ 0x9E37_79B9_7F4A_7C15,
+            p: s.per_frame_probability,
+        }
+    }
+
+    fn uniform(&mut self) -> f64 {
+        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Frames (1 kHz: ms) the host misses from this frame on, 0 for none.
+    fn stall_frames(&mut self) -> usize {
+        if self.uniform() >= self.p {
+            return 0;
+        }
+        let (kind, within) = (self.uniform(), self.uniform());
+        let (lo, hi) = if kind < 0.72 {
+            (3.0, 5.0)
+        } else if kind < 0.92 {
+            (5.0, 10.0)
+        } else if kind < 0.97 {
+            (10.0, 20.0)
+        } else {
+            (20.0, 40.0)
+        };
+        (lo + within * (hi - lo)) as usize
+    }
 }
 
 /// One control step's worth of data.
@@ -210,6 +282,9 @@ pub fn run(
     };
     let mut telemetry = first;
     let mut prev_time_s = t0_s - 1e-3;
+    let mut stalls = setup.host_stalls.as_ref().map(StallDraws::new);
+    // Frames still to miss, the present one included.
+    let mut stalled = 0usize;
     for _ in 0..frames {
         let m = control_io::measurement(&telemetry);
         let t_s = m.time_s - t0_s;
@@ -221,10 +296,21 @@ pub fn run(
             });
         }
         let tgt = target(t_s);
-        let dt_s = m.time_s - prev_time_s;
-        prev_time_s = m.time_s;
-        let cmd = chain.step(&m, &tgt, dt_s);
-        host.send(HostMsg::SetPoint(control_io::setpoint(&cmd)));
+        if stalled == 0
+            && let Some(d) = stalls.as_mut()
+        {
+            stalled = d.stall_frames();
+        }
+        if stalled > 0 {
+            // Late: this frame waits in the port; the device keeps the
+            // last set point.
+            stalled -= 1;
+        } else {
+            let dt_s = m.time_s - prev_time_s;
+            prev_time_s = m.time_s;
+            let cmd = chain.step(&m, &tgt, dt_s);
+            host.send(HostMsg::SetPoint(control_io::setpoint(&cmd)));
+        }
         trace.samples.push(Sample {
             t_s,
             target: tgt,

@@ -11,5 +11,5 @@ pub mod plots;
 pub mod record;
 pub mod tune;
 
-pub use harness::{LockstepHost, RunError, RunSetup, Sample, Trace, run};
+pub use harness::{HostStalls, LockstepHost, RunError, RunSetup, Sample, Trace, run};
 pub use record::{record_trace, record_trace_with};

@@ -26,7 +26,7 @@ use loadrig_sim::SimConfig;
 use serde::Serialize;
 
 use super::gains::GainSets;
-use super::harness::{RunError, RunSetup, Trace, run};
+use super::harness::{HostStalls, RunError, RunSetup, Trace, run};
 
 /// Position steps of the paper's Table 2.
 pub const POSITION_TARGETS_DEG: [f64; 3] = [100.0, 200.0, 300.0];
@@ -301,8 +301,107 @@ pub struct Reproduction {
     pub torque_staircase: TorqueStaircase,
     pub torque_lower_loop: TorqueLowerLoop,
     pub physics_step_check: PhysicsStepCheck,
+    pub robustness: Robustness,
     pub wall_time_s: f64,
     pub simulated_time_s: f64,
+}
+
+/// Drive trips of the torque experiments over seeds that neither the
+/// experiments above nor the gain sweep used: whether the loop rings up where
+/// the teeth meet after a hold at 0 N·m depends on the noise, so one run per
+/// experiment cannot show it.
+#[derive(Debug, Clone, Serialize)]
+pub struct Robustness {
+    pub first_seed: u64,
+    pub seeds: u64,
+    pub rows: Vec<RobustnessRow>,
+}
+
+/// One controller on one experiment over [`Robustness::seeds`] seeds.
+#[derive(Debug, Clone, Serialize)]
+pub struct RobustnessRow {
+    pub controller: String,
+    pub experiment: String,
+    /// The host stalled now and then as measured on this machine
+    /// ([`HostStalls::measured`]), or answered every frame at once.
+    pub host_stalls: bool,
+    pub runs: usize,
+    /// Runs the device stopped (over-torque, or any other fault).
+    pub trips: usize,
+    /// Why the first stopped run stopped, with its seed.
+    pub first_trip: Option<String>,
+}
+
+/// Held-out seeds of the robustness check (the sweep uses 7-22, the
+/// experiments 1-3).
+pub const ROBUSTNESS_FIRST_SEED: u64 = 23;
+pub const ROBUSTNESS_SEEDS: u64 = 40;
+
+fn robustness(sim: &SimConfig, g: &GainSets, threads: usize) -> (Robustness, f64) {
+    let stair_spec = TargetSpec::TorqueLevels {
+        levels_nm: STAIRCASE_NM.to_vec(),
+        step_s: STAIR_STEP_S,
+    };
+    let stair_s = STAIR_STEP_S * STAIRCASE_NM.len() as f64;
+    let seeds = ROBUSTNESS_FIRST_SEED..ROBUSTNESS_FIRST_SEED + ROBUSTNESS_SEEDS;
+    let mut cases = Vec::new();
+    for (name, controller) in [
+        ("ARC / device servo", g.arc),
+        ("ARC / PD", g.arc_over(&g.arc_pd)),
+        ("ARC / VS-PID", g.arc_over(&g.arc_vs_pid)),
+    ] {
+        for (experiment, spec, run_s) in [
+            ("constant 10 N·m", constant_spec(), TORQUE_RUN_S),
+            ("staircase", stair_spec.clone(), stair_s),
+        ] {
+            for host_stalls in [false, true] {
+                let jobs: Vec<Job> = seeds
+                    .clone()
+                    .map(|seed| {
+                        let mut j = torque_job(sim, g, &controller, seed, spec.clone(), run_s);
+                        j.setup.host_stalls = host_stalls.then(|| HostStalls::measured(seed));
+                        j
+                    })
+                    .collect();
+                cases.push((name, experiment, host_stalls, jobs));
+            }
+        }
+    }
+    let all: Vec<Job> = cases.iter().flat_map(|c| c.3.iter().cloned()).collect();
+    let simulated_time_s = all
+        .iter()
+        .map(|j| j.setup.duration_s + j.setup.settle_s)
+        .sum();
+    let results = run_jobs(&all, threads);
+    let mut rows = Vec::new();
+    let mut at = 0;
+    for (controller, experiment, host_stalls, jobs) in &cases {
+        let rs = &results[at..at + jobs.len()];
+        at += jobs.len();
+        let failed: Vec<String> = rs
+            .iter()
+            .zip(jobs)
+            .filter_map(|(r, j)| {
+                r.as_ref()
+                    .err()
+                    .map(|e| format!("seed {}: {e}", j.setup.seed))
+            })
+            .collect();
+        rows.push(RobustnessRow {
+            controller: controller.to_string(),
+            experiment: experiment.to_string(),
+            host_stalls: *host_stalls,
+            runs: rs.len(),
+            trips: failed.len(),
+            first_trip: failed.into_iter().next(),
+        });
+    }
+    let robustness = Robustness {
+        first_seed: ROBUSTNESS_FIRST_SEED,
+        seeds: ROBUSTNESS_SEEDS,
+        rows,
+    };
+    (robustness, simulated_time_s)
 }
 
 /// The traces behind the figures.
@@ -494,6 +593,7 @@ pub fn position_jobs(sim: &SimConfig, controller: &ChainConfig) -> Vec<Job> {
                 settle_s: 0.1,
                 duration_s: POSITION_RUN_S,
                 servo_gains: None,
+                host_stalls: None,
             },
             controller: *controller,
             target: TargetSpec::AngleStep {
@@ -519,6 +619,7 @@ pub fn torque_job(
             settle_s: CLUTCH_SETTLE_S,
             duration_s: run_s,
             servo_gains: Some(gains.device.to_wire()),
+            host_stalls: None,
         },
         controller: *controller,
         target: spec,
@@ -752,6 +853,8 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
         rows,
     };
 
+    let (robustness, robustness_time_s) = robustness(sim, g, opts.threads);
+
     let figures = Figures {
         position_pd: take(pd),
         position_vs_pid: take(vs),
@@ -771,8 +874,9 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
             torque_staircase,
             torque_lower_loop,
             physics_step_check,
+            robustness,
             wall_time_s: started.elapsed().as_secs_f64(),
-            simulated_time_s,
+            simulated_time_s: simulated_time_s + robustness_time_s,
         },
         figures,
     ))

@@ -9,18 +9,25 @@
 //! + 0.2·overshoot (°) + 0.2·settling time (s; 5 s if it never settles).
 //!
 //! Torque (ARC + observer + device servo): levels 0, 4, 9, 6, 2 N·m of
-//! 1.5 s each, clutch holding, seed 7. Cost per level, in N·m: |error
-//! (true)| + RMS error over the last 0.5 s (true) + 1.0·true overshoot
-//! + 0.2·settling time (s; 1.5 s if it never settles).
+//! 1.5 s each, clutch holding, seeds 7 to 22 (16 runs: whether the loop
+//! rings up where the teeth meet after the hold at 0 N·m depends on the
+//! noise; one seed let through gains that trip the drive in about one run
+//! in four), the host stalling now and then as the live session does on
+//! this machine ([`HostStalls::measured`]: a late set point after a stall
+//! is what kicked off the over-torque trips seen in real time). Cost per level, in N·m: |error (true)| + RMS error over
+//! the last 0.5 s (true) + 1.0·true overshoot + 0.2·settling time (s; 1.5 s
+//! if it never settles), averaged over the seeds.
 //!
-//! A run that faults the drive costs infinity. Each pass tries every gain
+//! A run that faults the drive costs 100 (far above any finished run), so a
+//! candidate with fewer stopped runs always wins; the shipped sets stop
+//! none (`loadrig reproduce` checks 40 held-out seeds). Each pass tries every gain
 //! at a few multiples of its present value with the others fixed and keeps
 //! the best; later passes use finer multiples.
 
 use loadrig_sim::SimConfig;
 
 use super::gains::GainSets;
-use super::harness::{RunError, Trace};
+use super::harness::{HostStalls, RunError, Trace};
 use super::paper::{
     Job, POSITION_HOLD_S, POSITION_RUN_S, TargetSpec, position_jobs, run_jobs, torque_hold,
     torque_job,
@@ -188,6 +195,13 @@ const TUNE_TARGETS_DEG: [f64; 5] = [50.0, 130.0, 170.0, 250.0, 330.0];
 const TUNE_LEVELS_NM: [f64; 5] = [0.0, 4.0, 9.0, 6.0, 2.0];
 const TUNE_STEP_S: f64 = 1.5;
 const TUNE_SEED: u64 = 7;
+/// Noise seeds of the torque scenario: 7, 8, ... (16 runs per candidate).
+pub const TUNE_TORQUE_SEED_FIRST: u64 = 7;
+pub const TUNE_TORQUE_SEED_COUNT: usize = 16;
+
+fn torque_seed(i: usize) -> u64 {
+    TUNE_TORQUE_SEED_FIRST + (i % TUNE_TORQUE_SEED_COUNT) as u64
+}
 
 fn jobs(t: Tunable, sim: &SimConfig, g: &GainSets) -> Vec<Job> {
     match t {
@@ -208,21 +222,31 @@ fn jobs(t: Tunable, sim: &SimConfig, g: &GainSets) -> Vec<Job> {
                 })
                 .collect()
         }
-        Tunable::Arc | Tunable::ArcPd | Tunable::ArcVsPid => vec![torque_job(
-            sim,
-            g,
-            &match t {
+        Tunable::Arc | Tunable::ArcPd | Tunable::ArcVsPid => {
+            let controller = match t {
                 Tunable::ArcPd => g.arc_over(&g.arc_pd),
                 Tunable::ArcVsPid => g.arc_over(&g.arc_vs_pid),
                 _ => g.arc,
-            },
-            TUNE_SEED,
-            TargetSpec::TorqueLevels {
-                levels_nm: TUNE_LEVELS_NM.to_vec(),
-                step_s: TUNE_STEP_S,
-            },
-            TUNE_STEP_S * TUNE_LEVELS_NM.len() as f64,
-        )],
+            };
+            (0..TUNE_TORQUE_SEED_COUNT)
+                .map(torque_seed)
+                .map(|seed| {
+                    let mut j = torque_job(
+                        sim,
+                        g,
+                        &controller,
+                        seed,
+                        TargetSpec::TorqueLevels {
+                            levels_nm: TUNE_LEVELS_NM.to_vec(),
+                            step_s: TUNE_STEP_S,
+                        },
+                        TUNE_STEP_S * TUNE_LEVELS_NM.len() as f64,
+                    );
+                    j.setup.host_stalls = Some(HostStalls::measured(seed));
+                    j
+                })
+                .collect()
+        }
     }
 }
 
@@ -255,20 +279,12 @@ fn position_cost(trace: &Trace, target_rad: f64) -> Result<f64, RunError> {
     Ok((ess + rms + 0.2 * m.overshoot_abs).to_degrees() + 0.2 * m.settling_time_s.unwrap_or(5.0))
 }
 
-fn torque_cost(trace: &Trace) -> Result<f64, RunError> {
+fn torque_cost(trace: &Trace, seed: u64) -> Result<f64, RunError> {
     let mut cost = 0.0;
     for (i, &level) in TUNE_LEVELS_NM.iter().enumerate() {
         let from = if i == 0 { 0.0 } else { TUNE_LEVELS_NM[i - 1] };
         let start = i as f64 * TUNE_STEP_S;
-        let h = torque_hold(
-            trace,
-            TUNE_SEED,
-            start,
-            start + TUNE_STEP_S,
-            0.5,
-            from,
-            level,
-        )?;
+        let h = torque_hold(trace, seed, start, start + TUNE_STEP_S, 0.5, from, level)?;
         cost += h.abs_error_true_nm
             + h.rms_error_true_nm
             + h.overshoot_true_nm
@@ -277,7 +293,12 @@ fn torque_cost(trace: &Trace) -> Result<f64, RunError> {
     Ok(cost / TUNE_LEVELS_NM.len() as f64)
 }
 
-/// Cost of one candidate (infinite when a run fails).
+/// Cost of a run the device stopped: far above any run that finishes, so
+/// that a candidate with fewer stopped runs always wins, yet finite, so
+/// that the descent can walk out of a start where some runs stop.
+const TRIP_COST: f64 = 100.0;
+
+/// Cost of one candidate: the mean over its runs.
 fn costs(t: Tunable, sim: &SimConfig, candidates: &[GainSets], threads: usize) -> Vec<f64> {
     let per = jobs(t, sim, &candidates[0]).len();
     let all: Vec<Job> = candidates.iter().flat_map(|g| jobs(t, sim, g)).collect();
@@ -288,9 +309,9 @@ fn costs(t: Tunable, sim: &SimConfig, candidates: &[GainSets], threads: usize) -
             let mut total = 0.0;
             for (i, r) in rs.iter().enumerate() {
                 let c = match (t, r) {
-                    (_, Err(_)) => f64::INFINITY,
+                    (_, Err(_)) => TRIP_COST,
                     (Tunable::Arc | Tunable::ArcPd | Tunable::ArcVsPid, Ok(tr)) => {
-                        torque_cost(tr).unwrap_or(f64::INFINITY)
+                        torque_cost(tr, torque_seed(i)).unwrap_or(f64::INFINITY)
                     }
                     (_, Ok(tr)) => position_cost(
                         tr,
