@@ -2,6 +2,7 @@
 //! detection and statistics over any [`Transport`].
 
 use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use loadrig_proto::{
@@ -94,11 +95,28 @@ impl<T: Transport> Link<T> {
         transport: T,
         options: ConnectOptions,
     ) -> Result<(Link<T>, HandshakeReply), LinkError> {
+        Self::connect_watching_estop(transport, options, None)
+    }
+
+    /// [`Link::connect`], watching `estop` while it waits for the reply:
+    /// once the flag is set, `EStop` goes out at once (the device takes it
+    /// before any handshake) and the wait goes on. The flag is left set for
+    /// the caller to handle.
+    pub fn connect_watching_estop(
+        transport: T,
+        options: ConnectOptions,
+        estop: Option<&AtomicBool>,
+    ) -> Result<(Link<T>, HandshakeReply), LinkError> {
         let mut link = Link::new(transport, options);
         let start = Instant::now();
         let deadline = start + options.handshake_timeout;
         let mut next_hello = start;
+        let mut estop_sent = false;
         loop {
+            if !estop_sent && estop.is_some_and(|f| f.load(Ordering::SeqCst)) {
+                link.send(HostMsg::EStop)?;
+                estop_sent = true;
+            }
             let now = Instant::now();
             if now >= next_hello {
                 link.send(HostMsg::Hello {

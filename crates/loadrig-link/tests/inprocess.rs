@@ -187,6 +187,50 @@ fn hello_is_resent_every_100_ms_until_the_timeout_and_the_error_says_why() {
 }
 
 #[test]
+fn an_estop_during_the_handshake_goes_out_at_once() {
+    let _rt = realtime();
+    let (host, mut device) = InProcessTransport::pair();
+    let options = ConnectOptions {
+        handshake_timeout: Duration::from_millis(350),
+        ..ConnectOptions::default()
+    };
+    let estop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = estop.clone();
+    let operator = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(50));
+        flag.store(true, std::sync::atomic::Ordering::SeqCst);
+    });
+    let err = Link::connect_watching_estop(host, options, Some(&estop))
+        .err()
+        .expect("nobody answers");
+    operator.join().expect("the operator thread");
+    assert!(matches!(err, LinkError::HandshakeTimeout { .. }), "{err}");
+    let frames = host_frames(&mut device);
+    let kinds: Vec<&str> = frames
+        .iter()
+        .map(|f| match f.msg {
+            HostMsg::Hello { .. } => "hello",
+            HostMsg::EStop => "estop",
+            _ => "other",
+        })
+        .collect();
+    // Hellos at 0, 100, 200, 300 ms; the e-stop once, right after 50 ms:
+    // before the later hellos, not after the wait.
+    assert_eq!(
+        kinds.iter().filter(|k| **k == "estop").count(),
+        1,
+        "{kinds:?}"
+    );
+    let at = kinds.iter().position(|k| *k == "estop").expect("an EStop");
+    let hellos_after = kinds[at..].iter().filter(|k| **k == "hello").count();
+    assert!(hellos_after >= 2, "the EStop went out late: {kinds:?}");
+    assert!(
+        estop.load(std::sync::atomic::Ordering::SeqCst),
+        "left for the caller"
+    );
+}
+
+#[test]
 fn version_mismatch_names_both_versions() {
     let (host, mut device) = InProcessTransport::pair();
     device

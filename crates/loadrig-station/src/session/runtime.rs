@@ -699,10 +699,13 @@ impl Runtime {
         if matches!(self.port, Some(PortSlot::Simulated { .. })) {
             options.min_loss_timeout = self.simulated_min_loss_timeout;
         }
+        // An e-stop asked for meanwhile (Session::estop sets the flag from
+        // any thread) goes to the device at once, not after the handshake.
+        let estop = &self.shared.estop;
         let result = match self.port.as_mut() {
-            Some(port) => port
-                .open()
-                .and_then(|transport| Link::connect(transport, options)),
+            Some(port) => port.open().and_then(|transport| {
+                Link::connect_watching_estop(transport, options, Some(estop))
+            }),
             None => Err(LinkError::Cancelled { attempts: 0 }),
         };
         self.connecting = false;
