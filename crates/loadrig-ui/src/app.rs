@@ -16,7 +16,7 @@ use loadrig_station::session::{
 
 use crate::history::History;
 use crate::panels;
-use crate::panels::gains::GainsState;
+use crate::panels::gains::{Gains, GainsState};
 use crate::panels::plots::PlotView;
 use crate::panels::review::ReviewState;
 use crate::profile_edit::ProfileEditor;
@@ -362,7 +362,11 @@ impl StationApp {
             }
         }
         if snapshot.mode != self.gains.mode {
-            self.gains.set_mode(snapshot.mode, &self.gain_sets);
+            let running = Gains {
+                chain: snapshot.chain_config,
+                servo: snapshot.servo_gains,
+            };
+            self.gains.set_mode(snapshot.mode, running);
         }
         self.snapshot = Some(snapshot);
         let stats = &mut self.frame_stats;

@@ -125,6 +125,41 @@ impl ControlMode {
     }
 }
 
+impl ControlMode {
+    /// Keep `config` (this mode's chain, retuned live) in `gains`, so that
+    /// leaving the mode and coming back finds the gains as they were left.
+    /// The inverse of [`ControlMode::chain_config`]: over a PC lower loop
+    /// the ARC and observer part goes to `arc` (shared by the three torque
+    /// chains, as in the gain files), the lower loop to `arc_pd` /
+    /// `arc_vs_pid`.
+    pub fn store_chain_config(self, gains: &mut GainSets, config: ChainConfig) {
+        let upper_to_arc = |gains: &mut GainSets| {
+            gains.arc.upper = config.upper;
+            gains.arc.observer = config.observer;
+            gains.arc.max_dt_s = config.max_dt_s;
+        };
+        match self {
+            ControlMode::PositionPd => gains.pd = config,
+            ControlMode::PositionVsPid => gains.vs_pid = config,
+            ControlMode::TorqueArc {
+                lower: ArcLower::Device,
+            } => gains.arc = config,
+            ControlMode::TorqueArc {
+                lower: ArcLower::Pd,
+            } => {
+                upper_to_arc(gains);
+                gains.arc_pd.lower = config.lower;
+            }
+            ControlMode::TorqueArc {
+                lower: ArcLower::VsPid,
+            } => {
+                upper_to_arc(gains);
+                gains.arc_vs_pid.lower = config.lower;
+            }
+        }
+    }
+}
+
 impl fmt::Display for ControlMode {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(&self.describe())

@@ -151,6 +151,8 @@ impl Session {
                 t_s: 0.0,
                 state: SessionState::Disconnected,
                 mode: config.mode,
+                chain_config,
+                servo_gains: config.gains.device,
                 port: None,
                 handshake: None,
                 limits: None,
@@ -337,6 +339,7 @@ fn gains_toml(chain: &ChainConfig, servo: &ServoGainsToml) -> String {
 mod tests {
     use super::*;
     use crate::experiments::gains::GainSets;
+    use loadrig_control::LowerConfig;
 
     #[test]
     fn the_handle_and_the_runtime_cross_threads() {
@@ -368,6 +371,61 @@ mod tests {
             let parsed: toml::Table = text.parse().expect("valid toml");
             assert!(parsed.contains_key("chain"));
         }
+    }
+
+    /// Gains changed live survive leaving the mode and coming back, in the
+    /// session and in what it publishes (no device needed: both are
+    /// disarmed-state commands).
+    #[test]
+    fn live_gain_changes_survive_a_mode_change() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let gains = GainSets::shipped().expect("gains");
+        let mut config = SessionConfig::new(ControlMode::PositionPd, gains);
+        config.recording.log_dir = dir.path().to_path_buf();
+        config.recording.options.sync_to_disk = false;
+        let session = Session::start(config).expect("start");
+        let wait = Duration::from_secs(5);
+        let kp = |c: &ChainConfig| match c.lower {
+            LowerConfig::Pd(p) => p.kp_nm_per_rad,
+            _ => f64::NAN,
+        };
+        let mut retuned = gains.pd;
+        if let LowerConfig::Pd(p) = &mut retuned.lower {
+            p.kp_nm_per_rad *= 0.5;
+        }
+        let published = |want: ControlMode| {
+            let t0 = std::time::Instant::now();
+            loop {
+                let s = session.snapshot();
+                if s.mode == want || t0.elapsed() > wait {
+                    return s;
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        };
+        session
+            .request(
+                Command::SetGains(Box::new(GainUpdate {
+                    chain: Some(retuned),
+                    device_servo: None,
+                })),
+                wait,
+            )
+            .expect("gains");
+        session
+            .request(Command::SetMode(ControlMode::PositionVsPid), wait)
+            .expect("to VS-PID");
+        assert_eq!(
+            published(ControlMode::PositionVsPid).chain_config,
+            gains.vs_pid
+        );
+        session
+            .request(Command::SetMode(ControlMode::PositionPd), wait)
+            .expect("back to PD");
+        let back = published(ControlMode::PositionPd);
+        assert_eq!(kp(&back.chain_config), kp(&retuned));
+        assert_ne!(kp(&back.chain_config), kp(&gains.pd));
+        session.request(Command::Shutdown, wait).ok();
     }
 
     #[test]

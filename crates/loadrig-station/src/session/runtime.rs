@@ -407,6 +407,8 @@ impl Runtime {
             t_s: self.t_s(now),
             state: self.state(),
             mode: self.mode,
+            chain_config: self.chain_config,
+            servo_gains: self.servo_gains,
             port: self.port_name.clone(),
             handshake: self.handshake,
             limits: self.limits,
@@ -1353,6 +1355,7 @@ impl Runtime {
                 .retune(&config)
                 .map_err(|e| CommandError::Gains(e.to_string()))?;
             self.chain_config = config;
+            self.mode.store_chain_config(&mut self.gains, config);
             if let Some(r) = &self.recorder {
                 r.record(GainChange {
                     t_s: self.now_s(),

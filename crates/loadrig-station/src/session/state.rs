@@ -9,13 +9,14 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use loadrig_control::Target;
+use loadrig_control::{ChainConfig, Target};
 use loadrig_link::LinkStats;
 use loadrig_proto::{HandshakeReply, SetPoint, Telemetry};
 
 use super::config::ControlMode;
 use super::limits::RigLimits;
 use super::reference::ProfileStatus;
+use crate::experiments::gains::ServoGainsToml;
 
 /// Where the session is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -125,6 +126,10 @@ pub struct Snapshot {
     pub t_s: f64,
     pub state: SessionState,
     pub mode: ControlMode,
+    /// The chain the session runs, with every live gain change.
+    pub chain_config: ChainConfig,
+    /// The device servo gains the session sends (with every live change).
+    pub servo_gains: ServoGainsToml,
     /// The transport, e.g. `serial port /dev/pts/3 at 921600 baud`.
     pub port: Option<Arc<str>>,
     /// The device's handshake reply (last connect).

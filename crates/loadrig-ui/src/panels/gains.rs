@@ -376,13 +376,17 @@ impl GainsState {
         }
     }
 
-    /// The session changed mode: show that mode's gains.
-    pub fn set_mode(&mut self, mode: ControlMode, sets: &GainSets) {
+    /// The session changed mode: show the gains it runs now (that mode's,
+    /// with the live changes made the last time it was in use).
+    pub fn set_mode(&mut self, mode: ControlMode, running: Gains) {
         let presets = std::mem::take(&mut self.presets);
         *self = GainsState {
+            mode,
+            gains: running,
+            applied: running,
             presets,
             preset_name: std::mem::take(&mut self.preset_name),
-            ..GainsState::new(mode, sets)
+            message: None,
         };
     }
 
