@@ -239,4 +239,27 @@ fn staircase_profile_is_followed() {
     wait_until(&mut h, Duration::from_secs(3), "e-stop", |a| {
         a.snapshot.as_ref().is_some_and(|s| s.estop_latched)
     });
+
+    // Disarmed: the run so far goes to review in a file of its own.
+    let first = h
+        .state()
+        .snapshot
+        .as_ref()
+        .expect("snapshot")
+        .recording
+        .path
+        .to_path_buf();
+    h.get_by_label("New recording").click();
+    wait_until(&mut h, Duration::from_secs(5), "a new recording", |a| {
+        a.snapshot
+            .as_ref()
+            .is_some_and(|s| *s.recording.path != *first)
+    });
+    let done = loadrig_record::Recording::open(&first).expect("the first file opens");
+    assert!(
+        done.telemetry.len() > 1000,
+        "{} frames",
+        done.telemetry.len()
+    );
+    assert!(done.events.iter().any(|e| e.value.kind == "profile_start"));
 }

@@ -58,6 +58,10 @@ pub enum Command {
     /// word to the device (no Disable), as a crashed station would. The
     /// device keeps running; nothing reconnects until `Reconnect`.
     AbandonLink,
+    /// Finish the present recording and go on in a new file (disarmed only;
+    /// refused when the session was given one file to record to). A change
+    /// of mode does this by itself.
+    NewRecording,
     /// Stop the session (sent by `Session::shutdown` and its drop).
     Shutdown,
 }
@@ -82,6 +86,7 @@ impl Command {
             Command::Tare => "tare",
             Command::SetClutch { .. } => "set_clutch",
             Command::AbandonLink => "abandon_link",
+            Command::NewRecording => "new_recording",
             Command::Shutdown => "shutdown",
         }
     }

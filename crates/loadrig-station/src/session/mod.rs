@@ -95,7 +95,6 @@ pub struct Session {
     live: Option<Receiver<LiveSample>>,
     events: Option<Receiver<SessionEvent>>,
     thread: Option<JoinHandle<SessionReport>>,
-    recording_path: PathBuf,
 }
 
 impl Session {
@@ -108,22 +107,8 @@ impl Session {
             message: e.to_string(),
         })?;
         let epoch = Instant::now();
-        let mut meta = SessionMetadata::new(config.mode.name());
-        meta.start_time = SystemTime::now();
-        meta.software_version = format!("loadrig {}", env!("CARGO_PKG_VERSION"));
-        meta.rig_config_toml = config.rig_config_toml.clone();
-        meta.gains_text = gains_toml(&chain_config, &config.gains.device);
-        meta.gains_format = "toml".into();
-        meta.extra = config.extra_metadata.clone();
-        meta.extra.insert(
-            "controller".into(),
-            [("mode".to_string(), config.mode.describe())].into(),
-        );
-        let recorder = match &config.recording.path {
-            Some(path) => Recorder::create(path, config.recording.options.clone(), meta)?,
-            None => create_default(&config, meta)?,
-        };
-        let path = recorder.path().to_path_buf();
+        let plan = RecordingPlan::of(&config);
+        let recorder = plan.open(config.mode, &chain_config, &config.gains.device)?;
         recorder.record(GainChange {
             t_s: 0.0,
             controller: "chain".into(),
@@ -182,6 +167,7 @@ impl Session {
             live_tx,
             events_tx,
             recorder,
+            plan,
             config,
             chain_config,
             chain,
@@ -196,7 +182,6 @@ impl Session {
             live: live_rx,
             events: Some(events_rx),
             thread: Some(thread),
-            recording_path: path,
         })
     }
 
@@ -257,9 +242,11 @@ impl Session {
         self.events.take()
     }
 
-    /// The recording's file.
-    pub fn recording_path(&self) -> &Path {
-        &self.recording_path
+    /// The present recording's file (a new one begins at each change of
+    /// mode and on [`Command::NewRecording`], unless the session was given
+    /// one file).
+    pub fn recording_path(&self) -> PathBuf {
+        self.snapshot().recording.path.to_path_buf()
     }
 
     /// Disable the drive, close the link, finish the recording, stop the
@@ -294,11 +281,56 @@ impl Drop for Session {
 
 /// `<log_dir>/<timestamp>-<mode>.mcap`, or `...-<mode>-2.mcap` and so on
 /// when a session of the same mode started in the same second.
+/// How the session's recordings are made: the first at start, a new one at
+/// each change of mode and on `Command::NewRecording` (unless one file was
+/// asked for).
+#[derive(Debug, Clone)]
+pub(crate) struct RecordingPlan {
+    pub config: RecordingConfig,
+    pub rig_config_toml: String,
+    pub extra: std::collections::BTreeMap<String, std::collections::BTreeMap<String, String>>,
+}
+
+impl RecordingPlan {
+    pub(crate) fn of(config: &SessionConfig) -> Self {
+        RecordingPlan {
+            config: config.recording.clone(),
+            rig_config_toml: config.rig_config_toml.clone(),
+            extra: config.extra_metadata.clone(),
+        }
+    }
+
+    /// One file: `config.path`, or `<log_dir>/<timestamp>-<mode>.mcap`.
+    pub(crate) fn open(
+        &self,
+        mode: ControlMode,
+        chain: &ChainConfig,
+        servo: &ServoGainsToml,
+    ) -> Result<loadrig_record::RecorderHandle, loadrig_record::RecordError> {
+        let mut meta = SessionMetadata::new(mode.name());
+        meta.start_time = SystemTime::now();
+        meta.software_version = format!("loadrig {}", env!("CARGO_PKG_VERSION"));
+        meta.rig_config_toml = self.rig_config_toml.clone();
+        meta.gains_text = gains_toml(chain, servo);
+        meta.gains_format = "toml".into();
+        meta.extra = self.extra.clone();
+        meta.extra.insert(
+            "controller".into(),
+            [("mode".to_string(), mode.describe())].into(),
+        );
+        match &self.config.path {
+            Some(path) => Recorder::create(path, self.config.options.clone(), meta),
+            None => create_default(&self.config, mode, meta),
+        }
+    }
+}
+
 fn create_default(
-    config: &SessionConfig,
+    config: &RecordingConfig,
+    mode: ControlMode,
     meta: SessionMetadata,
 ) -> Result<loadrig_record::RecorderHandle, loadrig_record::RecordError> {
-    let first = default_path(&config.recording.log_dir, config.mode.name());
+    let first = default_path(&config.log_dir, mode.name());
     let mut n = 1;
     loop {
         let path = if n == 1 {
@@ -310,7 +342,7 @@ fn create_default(
                 .unwrap_or_default();
             first.with_file_name(format!("{stem}-{n}.mcap"))
         };
-        match Recorder::create(&path, config.recording.options.clone(), meta.clone()) {
+        match Recorder::create(&path, config.options.clone(), meta.clone()) {
             Err(loadrig_record::RecordError::Create { source, .. })
                 if source.kind() == std::io::ErrorKind::AlreadyExists && n < 100 =>
             {
@@ -373,17 +405,24 @@ mod tests {
         }
     }
 
-    /// Gains changed live survive leaving the mode and coming back, in the
-    /// session and in what it publishes (no device needed: both are
-    /// disarmed-state commands).
-    #[test]
-    fn live_gain_changes_survive_a_mode_change() {
+    /// A position-PD session recording into a temporary folder, not
+    /// connected (the commands under test need no device).
+    fn position_session_without_a_device() -> (tempfile::TempDir, GainSets, Session) {
         let dir = tempfile::tempdir().expect("temp dir");
         let gains = GainSets::shipped().expect("gains");
         let mut config = SessionConfig::new(ControlMode::PositionPd, gains);
         config.recording.log_dir = dir.path().to_path_buf();
         config.recording.options.sync_to_disk = false;
         let session = Session::start(config).expect("start");
+        (dir, gains, session)
+    }
+
+    /// Gains changed live survive leaving the mode and coming back, in the
+    /// session and in what it publishes (no device needed: both are
+    /// disarmed-state commands).
+    #[test]
+    fn live_gain_changes_survive_a_mode_change() {
+        let (_dir, gains, session) = position_session_without_a_device();
         let wait = Duration::from_secs(5);
         let kp = |c: &ChainConfig| match c.lower {
             LowerConfig::Pd(p) => p.kp_nm_per_rad,
@@ -426,6 +465,74 @@ mod tests {
         assert_eq!(kp(&back.chain_config), kp(&retuned));
         assert_ne!(kp(&back.chain_config), kp(&gains.pd));
         session.request(Command::Shutdown, wait).ok();
+    }
+
+    /// A change of mode, and `NewRecording`, finish the file and go on in a
+    /// new one named by the mode; every file is finished and readable, and
+    /// each says where the session went on. With one file given, one file.
+    #[test]
+    fn recordings_split_at_a_mode_change_and_on_request() {
+        let (dir, gains, session) = position_session_without_a_device();
+        let wait = Duration::from_secs(5);
+        let first = session.recording_path();
+        session
+            .request(Command::SetMode(ControlMode::PositionVsPid), wait)
+            .expect("to VS-PID");
+        let second = session.recording_path();
+        session
+            .request(Command::NewRecording, wait)
+            .expect("a new recording");
+        let third = session.recording_path();
+        session.shutdown().expect("a clean end");
+        assert_ne!(first, second);
+        assert_ne!(second, third);
+        assert!(first.to_string_lossy().contains("position-pd"), "{first:?}");
+        assert!(
+            second.to_string_lossy().contains("position-vspid"),
+            "{second:?}"
+        );
+        let mut files: Vec<_> = std::fs::read_dir(dir.path())
+            .expect("the folder")
+            .filter_map(Result::ok)
+            .map(|e| e.path())
+            .collect();
+        files.sort();
+        assert_eq!(files.len(), 3, "{files:?}");
+        for (path, next) in [
+            (&first, Some(&second)),
+            (&second, Some(&third)),
+            (&third, None),
+        ] {
+            let r = loadrig_record::Recording::open(path).expect("readable");
+            assert!(r.status.summary_present, "{path:?} was finished");
+            assert!(!r.gains.is_empty(), "{path:?} has the gains at its start");
+            if let Some(next) = next {
+                let name = next.display().to_string();
+                assert!(
+                    r.events
+                        .iter()
+                        .any(|e| e.value.kind == "recording" && e.value.detail.contains(&name)),
+                    "{path:?} names {name}"
+                );
+            }
+        }
+
+        let one = dir.path().join("one.mcap");
+        let mut config = SessionConfig::new(ControlMode::PositionPd, gains);
+        config.recording.path = Some(one.clone());
+        config.recording.options.sync_to_disk = false;
+        let session = Session::start(config).expect("start");
+        session
+            .request(Command::SetMode(ControlMode::PositionVsPid), wait)
+            .expect("to VS-PID");
+        assert_eq!(session.recording_path(), one);
+        let refused = session.request(Command::NewRecording, wait);
+        assert!(
+            matches!(&refused, Err(CommandError::Invalid(m)) if m.contains("one file")),
+            "{refused:?}"
+        );
+        session.shutdown().expect("a clean end");
+        assert_eq!(std::fs::read_dir(dir.path()).expect("folder").count(), 4);
     }
 
     #[test]

@@ -128,6 +128,10 @@ struct StepOut {
     note: SampleNote,
 }
 
+/// A recording being finished on a thread of its own: its size in bytes,
+/// or why it failed.
+type FinishingRecording = std::thread::JoinHandle<Result<u64, String>>;
+
 /// Everything the control thread owns.
 pub(crate) struct Runtime {
     epoch: Instant,
@@ -137,6 +141,14 @@ pub(crate) struct Runtime {
     events_tx: SyncSender<SessionEvent>,
     recorder: Option<RecorderHandle>,
     recording_path: Arc<Path>,
+    plan: super::RecordingPlan,
+    /// Session time at which the present recording began, s.
+    recording_started_s: f64,
+    /// Recordings being finished off the control thread (after a switch to
+    /// a new file).
+    finishing: Vec<(Arc<Path>, FinishingRecording)>,
+    /// The device metadata of the last connect, for every new file.
+    device_metadata: Option<std::collections::BTreeMap<String, String>>,
 
     connect_options: ConnectOptions,
     simulated_min_loss_timeout: Duration,
@@ -205,6 +217,7 @@ pub(crate) struct RuntimeParts {
     pub live_tx: Option<SyncSender<LiveSample>>,
     pub events_tx: SyncSender<SessionEvent>,
     pub recorder: RecorderHandle,
+    pub plan: super::RecordingPlan,
     pub config: super::SessionConfig,
     pub chain_config: ChainConfig,
     pub chain: Chain,
@@ -223,6 +236,10 @@ impl Runtime {
             events_tx: p.events_tx,
             recorder: Some(p.recorder),
             recording_path,
+            plan: p.plan,
+            recording_started_s: 0.0,
+            finishing: Vec::new(),
+            device_metadata: None,
             connect_options: c.connect,
             simulated_min_loss_timeout: c.simulated_min_loss_timeout,
             reconnect_handshake_timeout: c.reconnect_handshake_timeout,
@@ -426,7 +443,7 @@ impl Runtime {
             recording: RecordingStatus {
                 path: self.recording_path.clone(),
                 size_bytes: self.recording_size_bytes,
-                duration_s: self.latest_t_s,
+                duration_s: (self.now_s() - self.recording_started_s).max(0.0),
                 dropped_records: self.recorder.as_ref().map_or(0, |r| r.dropped()),
                 error: self.recording_error.clone(),
             },
@@ -542,6 +559,10 @@ impl Runtime {
             Command::AbandonLink => {
                 self.abandon_link();
                 Ok(())
+            }
+            Command::NewRecording => {
+                self.require_disarmed("start a new recording")?;
+                self.new_recording("asked for by the operator")
             }
             Command::Shutdown => {
                 self.stop = true;
@@ -757,16 +778,17 @@ impl Runtime {
                 }
             ),
         );
+        let handshake = serde_json::to_string(&reply).unwrap_or_default();
+        let meta: std::collections::BTreeMap<String, String> = [
+            ("format".to_string(), "json".to_string()),
+            ("handshake".to_string(), handshake),
+            ("port".to_string(), described),
+        ]
+        .into();
         if let Some(r) = &self.recorder {
-            let handshake = serde_json::to_string(&reply).unwrap_or_default();
-            let meta = [
-                ("format".to_string(), "json".to_string()),
-                ("handshake".to_string(), handshake),
-                ("port".to_string(), described),
-            ]
-            .into();
-            let _ = r.write_metadata(loadrig_record::metadata_names::DEVICE, meta);
+            let _ = r.write_metadata(loadrig_record::metadata_names::DEVICE, meta.clone());
         }
+        self.device_metadata = Some(meta);
         if self.estop_latched {
             self.send(HostMsg::EStop);
         }
@@ -1191,6 +1213,7 @@ impl Runtime {
         let config = mode.chain_config(&self.gains);
         let chain = Chain::new(&config).map_err(|e| CommandError::Gains(e.to_string()))?;
         let quantity_changed = mode.quantity() != self.mode.quantity();
+        let previous = self.mode;
         self.mode = mode;
         self.chain_config = config;
         self.chain = chain;
@@ -1198,12 +1221,102 @@ impl Runtime {
             self.pending_target = None;
         }
         self.drive_mode_ok = false;
+        let changed = mode != previous;
         self.event(EventKind::Mode, mode.describe());
         self.record_gains();
+        if changed
+            && self.plan.config.path.is_none()
+            && let Err(e) = self.new_recording(&format!("the mode changed to {}", mode.describe()))
+        {
+            self.error(format!("{e}; the recording goes on in the same file"));
+        }
         if self.link.is_some() {
             self.configure_device(reply.take());
         }
         Ok(())
+    }
+
+    /// Finish the present recording (off this thread) and go on in a new
+    /// file named by the present mode, with the gains and the device's
+    /// handshake of the last connect as its metadata.
+    fn new_recording(&mut self, reason: &str) -> Result<(), CommandError> {
+        if let Some(path) = &self.plan.config.path {
+            return Err(CommandError::Invalid(format!(
+                "this session records to the one file {} it was given: start a new session for a new recording",
+                path.display()
+            )));
+        }
+        let next = self
+            .plan
+            .open(self.mode, &self.chain_config, &self.servo_gains)
+            .map_err(|e| CommandError::Invalid(format!("cannot start a new recording: {e}")))?;
+        let next_path: Arc<Path> = next.path().into();
+        self.event(
+            EventKind::Recording,
+            format!(
+                "this recording ends; it goes on in {} ({reason})",
+                next_path.display()
+            ),
+        );
+        let previous_path = std::mem::replace(&mut self.recording_path, next_path);
+        if let Some(old) = self.recorder.replace(next) {
+            let name = previous_path.clone();
+            let finishing = std::thread::Builder::new()
+                .name("loadrig-finish-recording".into())
+                .spawn(move || {
+                    old.finish()
+                        .map(|s| s.file_size_bytes)
+                        .map_err(|e| e.to_string())
+                });
+            match finishing {
+                Ok(handle) => self.finishing.push((name, handle)),
+                Err(e) => self.error(format!(
+                    "cannot finish the recording {} off the control thread ({e}); it is finished when the session ends",
+                    previous_path.display()
+                )),
+            }
+        }
+        self.recording_size_bytes = 0;
+        self.recording_error = None;
+        self.recording_started_s = self.now_s();
+        self.event(
+            EventKind::Recording,
+            format!(
+                "recording ({reason}); the session's earlier part is in {}",
+                previous_path.display()
+            ),
+        );
+        self.record_gains();
+        if let (Some(r), Some(meta)) = (&self.recorder, &self.device_metadata) {
+            let _ = r.write_metadata(loadrig_record::metadata_names::DEVICE, meta.clone());
+        }
+        // Published before the command is answered: whoever asked sees the
+        // new file's name at once.
+        self.publish();
+        Ok(())
+    }
+
+    /// Join the recordings finished off this thread; report a failure.
+    fn reap_finished_recordings(&mut self, wait: bool) {
+        let (done, busy): (Vec<_>, Vec<_>) = std::mem::take(&mut self.finishing)
+            .into_iter()
+            .partition(|(_, h)| wait || h.is_finished());
+        self.finishing = busy;
+        for (path, handle) in done {
+            match handle.join() {
+                Ok(Ok(bytes)) => {
+                    tracing::info!("recording {} finished ({bytes} bytes)", path.display())
+                }
+                Ok(Err(e)) => self.error(format!(
+                    "finishing the recording {} failed: {e}",
+                    path.display()
+                )),
+                Err(_) => self.error(format!(
+                    "the thread finishing the recording {} panicked; the file keeps what was flushed",
+                    path.display()
+                )),
+            }
+        }
     }
 
     fn record_gains(&self) {
@@ -1728,6 +1841,9 @@ impl Runtime {
     // ------------------------------------------------------------ periodic
 
     fn housekeeping(&mut self) {
+        if !self.finishing.is_empty() {
+            self.reap_finished_recordings(false);
+        }
         let now = Instant::now();
         if self.pending.iter().any(|p| p.deadline <= now) {
             let (late, rest): (Vec<Pending>, Vec<Pending>) = std::mem::take(&mut self.pending)
@@ -1783,6 +1899,7 @@ impl Runtime {
         self.clear_control();
         self.close_port();
         self.reconnect = None;
+        self.reap_finished_recordings(true);
         let recording = self
             .recorder
             .take()
@@ -1805,6 +1922,7 @@ fn command_args(c: &Command) -> serde_json::Value {
     match c {
         Command::Connect(port) => json!({ "port": port.describe() }),
         Command::SetMode(mode) => json!({ "mode": mode.describe() }),
+        Command::NewRecording => json!({}),
         Command::SetTargetDeg(deg) => json!({ "angle_deg": deg }),
         Command::SetTargetTorqueNm(t) => json!({ "torque_nm": t }),
         Command::StartProfile { name, definition } => json!({

@@ -189,6 +189,7 @@ pub enum EventKind {
     Clamp,
     Tare,
     Clutch,
+    Recording,
     Error,
 }
 
@@ -211,6 +212,7 @@ impl EventKind {
             EventKind::Clamp => "clamp",
             EventKind::Tare => "tare",
             EventKind::Clutch => "clutch",
+            EventKind::Recording => "recording",
             EventKind::Error => "error",
         }
     }

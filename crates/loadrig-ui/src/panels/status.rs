@@ -92,6 +92,7 @@ pub fn status_bar(ui: &mut Ui, app: &mut StationApp) {
                 });
             });
         }
+        let mut new_recording = false;
         ui.horizontal_wrapped(|ui| {
             let Some(s) = &app.snapshot else {
                 ui.label("no session");
@@ -151,6 +152,14 @@ pub fn status_bar(ui: &mut Ui, app: &mut StationApp) {
                 r.duration_s
             ))
             .on_hover_text(r.path.display().to_string());
+            let disarmed = !matches!(s.state, SessionState::Connected { armed: true });
+            new_recording = ui
+                .add_enabled(disarmed, egui::Button::new("New recording"))
+                .on_hover_text(
+                    "finish this file and record on in a new one (a change of mode does this too)",
+                )
+                .on_disabled_hover_text("disarm first: a run stays in one recording")
+                .clicked();
             if r.dropped_records > 0 {
                 ui.colored_label(
                     Color32::RED,
@@ -167,5 +176,8 @@ pub fn status_bar(ui: &mut Ui, app: &mut StationApp) {
                 f.fps, f.ui_ms, app.live_view.last_points
             ));
         });
+        if new_recording {
+            app.send(Command::NewRecording);
+        }
     });
 }
