@@ -16,7 +16,7 @@ use loadrig_link::{
 use loadrig_proto::{DeviceMsg, DriveState, PROTOCOL_VERSION, fault};
 use loadrig_record::Recording;
 use loadrig_station::experiments::gains::GainSets;
-use loadrig_station::session::figures::{FigureOptions, RunFigures};
+use loadrig_station::report::Report;
 use loadrig_station::session::{
     Command, ControlMode, EventKind, Port, Session, SessionConfig, SessionEvent, SessionState,
 };
@@ -317,33 +317,33 @@ fn torque_staircase_on_the_simulated_rig() {
     // The errors the station measured agree with the ground truth within
     // the transducer's resolution (one ADC code, 0.0098 N·m, and its noise
     // averaged over the hold).
-    let figures = RunFigures::from_recording(&r, &FigureOptions::default());
-    assert!(figures.holds.len() >= 5, "{:#?}", figures.holds);
+    let report = Report::from_recording(&r).expect("a report");
+    let holds: Vec<_> = report.segments.iter().collect();
+    assert!(holds.len() >= 5, "{:#?}", report.segments);
     let lsb_nm = 40.0 / 4096.0;
-    for h in &figures.holds {
-        let truth = h.truth.expect("ground truth over every hold");
-        let tolerance = lsb_nm + 3.0 * 0.01 / (h.samples as f64).sqrt();
+    for h in &holds {
+        let mean_true = h.mean_true.expect("ground truth over every hold");
+        let (error, true_error) = (h.target - h.mean_measured, h.target - mean_true);
+        let tolerance = lsb_nm + 3.0 * 0.01 / (h.hold.samples as f64).sqrt();
         eprintln!(
-            "hold {:.2} N·m: measured error {:+.5}, true error {:+.5} N·m ({} samples)",
-            h.target, h.error, truth.error, h.samples
+            "hold {:.2} N·m: measured error {error:+.5}, true error {true_error:+.5} N·m ({} samples)",
+            h.target, h.hold.samples
         );
         assert!(
-            (h.error - truth.error).abs() <= tolerance,
-            "hold at {} N·m: measured error {} vs true {} (tolerance {tolerance})",
-            h.target,
-            h.error,
-            truth.error
+            (error - true_error).abs() <= tolerance,
+            "hold at {} N·m: measured error {error} vs true {true_error} (tolerance {tolerance})",
+            h.target
         );
         assert!(h.abs_error < 0.25, "the ARC holds each level: {h:?}");
     }
-    let measured_mean = figures.mean_abs_error.expect("mean error");
-    let true_mean = figures.true_mean_abs_error.expect("true mean error");
+    let measured_mean = report.mean_abs_error.expect("mean error");
+    let true_mean = report.mean_abs_error_true.expect("true mean error");
     assert!(
         (measured_mean - true_mean).abs() <= lsb_nm,
         "{measured_mean} vs {true_mean}"
     );
     // The summary printed by the run says the same.
-    let printed = summary["figures"]["mean_abs_error"]
+    let printed = summary["report"]["mean_abs_error"]
         .as_f64()
         .expect("printed mean");
     assert!((printed - measured_mean).abs() < 1e-12);

@@ -121,6 +121,46 @@ pub fn text(r: &Report) -> String {
     s
 }
 
+/// The error tables and a line of link figures: what `loadrig run` prints
+/// at the end of a run (the same figures as `loadrig report`, computed the
+/// same way from the recording).
+pub fn summary(r: &Report) -> String {
+    let mut s = String::new();
+    let (u, su, prec) = match r.mode {
+        Quantity::Angle => ("°", "°", 3),
+        Quantity::Torque => ("N·m", " N·m", 4),
+    };
+    for w in &r.warnings {
+        let _ = writeln!(s, "warning: {w}");
+    }
+    if r.segments.is_empty() {
+        let _ = writeln!(
+            s,
+            "No constant-target segment of at least {:.2} s: no error table, no step metrics",
+            r.min_segment_s
+        );
+    } else {
+        segment_tables(&mut s, r, u, su, prec);
+    }
+    if let Some(w) = &r.link.worst {
+        let _ = writeln!(
+            s,
+            "\nLink (worst over {} /link records): RTT p99 {} ms, control step p99 {} µs, period jitter {} µs, {} CRC / {} COBS errors, {} sequence gaps; telemetry {} samples at {:.1} Hz, {} missing by sequence number",
+            r.link.records,
+            opt(w.rtt_ms_p99, 3),
+            opt(w.control_step_us_p99, 1),
+            opt(w.period_jitter_us, 1),
+            w.crc_errors,
+            w.cobs_errors,
+            w.seq_gaps,
+            r.telemetry.count,
+            r.telemetry.rate_hz,
+            r.telemetry.seq_gaps
+        );
+    }
+    s
+}
+
 fn segment_tables(s: &mut String, r: &Report, u: &str, su: &str, prec: usize) {
     let _ = writeln!(
         s,

@@ -18,7 +18,7 @@ use loadrig_sim::{RigParams, SimConfig};
 use crate::cpu;
 use crate::experiments::gains::GainSets;
 use crate::experiments::paper::{CLUTCH_HOLD_NM, CLUTCH_SETTLE_S};
-use crate::session::figures::{FigureOptions, RunFigures};
+use crate::report::Report;
 use crate::session::{
     Command, CommandError, ControlMode, EventKind, Port, Session, SessionConfig, SessionEvent,
     Snapshot,
@@ -215,7 +215,8 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     };
     let recording = Recording::open(&summary.path)
         .with_context(|| format!("cannot read back {}", summary.path.display()))?;
-    let figures = RunFigures::from_recording(&recording, &FigureOptions::default());
+    let figures = Report::from_recording(&recording)
+        .with_context(|| format!("cannot report on {}", summary.path.display()))?;
     let cpu = match (&run.cpu_before, &run.cpu_after) {
         (Some(a), Some(b)) => Some(cpu::usage(a, b)),
         _ => None,
@@ -233,7 +234,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
                 "messages_per_topic": summary.messages_per_topic,
                 "dropped_records": summary.dropped_records,
             },
-            "figures": figures,
+            "report": figures,
             "counters": {
                 "telemetry_frames": report.counters.telemetry_frames,
                 "control_steps": report.counters.control_steps,
@@ -270,7 +271,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             summary.messages_written,
             summary.dropped_records
         ));
-        s.push_str(&figures.to_text());
+        s.push_str(&super::report::summary(&figures));
         s.push_str(&format!(
             "Steps: {} control steps, {} stale frames skipped, {} set points clamped, {} reconnects\n",
             report.counters.control_steps,

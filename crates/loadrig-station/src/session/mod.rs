@@ -39,7 +39,6 @@
 
 mod command;
 mod config;
-pub mod figures;
 mod limits;
 pub(crate) mod records;
 mod reference;
