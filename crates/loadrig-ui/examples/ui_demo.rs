@@ -2,7 +2,7 @@
 //! (`scripts/screenshots.sh`):
 //!
 //!     cargo run --release -p loadrig-ui --example ui_demo -- operate   # position steps on the simulated rig
-//!     cargo run --release -p loadrig-ui --example ui_demo -- torque    # the staircase profile, ARC over PD (LOADRIG_DEMO_LOWER=device|vspid)
+//!     cargo run --release -p loadrig-ui --example ui_demo -- torque    # the staircase profile, ARC over the device servo (LOADRIG_DEMO_LOWER=pd|vspid)
 //!     cargo run --release -p loadrig-ui --example ui_demo -- review    # PD against VS-PID, recorded in lockstep
 //!     cargo run --release -p loadrig-ui --example ui_demo -- idle      # connected and disarmed (CPU baseline)
 //!
@@ -94,11 +94,11 @@ fn main() -> anyhow::Result<()> {
         }
         "torque" => {
             app.mode = ControlMode::TorqueArc {
-                lower: std::env::var("LOADRIG_DEMO_LOWER").map_or(ArcLower::Pd, |l| {
+                lower: std::env::var("LOADRIG_DEMO_LOWER").map_or(ArcLower::Device, |l| {
                     match l.as_str() {
-                        "device" => ArcLower::Device,
+                        "pd" => ArcLower::Pd,
                         "vspid" => ArcLower::VsPid,
-                        _ => ArcLower::Pd,
+                        _ => ArcLower::Device,
                     }
                 }),
             };
