@@ -69,18 +69,19 @@ fn reproduce_json_has_every_experiment_and_plots_are_written() {
     }
     assert_eq!(num(&v, &["physics_step_check", "fine_factor"]), 10.0);
     assert!(num(&v, &["physics_step_check", "max_angle_diff_deg"]) >= 0.0);
-    // With a prompt host the shipped torque gains stop the drive in none of
-    // the held-out runs (three lower loops × two experiments × 40 seeds);
-    // with the measured host stalls the count is reported, not asserted.
+    // With a prompt host the shipped gains stop the drive in none of the
+    // held-out runs (torque: three lower loops × two experiments; position:
+    // PD and VS-PID, clutch off and on; 40 seeds each); with the measured
+    // host stalls the count is reported, not asserted.
     let rows = v["robustness"]["rows"].as_array().expect("robustness rows");
-    assert_eq!(rows.len(), 12);
+    assert_eq!(rows.len(), 20);
     for r in rows {
         assert_eq!(num(r, &["runs"]), 40.0, "{r}");
         if r["host_stalls"] == false {
             assert_eq!(num(r, &["trips"]), 0.0, "the drive tripped: {r}");
         }
     }
-    assert_eq!(rows.iter().filter(|r| r["host_stalls"] == true).count(), 6);
+    assert_eq!(rows.iter().filter(|r| r["host_stalls"] == true).count(), 10);
 
     let pngs = std::fs::read_dir(&plots)
         .expect("the plot folder exists")

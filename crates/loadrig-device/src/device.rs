@@ -21,6 +21,12 @@ pub struct DeviceConfig {
     pub telemetry_rate_hz: u16,
     pub max_telemetry_rate_hz: u16,
     pub watchdog_ms: u16,
+    /// A set point older than this (while enabled) is stale: the device
+    /// holds the motor at its angle of that moment with its own position
+    /// loop (torque and velocity modes) or drops the feed-forward (position
+    /// mode) until the next set point; `status::SETPOINT_STALE` says so.
+    /// 0 turns it off (a stale command is then kept until the watchdog).
+    pub setpoint_timeout_us: u32,
     /// Torque command limit at the reducer output.
     pub torque_limit_nm: f32,
     /// |measured torque| above this latches `OVER_TORQUE`.
@@ -73,6 +79,8 @@ pub struct DeviceStats {
     pub tx_dropped: u64,
     pub telemetry_sent: u64,
     pub watchdog_trips: u64,
+    /// Times a set point went stale (see `DeviceConfig::setpoint_timeout_us`).
+    pub setpoint_timeouts: u64,
 }
 
 /// Messages the device can hold for the UART (about 2 KiB of the F103's 20 KiB RAM).
@@ -99,6 +107,10 @@ pub struct Device {
     last_host_seq: Option<u32>,
     last_setpoint_seq: u32,
     setpoint: SetPoint,
+    /// When the last set point arrived (or the drive was enabled).
+    last_setpoint_us: u64,
+    /// Motor angle held while the set point is stale.
+    stale_hold_rad: f32,
 
     servo: ServoLoops,
     motor_obs: TrackingObserver,
@@ -140,6 +152,8 @@ impl Device {
             last_host_seq: None,
             last_setpoint_seq: 0,
             setpoint: SetPoint::Torque { torque_nm: 0.0 },
+            last_setpoint_us: 0,
+            stale_hold_rad: 0.0,
             servo: ServoLoops::new(cfg.default_gains),
             motor_obs: TrackingObserver::new(cfg.velocity_observer_hz, dt),
             shaft_obs: TrackingObserver::new(cfg.velocity_observer_hz, dt),
@@ -344,6 +358,41 @@ impl Device {
     fn servo_output(&mut self, motor_vel_rad_s: f32, dt_s: f32) -> f32 {
         let limit = self.cfg.torque_limit_nm;
         let vlim = self.cfg.velocity_limit_rad_s;
+        let timeout_us = u64::from(self.cfg.setpoint_timeout_us);
+        let stale = timeout_us > 0
+            && self.now_us.saturating_sub(self.last_setpoint_us) > timeout_us
+            && self.has(capability::SERVO_LOOPS);
+        if stale {
+            if self.status & status::SETPOINT_STALE == 0 {
+                // The host is late: hold where the motor is, taking over
+                // from the last command without a jump.
+                self.status |= status::SETPOINT_STALE;
+                self.stats.setpoint_timeouts += 1;
+                self.stale_hold_rad = self.motor_angle_rad;
+                match self.setpoint {
+                    SetPoint::Torque { torque_nm } => self.servo.preload(torque_nm, limit),
+                    SetPoint::Velocity { .. } => self.servo.preload(self.torque_cmd_nm, limit),
+                    SetPoint::Position { .. } => {}
+                }
+            }
+            let hold_rad = match self.setpoint {
+                SetPoint::Position { angle_rad, .. } => angle_rad,
+                _ => self.stale_hold_rad,
+            };
+            let v_ref = self
+                .servo
+                .position(hold_rad, 0.0, self.motor_angle_rad)
+                .clamp(-vlim, vlim);
+            return self
+                .servo
+                .velocity(v_ref, 0.0, motor_vel_rad_s, limit, dt_s);
+        }
+        if self.status & status::SETPOINT_STALE != 0 {
+            self.status &= !status::SETPOINT_STALE;
+            if !matches!(self.setpoint, SetPoint::Position { .. }) {
+                self.servo.reset();
+            }
+        }
         match self.setpoint {
             SetPoint::Torque { torque_nm } => torque_nm.clamp(-limit, limit),
             SetPoint::Velocity { velocity_rad_s } => self.servo.velocity(
@@ -465,6 +514,8 @@ impl Device {
                     self.state = DriveState::Enabled;
                     self.servo.reset();
                     self.setpoint = self.holding_setpoint();
+                    self.last_setpoint_us = self.now_us;
+                    self.status &= !status::SETPOINT_STALE;
                     self.ack(seq);
                 }
                 DriveState::Enabled => self.ack(seq),
@@ -524,6 +575,7 @@ impl Device {
                     }
                     self.setpoint = sp;
                     self.last_setpoint_seq = seq;
+                    self.last_setpoint_us = self.now_us;
                 }
             }
             HostMsg::SetServoGains(g) => {

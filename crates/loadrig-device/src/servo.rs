@@ -79,6 +79,12 @@ impl ServoLoops {
         self.integral_nm = 0.0;
     }
 
+    /// Start the integrator at `torque_nm`, so that the velocity loop takes
+    /// over from a torque command without a jump.
+    pub fn preload(&mut self, torque_nm: f32, limit_nm: f32) {
+        self.integral_nm = torque_nm.clamp(-limit_nm, limit_nm);
+    }
+
     /// Velocity reference of the position loop.
     pub fn position(&self, angle_ref_rad: f32, velocity_ff_rad_s: f32, angle_rad: f32) -> f32 {
         velocity_ff_rad_s + self.gains.pos_kp_per_s * (angle_ref_rad - angle_rad)

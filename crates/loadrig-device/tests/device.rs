@@ -20,6 +20,7 @@ fn config() -> DeviceConfig {
         telemetry_rate_hz: 1000,
         max_telemetry_rate_hz: 2000,
         watchdog_ms: 50,
+        setpoint_timeout_us: 5_000,
         torque_limit_nm: 12.0,
         torque_trip_nm: 22.0,
         angle_min_rad: -7.0,
@@ -437,4 +438,47 @@ fn commands_for_missing_hardware_are_unsupported() {
             "{msg:?}"
         );
     }
+}
+
+/// A torque set point is kept for the set-point timeout (5 ms here), then
+/// the device holds the motor where it is, starting from the last torque
+/// (no jump), says so in the status, and lets go as soon as a new set
+/// point arrives. The watchdog still disables the drive at 50 ms.
+#[test]
+fn a_stale_torque_set_point_becomes_a_position_hold() {
+    let mut b = Bench::new();
+    b.handshake();
+    b.send(HostMsg::Enable);
+    b.send(HostMsg::SetPoint(SetPoint::Torque { torque_nm: 3.0 }));
+    b.run_ms(4);
+    assert!(
+        (b.last_current_a - 3.0 / 0.6).abs() < 1e-5,
+        "fresh: applied"
+    );
+    // The host goes quiet; a heartbeat feeds the watchdog but is no set point.
+    b.send(HostMsg::Heartbeat { host_time_us: 0 });
+    b.run_ms(2);
+    let held_a = b.last_current_a;
+    assert!(
+        (held_a - 3.0 / 0.6).abs() < 0.05,
+        "taken over without a jump: {held_a} A"
+    );
+    let t = b.latest_telemetry();
+    assert_ne!(t.status & status::SETPOINT_STALE, 0, "stale is reported");
+    assert_eq!(b.dev.stats().setpoint_timeouts, 1);
+    // Held: the motor pushed past its hold angle is pushed back.
+    b.inputs.motor_angle_rad += 0.05;
+    b.run_ms(2);
+    assert!(
+        b.last_current_a < held_a - 1.0,
+        "the hold pushes back: {} A",
+        b.last_current_a
+    );
+    // A new set point is applied at once and clears the flag.
+    b.send(HostMsg::SetPoint(SetPoint::Torque { torque_nm: -2.0 }));
+    b.run_ms(1);
+    assert!((b.last_current_a + 2.0 / 0.6).abs() < 1e-5);
+    let t = b.latest_telemetry();
+    assert_eq!(t.status & status::SETPOINT_STALE, 0);
+    assert_eq!(t.state, DriveState::Enabled);
 }

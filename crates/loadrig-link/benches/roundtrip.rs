@@ -8,6 +8,10 @@
 //!     cargo bench -p loadrig-link --bench roundtrip
 //!     LOADRIG_BENCH_SECS=60 cargo bench -p loadrig-link --bench roundtrip
 //!
+//! The measuring thread and the simulated rig's thread take the scheduling
+//! the station's threads take (`priority::raise_this_thread`: real-time
+//! where allowed; `LOADRIG_NO_REALTIME=1` to compare without).
+//!
 //! Environment: `LOADRIG_BENCH_SECS` (run length per rate, default 10),
 //! `LOADRIG_BENCH_RATES` (comma-separated telemetry rates in Hz, default
 //! `1000,2000`). Without cargo bench's `--bench` argument (`cargo test
@@ -36,8 +40,9 @@ fn main() {
         .split(',')
         .filter_map(|r| r.trim().parse().ok())
         .collect();
+    let priority = loadrig_link::priority::raise_this_thread();
     println!(
-        "round trip over a pty, {secs} s per rate ({} cores, load {})",
+        "round trip over a pty, {secs} s per rate, host thread {priority} ({} cores, load {})",
         std::thread::available_parallelism().map_or(0, |n| n.get()),
         std::fs::read_to_string("/proc/loadavg")
             .ok()

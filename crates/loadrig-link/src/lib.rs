@@ -9,6 +9,7 @@
 //! - [`Link`]: handshake and version check, sequence numbers, heartbeats
 //!   for the device's watchdog, link-loss detection and [`LinkStats`].
 //! - [`Reconnector`]: retries an opener with exponential backoff.
+//! - [`priority`]: real-time scheduling for the threads that keep time.
 //!
 //! Everything is synchronous and meant for one dedicated thread: the
 //! control loop reads a telemetry frame with [`Link::poll`], computes, and
@@ -30,12 +31,15 @@
 //! }
 //! # Ok::<(), LinkError>(())
 //! ```
-#![forbid(unsafe_code)]
+// Unsafe only in `priority` (two scheduling system calls).
+#![deny(unsafe_code)]
 
 mod error;
 mod inprocess;
 mod link;
 mod ports;
+#[allow(unsafe_code)]
+pub mod priority;
 mod reconnect;
 mod stats;
 mod transport;

@@ -196,6 +196,9 @@ pub fn start_simulated_pty(config: SimConfig, seed: u64) -> io::Result<Simulated
     let thread = std::thread::Builder::new()
         .name("loadrig-sim-pty".into())
         .spawn(move || {
+            // The simulated STM32 keeps its own time, as the real one does.
+            let priority = crate::priority::raise_this_thread();
+            tracing::info!("simulated rig thread: {priority}");
             let result = serve_with(&mut pty, &mut rig, &stop2, |rig| tap.after_tick(rig));
             if let Err(e) = &result {
                 tracing::warn!("the simulated rig on {} stopped: {e}", pty.path().display());

@@ -251,6 +251,10 @@ pub mod status {
     pub const HANDSHAKE_DONE: u16 = 1 << 1;
     /// The clutch is engaged.
     pub const CLUTCH_ENGAGED: u16 = 1 << 2;
+    /// No set point for longer than the device's set-point timeout while
+    /// enabled: the device holds the motor where it was (its own position
+    /// loop) until the next set point, instead of keeping a stale command.
+    pub const SETPOINT_STALE: u16 = 1 << 3;
 }
 
 /// Why a command was refused.

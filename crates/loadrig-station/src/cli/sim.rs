@@ -41,8 +41,9 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     writeln!(out, "{}", pty.path().display())?;
     out.flush()?;
     drop(out);
+    let priority = loadrig_link::priority::raise_this_thread();
     eprintln!(
-        "simulated rig serving on {} (seed {}); open it as a serial port; Ctrl-C to stop",
+        "simulated rig serving on {} (seed {}, scheduling {priority}); open it as a serial port; Ctrl-C to stop",
         pty.path().display(),
         args.seed
     );

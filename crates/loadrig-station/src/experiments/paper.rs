@@ -306,10 +306,11 @@ pub struct Reproduction {
     pub simulated_time_s: f64,
 }
 
-/// Drive trips of the torque experiments over seeds that neither the
-/// experiments above nor the gain sweep used: whether the loop rings up where
-/// the teeth meet after a hold at 0 N·m depends on the noise, so one run per
-/// experiment cannot show it.
+/// Drive trips of the experiments over seeds that neither the experiments
+/// above nor the gain sweep used, with a prompt host and with the host
+/// stalls measured on this machine: whether a loop rings up (where the teeth
+/// meet after a hold at 0 N·m, or after a late set point) depends on the
+/// noise and the stalls, so one run per experiment cannot show it.
 #[derive(Debug, Clone, Serialize)]
 pub struct Robustness {
     pub first_seed: u64,
@@ -365,6 +366,35 @@ fn robustness(sim: &SimConfig, g: &GainSets, threads: usize) -> (Robustness, f64
                     .collect();
                 cases.push((name, experiment, host_stalls, jobs));
             }
+        }
+    }
+    // Position loading: the three targets in turn over the same seeds, as
+    // in the paper (clutch not mounted) and as the simulated rig runs live
+    // (clutch mounted, released: its rotor rides on the shaft).
+    for (name, controller, experiment, mounted) in [
+        ("PD", g.pd, "steps 100/200/300°", false),
+        ("VS-PID", g.vs_pid, "steps 100/200/300°", false),
+        ("PD", g.pd, "steps, clutch mounted", true),
+        ("VS-PID", g.vs_pid, "steps, clutch mounted", true),
+    ] {
+        for host_stalls in [false, true] {
+            let mut template = position_jobs(sim, &controller);
+            if mounted {
+                for j in &mut template {
+                    j.setup.sim.rig.clutch.mounted = true;
+                }
+            }
+            let jobs: Vec<Job> = seeds
+                .clone()
+                .enumerate()
+                .map(|(i, seed)| {
+                    let mut j = template[i % template.len()].clone();
+                    j.setup.seed = seed;
+                    j.setup.host_stalls = host_stalls.then(|| HostStalls::measured(seed));
+                    j
+                })
+                .collect();
+            cases.push((name, experiment, host_stalls, jobs));
         }
     }
     let all: Vec<Job> = cases.iter().flat_map(|c| c.3.iter().cloned()).collect();

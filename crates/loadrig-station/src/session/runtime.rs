@@ -206,6 +206,8 @@ pub(crate) struct Runtime {
     recording_error: Option<Arc<str>>,
     version: u64,
     stale: Vec<Telemetry>,
+    /// The control thread's scheduling (recorded at each connect).
+    priority: loadrig_link::priority::Priority,
     stop: bool,
 }
 
@@ -290,12 +292,15 @@ impl Runtime {
             recording_error: None,
             version: 0,
             stale: Vec::with_capacity(64),
+            priority: loadrig_link::priority::Priority::Unchanged,
             stop: false,
         }
     }
 
     /// The control thread's loop, until `Shutdown` (or every handle is gone).
     pub(crate) fn run(mut self) -> SessionReport {
+        self.priority = loadrig_link::priority::raise_this_thread();
+        tracing::info!("control thread: {}", self.priority);
         self.publish();
         loop {
             if self.link.is_some() {
@@ -764,7 +769,7 @@ impl Runtime {
         self.event(
             EventKind::Connect,
             format!(
-                "device {:#010x}, firmware {}.{}.{}, protocol {}, telemetry {} Hz, on {described}{}",
+                "device {:#010x}, firmware {}.{}.{}, protocol {}, telemetry {} Hz, on {described}{}; control thread {}",
                 reply.device_id,
                 f.major,
                 f.minor,
@@ -775,7 +780,8 @@ impl Runtime {
                     " (reconnected; the drive stays disarmed)"
                 } else {
                     ""
-                }
+                },
+                self.priority
             ),
         );
         let handshake = serde_json::to_string(&reply).unwrap_or_default();
