@@ -51,6 +51,10 @@ struct Host {
 
 impl Host {
     fn open(path: &str) -> Self {
+        // This test plays the station, whose control thread asks for the
+        // real-time scheduling the simulated rig gets: with the rig ahead of
+        // a normal-priority host, a starved test thread trips the watchdog.
+        loadrig_link::priority::raise_this_thread();
         let port = serialport::new(path, 921_600)
             .timeout(Duration::from_millis(2))
             .open()

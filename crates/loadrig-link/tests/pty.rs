@@ -14,8 +14,13 @@ use loadrig_proto::{DeviceMsg, PROTOCOL_VERSION, Telemetry};
 /// threads, and each simulated rig keeps a core busy in real time.
 static PTY: Mutex<()> = Mutex::new(());
 
+/// Also gives the calling test thread, which plays the station, the
+/// scheduling the station's control thread asks for (the simulated rig's
+/// thread has it too).
 fn one_pty_at_a_time() -> MutexGuard<'static, ()> {
-    PTY.lock().unwrap_or_else(|p| p.into_inner())
+    let guard = PTY.lock().unwrap_or_else(|p| p.into_inner());
+    loadrig_link::priority::raise_this_thread();
+    guard
 }
 
 const BAUD: u32 = 921_600;
