@@ -220,6 +220,12 @@ fn stem(path: &Path) -> String {
         .unwrap_or_else(|| "recording".into())
 }
 
+/// `<dir>/<recording>_<t0>-<t1>s.<ext>`, the folder created.
+fn export_path(dir: &Path, source: &Path, t0: f64, t1: f64, ext: &str) -> Result<PathBuf, String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    Ok(dir.join(format!("{}_{t0:.3}-{t1:.3}s.{ext}", stem(source))))
+}
+
 /// Every sample of `h` in `[t0, t1]`, all columns, as CSV. Returns the file written.
 pub fn export_csv(
     h: &History,
@@ -228,8 +234,7 @@ pub fn export_csv(
     t1: f64,
     dir: &Path,
 ) -> Result<PathBuf, String> {
-    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
-    let path = dir.join(format!("{}_{t0:.3}-{t1:.3}s.csv", stem(source)));
+    let path = export_path(dir, source, t0, t1, "csv")?;
     let mut text = String::from("t_s");
     for n in NAMES {
         text.push(',');
@@ -271,8 +276,7 @@ pub fn export_png(
     t1: f64,
     dir: &Path,
 ) -> Result<PathBuf, String> {
-    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
-    let path = dir.join(format!("{}_{t0:.3}-{t1:.3}s.png", stem(source)));
+    let path = export_path(dir, source, t0, t1, "png")?;
     draw_png(traces, &path, t0, t1).map_err(|e| format!("cannot draw {}: {e}", path.display()))?;
     Ok(path)
 }

@@ -77,15 +77,6 @@ fn settle(v: Option<f64>, has_step: bool) -> String {
 /// The report as tables, laid out like `loadrig reproduce`'s.
 pub fn text(r: &Report) -> String {
     let mut s = String::new();
-    // The unit after a number ("0.020°", "0.0031 N·m") and in headings.
-    let (u, su) = match r.mode {
-        Quantity::Angle => ("°", "°"),
-        Quantity::Torque => ("N·m", " N·m"),
-    };
-    let prec = match r.mode {
-        Quantity::Angle => 3,
-        Quantity::Torque => 4,
-    };
     let _ = writeln!(s, "Recording {}", r.file);
     let _ = writeln!(
         s,
@@ -104,19 +95,7 @@ pub fn text(r: &Report) -> String {
             "not finished cleanly"
         }
     );
-    for w in &r.warnings {
-        let _ = writeln!(s, "warning: {w}");
-    }
-
-    if r.segments.is_empty() {
-        let _ = writeln!(
-            s,
-            "\nNo constant-target segment of at least {:.2} s: no error table, no step metrics",
-            r.min_segment_s
-        );
-    } else {
-        segment_tables(&mut s, r, u, su, prec);
-    }
+    warnings_and_segments(&mut s, r);
     link_and_the_rest(&mut s, r);
     s
 }
@@ -126,22 +105,7 @@ pub fn text(r: &Report) -> String {
 /// same way from the recording).
 pub fn summary(r: &Report) -> String {
     let mut s = String::new();
-    let (u, su, prec) = match r.mode {
-        Quantity::Angle => ("°", "°", 3),
-        Quantity::Torque => ("N·m", " N·m", 4),
-    };
-    for w in &r.warnings {
-        let _ = writeln!(s, "warning: {w}");
-    }
-    if r.segments.is_empty() {
-        let _ = writeln!(
-            s,
-            "No constant-target segment of at least {:.2} s: no error table, no step metrics",
-            r.min_segment_s
-        );
-    } else {
-        segment_tables(&mut s, r, u, su, prec);
-    }
+    warnings_and_segments(&mut s, r);
     if let Some(w) = &r.link.worst {
         let _ = writeln!(
             s,
@@ -159,6 +123,27 @@ pub fn summary(r: &Report) -> String {
         );
     }
     s
+}
+
+/// The report's warnings, then its error tables (or why there are none).
+fn warnings_and_segments(s: &mut String, r: &Report) {
+    // The unit after a number ("0.020°", "0.0031 N·m") and in headings.
+    let (u, su, prec) = match r.mode {
+        Quantity::Angle => ("°", "°", 3),
+        Quantity::Torque => ("N·m", " N·m", 4),
+    };
+    for w in &r.warnings {
+        let _ = writeln!(s, "warning: {w}");
+    }
+    if r.segments.is_empty() {
+        let _ = writeln!(
+            s,
+            "\nNo constant-target segment of at least {:.2} s: no error table, no step metrics",
+            r.min_segment_s
+        );
+    } else {
+        segment_tables(s, r, u, su, prec);
+    }
 }
 
 fn segment_tables(s: &mut String, r: &Report, u: &str, su: &str, prec: usize) {

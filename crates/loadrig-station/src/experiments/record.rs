@@ -14,7 +14,7 @@
 
 use std::path::Path;
 
-use loadrig_control::{DriveCommand, Target};
+use loadrig_control::DriveCommand;
 use loadrig_record::{
     Event, LinkStats, RecordError, Recorder, RecorderHandle, RecorderOptions, RecordingSummary,
     SessionMetadata, SetPointSample, SimTruth, TelemetrySample,
@@ -75,27 +75,13 @@ pub fn setpoint_sample(s: &Sample, seq: u32) -> SetPointSample {
             out.accel_rad_s2 = Some(accel_rad_s2);
         }
     }
-    match s.target {
-        Target::Angle { angle_rad, .. } => out.target_angle_rad = Some(angle_rad),
-        Target::Torque { torque_nm } => out.target_torque_nm = Some(torque_nm),
-    }
+    crate::session::records::with_target(&mut out, &s.target);
     out
 }
 
-/// The `/sim/truth` record of one sample.
+/// The `/sim/truth` record of one sample (the live session's conversion).
 pub fn truth_sample(s: &Sample) -> SimTruth {
-    let t = &s.truth;
-    SimTruth {
-        t_s: s.t_s,
-        device_time_us: s.telemetry.time_us,
-        shaft_angle_rad: t.shaft_angle_rad,
-        motor_angle_rad: t.motor_angle_rad,
-        shaft_velocity_rad_s: t.shaft_velocity_rad_s,
-        motor_velocity_rad_s: t.motor_velocity_rad_s,
-        transducer_torque_nm: t.transducer_torque_nm,
-        current_a: t.current_a,
-        clutch_torque_nm: t.clutch_torque_nm,
-    }
+    crate::session::records::truth(s.t_s, s.telemetry.time_us, &s.truth)
 }
 
 fn write_trace(rec: &RecorderHandle, trace: &Trace) -> Result<(), RecordError> {

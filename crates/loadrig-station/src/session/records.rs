@@ -1,7 +1,7 @@
 //! The session's data as recording records (`loadrig-record` types).
 
 use loadrig_control::{ChainMode, Internals, LowerConfig, Target};
-use loadrig_link::TruthSample;
+use loadrig_link::{Truth, TruthSample};
 use loadrig_proto::{SetPoint, Telemetry};
 use loadrig_record as rec;
 
@@ -52,11 +52,16 @@ pub(crate) fn setpoint(t_s: f64, seq: u32, sp: &SetPoint, target: &Target) -> re
             s.accel_rad_s2 = Some(f64::from(accel_rad_s2));
         }
     }
+    with_target(&mut s, target);
+    s
+}
+
+/// The target a set point was computed for, in the `/setpoint` record.
+pub(crate) fn with_target(s: &mut rec::SetPointSample, target: &Target) {
     match *target {
         Target::Angle { angle_rad, .. } => s.target_angle_rad = Some(angle_rad),
         Target::Torque { torque_nm } => s.target_torque_nm = Some(torque_nm),
     }
-    s
 }
 
 /// The ARC's terms after a step (torque mode only).
@@ -144,10 +149,14 @@ pub(crate) fn link(t_s: f64, s: &loadrig_link::LinkStats, dropped: u64) -> rec::
 
 /// The simulator's ground truth at the instant of a telemetry frame.
 pub(crate) fn sim_truth(t_s: f64, s: &TruthSample) -> rec::SimTruth {
-    let t = &s.truth;
+    truth(t_s, s.device_time_us, &s.truth)
+}
+
+/// The `/sim/truth` record of `t`, the truth at device time `device_time_us`.
+pub(crate) fn truth(t_s: f64, device_time_us: u64, t: &Truth) -> rec::SimTruth {
     rec::SimTruth {
         t_s,
-        device_time_us: s.device_time_us,
+        device_time_us,
         shaft_angle_rad: t.shaft_angle_rad,
         motor_angle_rad: t.motor_angle_rad,
         shaft_velocity_rad_s: t.shaft_velocity_rad_s,
