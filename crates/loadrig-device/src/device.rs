@@ -6,7 +6,24 @@ use loadrig_proto::{
     Telemetry, capability, encode_frame, fault, status,
 };
 
+use loadrig_mit::{Command, ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO};
+
+use crate::board::MotorConfig;
 use crate::servo::{ServoLoops, TrackingObserver};
+
+/// Which loops close the position and velocity loops below the host.
+/// Both are real options with the HT04.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LowerLoop {
+    /// The motor's own PD on its rotor encoder at the driver's loop rate:
+    /// the device sends `p_des, v_des, kp = Kv·Kp, kd = Kv` and
+    /// `t_ff = J_ff·a + ∫ Ki·(v_ref − ω)` plus the position command's
+    /// quantization residual `kp·(p_des − p_des_quantized)`.
+    MotorPd,
+    /// The cascade on the STM32 at the command rate on the motor's reported
+    /// angle and velocity, sending torque only (`kp = kd = 0`).
+    Cascade,
+}
 
 /// Everything the firmware is configured with. Limits here are enforced
 /// whatever the host sends.
@@ -41,32 +58,62 @@ pub struct DeviceConfig {
     /// `OVER_VELOCITY`.
     pub velocity_limit_rad_s: f32,
     pub clutch_max_nm: f32,
-    /// Output-side torque per ampere (motor Kt times reducer ratio).
+    /// Output-side torque per ampere (motor Kt times reducer ratio), to
+    /// report the motor's torque as a current.
     pub torque_constant_nm_per_a: f32,
-    /// Bandwidth of the encoder velocity estimators.
+    /// Bandwidth of the shaft encoder's velocity estimator.
     pub velocity_observer_hz: f32,
+    /// The lower loops' strategy.
+    pub lower_loop: LowerLoop,
     pub default_gains: ServoGains,
     /// Capability flags reported in the handshake.
     pub flags: u16,
 }
 
-/// Sensor readings for one servo tick, as the ADC and encoders give them.
+/// The motor's state from its latest reply, at the reducer output.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct MotorFeedback {
+    pub angle_rad: f32,
+    pub velocity_rad_s: f32,
+    pub torque_nm: f32,
+}
+
+/// Readings for one servo tick, in SI units (the [`crate::Firmware`]
+/// converts the raw codes and counts).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Inputs {
-    pub motor_angle_rad: f32,
+    /// The motor's reply received since the last tick, if any.
+    pub motor: Option<MotorFeedback>,
+    /// Shaft encoder, multi-turn.
     pub shaft_angle_rad: f32,
     /// Transducer reading before the tare offset.
     pub torque_raw_nm: f32,
-    pub current_a: f32,
+    /// The transducer reading is at the end of its range and cannot be
+    /// trusted (treated as an over-torque while enabled).
+    pub torque_saturated: bool,
+}
+
+/// What the motor is sent this tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum MotorRequest {
+    EnterMotorMode,
+    ExitMotorMode,
+    SetZero,
+    /// A command in the motor's units, as packed.
+    Command(Command),
 }
 
 /// What the board applies after a tick.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Outputs {
-    /// Current command to the motor driver (zero whenever not enabled).
-    pub current_cmd_a: f32,
+    /// The frame for the motor (one per tick).
+    pub motor: MotorRequest,
+    /// Its 8 data bytes.
+    pub motor_frame: [u8; 8],
     pub clutch_engaged: bool,
     pub clutch_torque_nm: f32,
+    /// Duty of the clutch's set-torque PWM, 0-1 (0 when released).
+    pub clutch_duty: f32,
 }
 
 /// Counters the device keeps.
@@ -81,6 +128,12 @@ pub struct DeviceStats {
     pub watchdog_trips: u64,
     /// Times a set point went stale (see `DeviceConfig::setpoint_timeout_us`).
     pub setpoint_timeouts: u64,
+    /// Motor replies taken.
+    pub motor_replies: u64,
+    /// Ticks on which no motor reply had arrived.
+    pub motor_reply_misses: u64,
+    /// Motor commands whose fields were clamped into the driver's ranges.
+    pub motor_clamped: u64,
 }
 
 /// Messages the device can hold for the UART (about 2 KiB of the F103's 20 KiB RAM).
@@ -111,20 +164,37 @@ pub struct Device {
     last_setpoint_us: u64,
     /// Motor angle held while the set point is stale.
     stale_hold_rad: f32,
+    /// The motor PD's position command: follows the set point at no more
+    /// than the velocity limit (None: start from the motor's angle).
+    pd_ref_rad: Option<f32>,
 
     servo: ServoLoops,
-    motor_obs: TrackingObserver,
     shaft_obs: TrackingObserver,
+    motor_cfg: MotorConfig,
+    /// The motor has answered since power-up.
+    motor_seen: bool,
+    ticks_since_reply: u32,
+    /// The enter frame has been sent and the exit frame not yet.
+    motor_mode: bool,
+    zero_requested: bool,
     motor_angle_rad: f32,
+    motor_velocity_rad_s: f32,
+    motor_torque_nm: f32,
     shaft_angle_rad: f32,
     torque_raw_nm: f32,
+    torque_saturated: bool,
     torque_filtered_raw_nm: f32,
     tare_nm: f32,
-    current_a: f32,
     torque_cmd_nm: f32,
 
     telemetry_period_us: u64,
     next_telemetry_us: u64,
+    /// Servo period, s.
+    dt_s: f32,
+    /// 1 / the motor's gear factor.
+    inv_gear: f32,
+    /// Half an LSB of the motor's torque field.
+    t_half_lsb_nm: f32,
     /// Start the telemetry grid at the next tick (after a handshake).
     telemetry_restart: bool,
     telemetry_seq: u32,
@@ -133,7 +203,8 @@ pub struct Device {
 }
 
 impl Device {
-    pub fn new(cfg: DeviceConfig) -> Self {
+    /// A device with firmware settings `cfg` commanding the motor `motor`.
+    pub fn new(cfg: DeviceConfig, motor: MotorConfig) -> Self {
         let dt = 1.0 / cfg.servo_rate_hz.max(1) as f32;
         Self {
             decoder: Decoder::new(),
@@ -154,17 +225,27 @@ impl Device {
             setpoint: SetPoint::Torque { torque_nm: 0.0 },
             last_setpoint_us: 0,
             stale_hold_rad: 0.0,
+            pd_ref_rad: None,
             servo: ServoLoops::new(cfg.default_gains),
-            motor_obs: TrackingObserver::new(cfg.velocity_observer_hz, dt),
             shaft_obs: TrackingObserver::new(cfg.velocity_observer_hz, dt),
+            motor_cfg: motor,
+            motor_seen: false,
+            ticks_since_reply: 0,
+            motor_mode: false,
+            zero_requested: false,
             motor_angle_rad: 0.0,
+            motor_velocity_rad_s: 0.0,
+            motor_torque_nm: 0.0,
             shaft_angle_rad: 0.0,
             torque_raw_nm: 0.0,
+            torque_saturated: false,
             torque_filtered_raw_nm: 0.0,
             tare_nm: 0.0,
-            current_a: 0.0,
             torque_cmd_nm: 0.0,
             telemetry_period_us: period_us(cfg.telemetry_rate_hz),
+            dt_s: dt,
+            inv_gear: 1.0 / motor.gear,
+            t_half_lsb_nm: 0.5 * motor.limits.t_nm.lsb(loadrig_mit::TORQUE_BITS),
             next_telemetry_us: 0,
             telemetry_restart: false,
             telemetry_seq: 0,
@@ -224,28 +305,57 @@ impl Device {
         }
     }
 
+    /// The motor's configuration.
+    pub fn motor_config(&self) -> &MotorConfig {
+        &self.motor_cfg
+    }
+
     /// One servo tick at `now_us` with fresh readings; returns what to apply.
     pub fn tick(&mut self, now_us: u64, inputs: &Inputs) -> Outputs {
-        let dt_s = 1.0 / self.cfg.servo_rate_hz.max(1) as f32;
+        let dt_s = self.dt_s;
         self.now_us = self.now_us.max(now_us);
-        self.motor_angle_rad = inputs.motor_angle_rad;
+        match inputs.motor {
+            Some(m) => {
+                self.motor_seen = true;
+                self.ticks_since_reply = 0;
+                self.stats.motor_replies += 1;
+                self.motor_angle_rad = m.angle_rad;
+                self.motor_velocity_rad_s = m.velocity_rad_s;
+                self.motor_torque_nm = m.torque_nm;
+            }
+            None => {
+                self.ticks_since_reply = self.ticks_since_reply.saturating_add(1);
+                self.stats.motor_reply_misses += 1;
+            }
+        }
         self.shaft_angle_rad = inputs.shaft_angle_rad;
         self.torque_raw_nm = inputs.torque_raw_nm;
-        self.current_a = inputs.current_a;
+        self.torque_saturated = inputs.torque_saturated;
         // ~10 ms low-pass of the raw torque, used by the tare.
         let a = (dt_s / 0.01).min(1.0);
         self.torque_filtered_raw_nm += a * (inputs.torque_raw_nm - self.torque_filtered_raw_nm);
-        let motor_vel = self.motor_obs.update(inputs.motor_angle_rad, dt_s);
         self.shaft_obs.update(inputs.shaft_angle_rad, dt_s);
 
+        if self.ticks_since_reply > u32::from(self.motor_cfg.reply_timeout_ticks) {
+            self.raise(fault::MOTOR_COMM);
+        }
         self.check_watchdog();
-        self.check_limits(motor_vel);
+        self.check_limits(self.motor_velocity_rad_s);
 
-        self.torque_cmd_nm = if self.state == DriveState::Enabled {
-            self.servo_output(motor_vel, dt_s)
+        let mut request = self.motor_request(dt_s);
+        let mut frame = self.pack(&mut request);
+        if frame.is_none() {
+            // Not finite: never send it; leave motor mode instead.
+            self.raise(fault::NOT_FINITE);
+            request = MotorRequest::ExitMotorMode;
+            self.motor_mode = false;
+            frame = Some(EXIT_MOTOR_MODE);
+        }
+        if self.motor_mode {
+            self.status |= status::MOTOR_MODE;
         } else {
-            0.0
-        };
+            self.status &= !status::MOTOR_MODE;
+        }
 
         if core::mem::take(&mut self.telemetry_restart) {
             self.next_telemetry_us = self.now_us;
@@ -259,14 +369,117 @@ impl Device {
             }
         }
 
-        let k = self.cfg.torque_constant_nm_per_a;
+        let max = self.cfg.clutch_max_nm;
+        let clutch_duty = if self.clutch_engaged && max > 0.0 {
+            (self.clutch_torque_nm / max).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
         Outputs {
-            current_cmd_a: if k > 0.0 { self.torque_cmd_nm / k } else { 0.0 },
+            motor: request,
+            motor_frame: frame.unwrap_or(EXIT_MOTOR_MODE),
             clutch_engaged: self.clutch_engaged,
             clutch_torque_nm: self.clutch_torque_nm,
+            clutch_duty,
         }
     }
 
+    /// The frame for the motor this tick: one per tick, since the bus
+    /// carries one exchange per command period.
+    fn motor_request(&mut self, dt_s: f32) -> MotorRequest {
+        let enabled = self.state == DriveState::Enabled;
+        if !enabled {
+            self.torque_cmd_nm = 0.0;
+            if self.motor_mode {
+                self.motor_mode = false;
+                return MotorRequest::ExitMotorMode;
+            }
+            if core::mem::take(&mut self.zero_requested) {
+                return MotorRequest::SetZero;
+            }
+            // Out of motor mode the driver ignores commands but answers
+            // them: a zero-torque command keeps the motor's state fresh
+            // (and applies nothing if the exit frame was lost).
+            return MotorRequest::Command(Command::ZERO_TORQUE);
+        }
+        if !self.motor_mode {
+            self.motor_mode = true;
+            self.servo.reset();
+            self.pd_ref_rad = None;
+            return MotorRequest::EnterMotorMode;
+        }
+        let out = self.servo_output(self.motor_velocity_rad_s, dt_s);
+        MotorRequest::Command(self.to_motor_units(out))
+    }
+
+    /// Output-side command -> the motor's units.
+    fn to_motor_units(&self, c: Command) -> Command {
+        let g = self.motor_cfg.gear;
+        if g == 1.0 {
+            return c;
+        }
+        let ig = self.inv_gear;
+        Command {
+            p_des_rad: c.p_des_rad * g,
+            v_des_rad_s: c.v_des_rad_s * g,
+            kp_nm_per_rad: c.kp_nm_per_rad * ig * ig,
+            kd_nm_s_per_rad: c.kd_nm_s_per_rad * ig * ig,
+            t_ff_nm: c.t_ff_nm * ig,
+        }
+    }
+
+    /// Pack `request`. For a command, the quantization residuals of the
+    /// position and velocity fields ride in the feed-forward torque
+    /// (`kp_q·(p − p_q) + kd_q·(v − v_q)`, what the driver will miss), and
+    /// the torque field is rounded rather than truncated (half an LSB added
+    /// before the reference packing truncates). None when a field is not
+    /// finite.
+    fn pack(&mut self, request: &mut MotorRequest) -> Option<[u8; 8]> {
+        use loadrig_mit::{
+            KD_BITS, KP_BITS, POSITION_BITS, TORQUE_BITS, VELOCITY_BITS, float_to_uint,
+            uint_to_float,
+        };
+        match request {
+            MotorRequest::EnterMotorMode => Some(ENTER_MOTOR_MODE),
+            MotorRequest::ExitMotorMode => Some(EXIT_MOTOR_MODE),
+            MotorRequest::SetZero => Some(SET_ZERO),
+            MotorRequest::Command(c) => {
+                let lim = &self.motor_cfg.limits;
+                let finite = c.p_des_rad.is_finite()
+                    && c.v_des_rad_s.is_finite()
+                    && c.kp_nm_per_rad.is_finite()
+                    && c.kd_nm_s_per_rad.is_finite()
+                    && c.t_ff_nm.is_finite();
+                if !finite {
+                    return None;
+                }
+                // Each field coded once; the residuals from the codes.
+                let (p, cp) = float_to_uint(c.p_des_rad, lim.p_rad, POSITION_BITS);
+                let (v, cv) = float_to_uint(c.v_des_rad_s, lim.v_rad_s, VELOCITY_BITS);
+                let (kp, ckp) = float_to_uint(c.kp_nm_per_rad, lim.kp_nm_per_rad, KP_BITS);
+                let (kd, ckd) = float_to_uint(c.kd_nm_s_per_rad, lim.kd_nm_s_per_rad, KD_BITS);
+                if kp != 0 {
+                    let kp_q = uint_to_float(kp, lim.kp_nm_per_rad, KP_BITS);
+                    let p_q = uint_to_float(p, lim.p_rad, POSITION_BITS);
+                    c.t_ff_nm += kp_q * (c.p_des_rad - p_q);
+                }
+                if kd != 0 {
+                    let kd_q = uint_to_float(kd, lim.kd_nm_s_per_rad, KD_BITS);
+                    let v_q = uint_to_float(v, lim.v_rad_s, VELOCITY_BITS);
+                    c.t_ff_nm += kd_q * (c.v_des_rad_s - v_q);
+                }
+                let half_lsb = self.t_half_lsb_nm;
+                if c.t_ff_nm + half_lsb < lim.t_nm.max {
+                    c.t_ff_nm += half_lsb;
+                }
+                let (t, ct) = float_to_uint(c.t_ff_nm, lim.t_nm, TORQUE_BITS);
+                if cp || cv || ckp || ckd || ct {
+                    self.stats.motor_clamped += 1;
+                }
+                Some(loadrig_mit::pack_codes([p, v, kp, kd, t]))
+            }
+        }
+    }
     /// Encode the next queued message into `out`; returns the frame bytes.
     pub fn poll_transmit<'a>(&mut self, out: &'a mut [u8; MAX_FRAME_LEN]) -> Option<&'a [u8]> {
         while self.tx_len > 0 {
@@ -341,7 +554,7 @@ impl Device {
             return;
         }
         let torque = self.torque_raw_nm - self.tare_nm;
-        if libm::fabsf(torque) > self.cfg.torque_trip_nm {
+        if self.torque_saturated || libm::fabsf(torque) > self.cfg.torque_trip_nm {
             self.raise(fault::OVER_TORQUE);
         }
         let m = self.cfg.angle_trip_margin_rad;
@@ -355,20 +568,24 @@ impl Device {
         }
     }
 
-    fn servo_output(&mut self, motor_vel_rad_s: f32, dt_s: f32) -> f32 {
+    /// The lower loops' command at the reducer output.
+    fn servo_output(&mut self, motor_vel_rad_s: f32, dt_s: f32) -> Command {
         let limit = self.cfg.torque_limit_nm;
         let vlim = self.cfg.velocity_limit_rad_s;
         let timeout_us = u64::from(self.cfg.setpoint_timeout_us);
         let stale = timeout_us > 0
             && self.now_us.saturating_sub(self.last_setpoint_us) > timeout_us
             && self.has(capability::SERVO_LOOPS);
-        if stale {
+        let command = if stale {
             if self.status & status::SETPOINT_STALE == 0 {
                 // The host is late: hold where the motor is, taking over
                 // from the last command without a jump.
                 self.status |= status::SETPOINT_STALE;
                 self.stats.setpoint_timeouts += 1;
                 self.stale_hold_rad = self.motor_angle_rad;
+                if !matches!(self.setpoint, SetPoint::Position { .. }) {
+                    self.pd_ref_rad = None;
+                }
                 match self.setpoint {
                     SetPoint::Torque { torque_nm } => self.servo.preload(torque_nm, limit),
                     SetPoint::Velocity { .. } => self.servo.preload(self.torque_cmd_nm, limit),
@@ -379,40 +596,114 @@ impl Device {
                 SetPoint::Position { angle_rad, .. } => angle_rad,
                 _ => self.stale_hold_rad,
             };
-            let v_ref = self
-                .servo
-                .position(hold_rad, 0.0, self.motor_angle_rad)
-                .clamp(-vlim, vlim);
-            return self
-                .servo
-                .velocity(v_ref, 0.0, motor_vel_rad_s, limit, dt_s);
-        }
-        if self.status & status::SETPOINT_STALE != 0 {
-            self.status &= !status::SETPOINT_STALE;
-            if !matches!(self.setpoint, SetPoint::Position { .. }) {
-                self.servo.reset();
+            self.position_loop(hold_rad, 0.0, 0.0, motor_vel_rad_s, dt_s)
+        } else {
+            if self.status & status::SETPOINT_STALE != 0 {
+                self.status &= !status::SETPOINT_STALE;
+                if !matches!(self.setpoint, SetPoint::Position { .. }) {
+                    self.servo.reset();
+                }
             }
-        }
-        match self.setpoint {
-            SetPoint::Torque { torque_nm } => torque_nm.clamp(-limit, limit),
-            SetPoint::Velocity { velocity_rad_s } => self.servo.velocity(
-                velocity_rad_s.clamp(-vlim, vlim),
-                0.0,
-                motor_vel_rad_s,
-                limit,
-                dt_s,
-            ),
-            SetPoint::Position {
-                angle_rad,
-                velocity_rad_s,
-                accel_rad_s2,
-            } => {
+            match self.setpoint {
+                SetPoint::Torque { torque_nm } => Command {
+                    t_ff_nm: torque_nm.clamp(-limit, limit),
+                    ..Command::ZERO_TORQUE
+                },
+                SetPoint::Velocity { velocity_rad_s } => {
+                    let v_ref = velocity_rad_s.clamp(-vlim, vlim);
+                    let t = self
+                        .servo
+                        .velocity(v_ref, 0.0, motor_vel_rad_s, limit, dt_s);
+                    match self.cfg.lower_loop {
+                        LowerLoop::Cascade => Command {
+                            t_ff_nm: t,
+                            ..Command::ZERO_TORQUE
+                        },
+                        LowerLoop::MotorPd => Command {
+                            p_des_rad: 0.0,
+                            v_des_rad_s: v_ref,
+                            kp_nm_per_rad: 0.0,
+                            kd_nm_s_per_rad: self.servo.gains.vel_kp_nm_s_per_rad,
+                            t_ff_nm: self.servo.integral_nm(),
+                        },
+                    }
+                }
+                SetPoint::Position {
+                    angle_rad,
+                    velocity_rad_s,
+                    accel_rad_s2,
+                } => self.position_loop(
+                    angle_rad,
+                    velocity_rad_s,
+                    accel_rad_s2,
+                    motor_vel_rad_s,
+                    dt_s,
+                ),
+            }
+        };
+        // What the motor will apply, estimated on the reported state.
+        self.torque_cmd_nm = command.t_ff_nm
+            + command.kp_nm_per_rad * (command.p_des_rad - self.motor_angle_rad)
+            + command.kd_nm_s_per_rad * (command.v_des_rad_s - motor_vel_rad_s);
+        command
+    }
+
+    /// Position loop towards `angle_ref_rad` with the configured strategy.
+    fn position_loop(
+        &mut self,
+        angle_ref_rad: f32,
+        velocity_ff_rad_s: f32,
+        accel_ff_rad_s2: f32,
+        motor_vel_rad_s: f32,
+        dt_s: f32,
+    ) -> Command {
+        let limit = self.cfg.torque_limit_nm;
+        let vlim = self.cfg.velocity_limit_rad_s;
+        match self.cfg.lower_loop {
+            LowerLoop::Cascade => {
                 let v_ref = self
                     .servo
-                    .position(angle_rad, velocity_rad_s, self.motor_angle_rad)
+                    .position(angle_ref_rad, velocity_ff_rad_s, self.motor_angle_rad)
                     .clamp(-vlim, vlim);
+                let t = self
+                    .servo
+                    .velocity(v_ref, accel_ff_rad_s2, motor_vel_rad_s, limit, dt_s);
+                Command {
+                    t_ff_nm: t,
+                    ..Command::ZERO_TORQUE
+                }
+            }
+            LowerLoop::MotorPd => {
+                let g = self.servo.gains;
+                // The driver's PD acts on the position error itself: a far
+                // target would accelerate the motor past the velocity
+                // limit. Approach it at no more than the limit instead.
+                let from = self.pd_ref_rad.unwrap_or(self.motor_angle_rad);
+                let max_step = vlim * dt_s;
+                let step = (angle_ref_rad - from).clamp(-max_step, max_step);
+                let p_des_rad = from + step;
+                self.pd_ref_rad = Some(p_des_rad);
+                let v_des_rad_s = if p_des_rad == angle_ref_rad {
+                    velocity_ff_rad_s
+                } else {
+                    step / dt_s
+                }
+                .clamp(-vlim, vlim);
+                // The integrator sees what the motor's PD sees (on the
+                // reported state) and stops where the torque saturates.
+                let v_ref = self
+                    .servo
+                    .position(p_des_rad, v_des_rad_s, self.motor_angle_rad);
                 self.servo
-                    .velocity(v_ref, accel_rad_s2, motor_vel_rad_s, limit, dt_s)
+                    .velocity(v_ref, accel_ff_rad_s2, motor_vel_rad_s, limit, dt_s);
+                Command {
+                    p_des_rad,
+                    v_des_rad_s,
+                    kp_nm_per_rad: g.vel_kp_nm_s_per_rad * g.pos_kp_per_s,
+                    kd_nm_s_per_rad: g.vel_kp_nm_s_per_rad,
+                    t_ff_nm: (g.inertia_ff_kg_m2 * accel_ff_rad_s2 + self.servo.integral_nm())
+                        .clamp(-limit, limit),
+                }
             }
         }
     }
@@ -510,6 +801,13 @@ impl Device {
         match frame.msg {
             HostMsg::Hello { .. } | HostMsg::Heartbeat { .. } => {}
             HostMsg::Enable => match self.state {
+                DriveState::Disabled
+                    if !self.motor_seen
+                        || self.ticks_since_reply
+                            > u32::from(self.motor_cfg.reply_timeout_ticks) =>
+                {
+                    self.reject(seq, RejectReason::MotorOffline)
+                }
                 DriveState::Disabled => {
                     self.state = DriveState::Enabled;
                     self.servo.reset();
@@ -605,6 +903,14 @@ impl Device {
                     self.ack(seq);
                 }
             }
+            HostMsg::ZeroMotor => {
+                if self.state == DriveState::Enabled {
+                    self.reject(seq, RejectReason::NotDisabled);
+                } else {
+                    self.zero_requested = true;
+                    self.ack(seq);
+                }
+            }
             HostMsg::TareTorque => {
                 if !self.has(capability::TORQUE_SENSOR) {
                     self.reject(seq, RejectReason::Unsupported);
@@ -642,10 +948,14 @@ impl Device {
             seq: self.telemetry_seq,
             motor_angle_rad: self.motor_angle_rad,
             shaft_angle_rad: self.shaft_angle_rad,
-            motor_velocity_rad_s: self.motor_obs.velocity_rad_s(),
+            motor_velocity_rad_s: self.motor_velocity_rad_s,
             shaft_velocity_rad_s: self.shaft_obs.velocity_rad_s(),
             torque_nm: self.torque_raw_nm - self.tare_nm,
-            current_a: self.current_a,
+            current_a: if self.cfg.torque_constant_nm_per_a > 0.0 {
+                self.motor_torque_nm / self.cfg.torque_constant_nm_per_a
+            } else {
+                0.0
+            },
             state: self.state,
             mode: self.mode,
             faults: self.faults,

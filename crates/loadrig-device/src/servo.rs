@@ -85,6 +85,11 @@ impl ServoLoops {
         self.integral_nm = torque_nm.clamp(-limit_nm, limit_nm);
     }
 
+    /// The velocity loop's integrator, N·m.
+    pub fn integral_nm(&self) -> f32 {
+        self.integral_nm
+    }
+
     /// Velocity reference of the position loop.
     pub fn position(&self, angle_ref_rad: f32, velocity_ff_rad_s: f32, angle_rad: f32) -> f32 {
         velocity_ff_rad_s + self.gains.pos_kp_per_s * (angle_ref_rad - angle_rad)

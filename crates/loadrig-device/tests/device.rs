@@ -1,6 +1,9 @@
 //! The device core driven through real frames with a clock advanced by hand.
 
-use loadrig_device::{Device, DeviceConfig, Inputs};
+use loadrig_device::mit::{self, Limits};
+use loadrig_device::{
+    Device, DeviceConfig, Inputs, LowerLoop, MotorConfig, MotorFeedback, MotorRequest,
+};
 use loadrig_proto::{
     Decoder, DeviceMsg, DriveMode, DriveState, FirmwareVersion, HostFrame, HostMsg, MAX_FRAME_LEN,
     PROTOCOL_VERSION, RejectReason, ServoGains, SetPoint, capability, encode_frame_vec, fault,
@@ -16,7 +19,7 @@ fn config() -> DeviceConfig {
             patch: 0,
         },
         protocol_version: PROTOCOL_VERSION,
-        servo_rate_hz: 5000,
+        servo_rate_hz: 2000,
         telemetry_rate_hz: 1000,
         max_telemetry_rate_hz: 2000,
         watchdog_ms: 50,
@@ -30,6 +33,7 @@ fn config() -> DeviceConfig {
         clutch_max_nm: 25.0,
         torque_constant_nm_per_a: 0.6,
         velocity_observer_hz: 100.0,
+        lower_loop: LowerLoop::Cascade,
         default_gains: ServoGains {
             pos_kp_per_s: 30.0,
             vel_kp_nm_s_per_rad: 0.5,
@@ -43,25 +47,52 @@ fn config() -> DeviceConfig {
     }
 }
 
-/// A device with a host that counts its own sequence numbers.
+fn motor_config() -> MotorConfig {
+    MotorConfig {
+        motor_id: 1,
+        limits: Limits::ht04(18.0),
+        gear: 1.0,
+        reply_timeout_ticks: 3,
+    }
+}
+
+/// One LSB of the feed-forward torque field, as a current (A).
+const T_LSB_A: f32 = 36.0 / 4095.0 / 0.6;
+
+/// A device with a host that counts its own sequence numbers and a motor
+/// that answers every tick (unless `motor_silent`).
 struct Bench {
     dev: Device,
     now_us: u64,
     seq: u32,
     rx: Decoder<DeviceMsg>,
     inputs: Inputs,
+    motor: MotorFeedback,
+    motor_silent: bool,
+    /// The torque the last motor frame makes the motor apply, as a current
+    /// (torque / 0.6 N·m/A): zero out of motor mode.
     last_current_a: f32,
+    in_motor_mode: bool,
+    requests: Vec<MotorRequest>,
 }
 
 impl Bench {
     fn new() -> Self {
+        Self::with(config())
+    }
+
+    fn with(cfg: DeviceConfig) -> Self {
         Self {
-            dev: Device::new(config()),
+            dev: Device::new(cfg, motor_config()),
             now_us: 0,
             seq: 0,
             rx: Decoder::new(),
             inputs: Inputs::default(),
+            motor: MotorFeedback::default(),
+            motor_silent: false,
             last_current_a: 0.0,
+            in_motor_mode: false,
+            requests: Vec::new(),
         }
     }
 
@@ -75,11 +106,29 @@ impl Bench {
     /// Run servo ticks for `ms` milliseconds; returns every message sent.
     fn run_ms(&mut self, ms: u64) -> Vec<DeviceMsg> {
         let mut out = Vec::new();
-        let ticks = ms * 5;
+        let ticks = ms * 2;
         for _ in 0..ticks {
-            self.now_us += 200;
+            self.now_us += 500;
+            self.inputs.motor = (!self.motor_silent).then_some(self.motor);
             let o = self.dev.tick(self.now_us, &self.inputs);
-            self.last_current_a = o.current_cmd_a;
+            // What the motor's driver makes of the frame.
+            let lim = motor_config().limits;
+            match mit::parse_to_motor(&o.motor_frame, &lim).expect("8-byte frame") {
+                mit::MotorFrame::EnterMotorMode => self.in_motor_mode = true,
+                mit::MotorFrame::ExitMotorMode => self.in_motor_mode = false,
+                mit::MotorFrame::SetZero => {}
+                mit::MotorFrame::Command(c) => {
+                    let m = self.motor;
+                    let t = c.kp_nm_per_rad * (c.p_des_rad - m.angle_rad)
+                        + c.kd_nm_s_per_rad * (c.v_des_rad_s - m.velocity_rad_s)
+                        + c.t_ff_nm;
+                    self.last_current_a = if self.in_motor_mode { t / 0.6 } else { 0.0 };
+                }
+            }
+            if !matches!(o.motor, MotorRequest::Command(_)) {
+                self.last_current_a = 0.0;
+            }
+            self.requests.push(o.motor);
             let mut buf = [0u8; MAX_FRAME_LEN];
             while let Some(frame) = self.dev.poll_transmit(&mut buf) {
                 let frame = frame.to_vec();
@@ -173,7 +222,7 @@ fn torque_set_points_are_applied_and_clamped_to_the_limit() {
     assert_eq!(b.reply_to(seq), DeviceMsg::Ack { seq });
     let seq = b.send(HostMsg::SetPoint(SetPoint::Torque { torque_nm: 3.0 }));
     b.run_ms(1);
-    assert!((b.last_current_a - 3.0 / 0.6).abs() < 1e-5);
+    assert!((b.last_current_a - 3.0 / 0.6).abs() < T_LSB_A);
     let t = b.latest_telemetry();
     assert!(t.last_setpoint_seq >= seq);
     assert_eq!(t.status & status::LIMIT_CLAMPED, 0);
@@ -181,7 +230,7 @@ fn torque_set_points_are_applied_and_clamped_to_the_limit() {
     b.send(HostMsg::SetPoint(SetPoint::Torque { torque_nm: 100.0 }));
     b.run_ms(1);
     assert!(
-        (b.last_current_a - 12.0 / 0.6).abs() < 1e-5,
+        (b.last_current_a - 12.0 / 0.6).abs() < T_LSB_A,
         "clamped to 12 N·m"
     );
     let t = b.latest_telemetry();
@@ -229,7 +278,10 @@ fn bad_set_points_are_refused_with_a_reason() {
             reason: RejectReason::NotDisabled
         }
     );
-    assert_eq!(b.last_current_a, 0.0, "nothing bad was applied");
+    assert!(
+        b.last_current_a.abs() < T_LSB_A,
+        "nothing bad was applied (zero torque is half an LSB off zero on the MIT field)"
+    );
 }
 
 #[test]
@@ -417,7 +469,7 @@ fn commands_for_missing_hardware_are_unsupported() {
     let mut cfg = config();
     cfg.flags = capability::SIMULATED;
     let mut b = Bench::new();
-    b.dev = Device::new(cfg);
+    b.dev = Device::new(cfg, motor_config());
     b.handshake();
     for msg in [
         HostMsg::SetDriveMode(DriveMode::Position),
@@ -452,7 +504,7 @@ fn a_stale_torque_set_point_becomes_a_position_hold() {
     b.send(HostMsg::SetPoint(SetPoint::Torque { torque_nm: 3.0 }));
     b.run_ms(4);
     assert!(
-        (b.last_current_a - 3.0 / 0.6).abs() < 1e-5,
+        (b.last_current_a - 3.0 / 0.6).abs() < T_LSB_A,
         "fresh: applied"
     );
     // The host goes quiet; a heartbeat feeds the watchdog but is no set point.
@@ -467,7 +519,7 @@ fn a_stale_torque_set_point_becomes_a_position_hold() {
     assert_ne!(t.status & status::SETPOINT_STALE, 0, "stale is reported");
     assert_eq!(b.dev.stats().setpoint_timeouts, 1);
     // Held: the motor pushed past its hold angle is pushed back.
-    b.inputs.motor_angle_rad += 0.05;
+    b.motor.angle_rad += 0.05;
     b.run_ms(2);
     assert!(
         b.last_current_a < held_a - 1.0,
@@ -477,8 +529,234 @@ fn a_stale_torque_set_point_becomes_a_position_hold() {
     // A new set point is applied at once and clears the flag.
     b.send(HostMsg::SetPoint(SetPoint::Torque { torque_nm: -2.0 }));
     b.run_ms(1);
-    assert!((b.last_current_a + 2.0 / 0.6).abs() < 1e-5);
+    assert!((b.last_current_a + 2.0 / 0.6).abs() < T_LSB_A);
     let t = b.latest_telemetry();
     assert_eq!(t.status & status::SETPOINT_STALE, 0);
     assert_eq!(t.state, DriveState::Enabled);
+}
+
+#[test]
+fn motor_mode_is_entered_on_enable_and_left_on_disable_fault_and_estop() {
+    let mut b = Bench::new();
+    b.handshake();
+    assert!(!b.in_motor_mode);
+    b.requests.clear();
+    b.send(HostMsg::Enable);
+    b.run_ms(2);
+    assert_eq!(b.requests[0], MotorRequest::EnterMotorMode);
+    assert!(b.in_motor_mode);
+    assert_ne!(b.latest_telemetry().status & status::MOTOR_MODE, 0);
+
+    b.send(HostMsg::Disable);
+    b.run_ms(1);
+    assert!(!b.in_motor_mode, "Disable sends the exit frame");
+    assert_eq!(b.latest_telemetry().status & status::MOTOR_MODE, 0);
+
+    b.send(HostMsg::Enable);
+    b.run_ms(1);
+    assert!(b.in_motor_mode);
+    b.send(HostMsg::EStop);
+    b.run_ms(1);
+    assert!(!b.in_motor_mode, "e-stop sends the exit frame");
+
+    b.send(HostMsg::ClearFault);
+    b.send(HostMsg::Enable);
+    b.run_ms(1);
+    assert!(b.in_motor_mode);
+    b.inputs.torque_raw_nm = 23.0;
+    b.run_ms(1);
+    assert_eq!(b.dev.state(), DriveState::Fault);
+    assert!(!b.in_motor_mode, "a fault sends the exit frame");
+    // Out of motor mode the device polls with zero-gain, zero-torque commands.
+    let last = *b.requests.last().expect("a frame every tick");
+    match last {
+        MotorRequest::Command(c) => {
+            assert_eq!(c.kp_nm_per_rad, 0.0);
+            assert_eq!(c.kd_nm_s_per_rad, 0.0);
+            assert!(c.t_ff_nm.abs() <= 0.5 * T_LSB_A * 0.6 + 1e-6, "{c:?}");
+        }
+        other => panic!("expected a zero-torque poll, got {other:?}"),
+    }
+}
+
+#[test]
+fn a_motor_that_stops_replying_is_a_fault_within_a_few_ticks() {
+    let mut b = Bench::new();
+    b.handshake();
+    b.send(HostMsg::Enable);
+    b.run_ms(5);
+    assert_eq!(b.dev.state(), DriveState::Enabled);
+    b.motor_silent = true;
+    // reply_timeout_ticks = 3: the fourth silent tick raises the fault.
+    b.requests.clear();
+    for _ in 0..3 {
+        b.now_us += 500;
+        b.dev.tick(
+            b.now_us,
+            &Inputs {
+                motor: None,
+                ..b.inputs
+            },
+        );
+    }
+    assert_eq!(
+        b.dev.state(),
+        DriveState::Enabled,
+        "three misses are tolerated"
+    );
+    b.now_us += 500;
+    let o = b.dev.tick(
+        b.now_us,
+        &Inputs {
+            motor: None,
+            ..b.inputs
+        },
+    );
+    assert_eq!(b.dev.state(), DriveState::Fault);
+    assert_ne!(b.dev.faults() & fault::MOTOR_COMM, 0);
+    assert_eq!(o.motor, MotorRequest::ExitMotorMode);
+    // While the motor stays silent, Enable is refused.
+    b.send(HostMsg::ClearFault);
+    let seq = b.send(HostMsg::Enable);
+    match b.reply_to(seq) {
+        DeviceMsg::Reject { reason, .. } => assert_eq!(reason, RejectReason::MotorOffline),
+        DeviceMsg::Ack { .. } => assert_ne!(
+            b.dev.state(),
+            DriveState::Enabled,
+            "a silent motor must not stay enabled"
+        ),
+        other => panic!("unexpected {other:?}"),
+    }
+}
+
+#[test]
+fn enable_is_refused_before_the_motor_has_answered() {
+    let mut b = Bench::new();
+    b.motor_silent = true;
+    b.send(HostMsg::Hello {
+        protocol_version: PROTOCOL_VERSION,
+    });
+    let seq = b.send(HostMsg::Enable);
+    assert_eq!(
+        b.reply_to(seq),
+        DeviceMsg::Reject {
+            seq,
+            reason: RejectReason::MotorOffline
+        }
+    );
+}
+
+#[test]
+fn motor_pd_strategy_sends_the_target_and_gains_and_carries_the_residual() {
+    // (The motor sits at the target, so the velocity-limited approach is
+    // already there.)
+    let mut cfg = config();
+    cfg.lower_loop = LowerLoop::MotorPd;
+    let mut b = Bench::with(cfg);
+    b.handshake();
+    let target_rad = 0.123_456;
+    b.motor.angle_rad = target_rad;
+    b.run_ms(1);
+    b.send(HostMsg::SetDriveMode(DriveMode::Position));
+    b.send(HostMsg::Enable);
+    b.run_ms(1);
+    b.send(HostMsg::SetPoint(SetPoint::Position {
+        angle_rad: target_rad,
+        velocity_rad_s: 0.0,
+        accel_rad_s2: 0.0,
+    }));
+    b.run_ms(1);
+    let c = match *b.requests.last().expect("frames") {
+        MotorRequest::Command(c) => c,
+        other => panic!("expected a command, got {other:?}"),
+    };
+    let g = config().default_gains;
+    assert!((c.kp_nm_per_rad - g.vel_kp_nm_s_per_rad * g.pos_kp_per_s).abs() < 1e-4);
+    assert!((c.kd_nm_s_per_rad - g.vel_kp_nm_s_per_rad).abs() < 1e-6);
+    assert_eq!(c.p_des_rad, target_rad);
+    // Packed and decoded as the driver does, the command applies ~0 at the
+    // target although p_des alone is 2.9 mrad coarse: the residual rides in
+    // t_ff.
+    let lim = motor_config().limits;
+    let p_lsb_rad = lim.p_rad.lsb(mit::POSITION_BITS);
+    let (pu, _) = mit::float_to_uint(target_rad, lim.p_rad, mit::POSITION_BITS);
+    let p_q = mit::uint_to_float(pu, lim.p_rad, mit::POSITION_BITS);
+    assert!(
+        (p_q - target_rad).abs() > 0.05 * p_lsb_rad,
+        "test target sits between codes"
+    );
+    let applied_nm = b.last_current_a * 0.6;
+    let t_lsb_nm = lim.t_nm.lsb(mit::TORQUE_BITS);
+    let kp_lsb = lim.kp_nm_per_rad.lsb(mit::KP_BITS);
+    assert!(
+        applied_nm.abs() <= 0.5 * t_lsb_nm + kp_lsb * p_lsb_rad,
+        "at the target the motor applies {applied_nm} N·m (without the residual: {})",
+        c.kp_nm_per_rad * (p_q - target_rad)
+    );
+}
+
+#[test]
+fn motor_pd_strategy_approaches_a_far_target_at_the_velocity_limit() {
+    let mut cfg = config();
+    cfg.lower_loop = LowerLoop::MotorPd;
+    let mut b = Bench::with(cfg);
+    b.handshake();
+    b.send(HostMsg::SetDriveMode(DriveMode::Position));
+    b.send(HostMsg::Enable);
+    b.run_ms(1);
+    b.send(HostMsg::SetPoint(SetPoint::Position {
+        angle_rad: 5.0,
+        velocity_rad_s: 0.0,
+        accel_rad_s2: 0.0,
+    }));
+    b.requests.clear();
+    b.run_ms(10);
+    let dt_s = 1.0 / cfg.servo_rate_hz as f32;
+    let mut prev = 0.0f32;
+    for r in &b.requests {
+        let MotorRequest::Command(c) = r else {
+            panic!("commands while enabled, got {r:?}")
+        };
+        assert!(
+            c.p_des_rad - prev <= cfg.velocity_limit_rad_s * dt_s * 1.0001,
+            "p_des moves {} per tick",
+            c.p_des_rad - prev
+        );
+        assert!(
+            (c.v_des_rad_s - cfg.velocity_limit_rad_s).abs() < 1e-3,
+            "{c:?}"
+        );
+        prev = c.p_des_rad;
+    }
+    assert!(
+        (prev - 20.0 * 0.01).abs() < 1e-3,
+        "10 ms at 20 rad/s: {prev}"
+    );
+}
+
+#[test]
+fn zero_motor_sends_the_set_zero_frame_only_while_disabled() {
+    let mut b = Bench::new();
+    b.handshake();
+    b.requests.clear();
+    let seq = b.send(HostMsg::ZeroMotor);
+    assert_eq!(b.reply_to(seq), DeviceMsg::Ack { seq });
+    assert_eq!(
+        b.requests
+            .iter()
+            .filter(|r| **r == MotorRequest::SetZero)
+            .count(),
+        1,
+        "one set-zero frame"
+    );
+    b.send(HostMsg::Enable);
+    b.run_ms(1);
+    let seq = b.send(HostMsg::ZeroMotor);
+    assert_eq!(
+        b.reply_to(seq),
+        DeviceMsg::Reject {
+            seq,
+            reason: RejectReason::NotDisabled
+        }
+    );
 }

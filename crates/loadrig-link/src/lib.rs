@@ -48,7 +48,8 @@ pub use error::LinkError;
 pub use inprocess::{InProcessTransport, Injector, PIPE_CAPACITY, SimControl, SimCounters};
 pub use link::{ConnectOptions, Link};
 pub use ports::{
-    PortEntry, SimulatedPty, TRUTH_FEED_CAPACITY, TruthSample, list_ports, start_simulated_pty,
+    CAN_FEED_CAPACITY, PortEntry, SimulatedPty, TRUTH_FEED_CAPACITY, TruthSample, list_ports,
+    start_simulated_pty,
 };
 pub use reconnect::{Attempt, Backoff, Reconnector, Retry};
 pub use stats::{
@@ -57,7 +58,7 @@ pub use stats::{
 pub use transport::{DEFAULT_READ_TIMEOUT, DEFAULT_WRITE_TIMEOUT, SerialTransport, Transport};
 
 /// Re-exported so that users need not depend on `loadrig-sim` for these.
-pub use loadrig_sim::{ServeStats, SimConfig, Truth};
+pub use loadrig_sim::{CanRecord, ServeStats, SimConfig, Truth};
 
 #[cfg(test)]
 mod tests {

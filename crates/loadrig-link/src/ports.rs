@@ -9,7 +9,7 @@ use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use loadrig_sim::{Pty, ServeStats, SimConfig, SimRig, Truth, serve_with};
+use loadrig_sim::{CanRecord, Pty, ServeStats, SimConfig, SimRig, Truth, serve_with};
 
 /// One port the station can open.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -112,16 +112,38 @@ pub struct TruthSample {
 /// later ones are dropped and counted.
 pub const TRUTH_FEED_CAPACITY: usize = 8192;
 
-/// The serve thread's end of the truth feed.
+/// CAN frames the feed holds when nobody reads it (about 8 s at 2 kHz,
+/// two frames per tick); later ones are dropped and counted.
+pub const CAN_FEED_CAPACITY: usize = 32768;
+
+/// The serve thread's end of the truth and CAN feeds.
 struct TruthTap {
     enabled: Arc<AtomicBool>,
     dropped: Arc<AtomicU64>,
     tx: SyncSender<TruthSample>,
     last_sent: u64,
+    can_enabled: Arc<AtomicBool>,
+    can_dropped: Arc<AtomicU64>,
+    can_tx: SyncSender<CanRecord>,
 }
 
 impl TruthTap {
-    fn after_tick(&mut self, rig: &SimRig) {
+    fn after_tick(&mut self, rig: &mut SimRig) {
+        let frames = rig.drain_can_log();
+        if self.can_enabled.load(Ordering::Relaxed) {
+            for f in frames {
+                match self.can_tx.try_send(f) {
+                    Ok(()) => {}
+                    Err(TrySendError::Full(_)) => {
+                        self.can_dropped.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Err(TrySendError::Disconnected(_)) => {
+                        self.can_enabled.store(false, Ordering::Relaxed);
+                        break;
+                    }
+                }
+            }
+        }
         let sent = rig.telemetry_sent();
         if sent == self.last_sent {
             return;
@@ -160,6 +182,9 @@ pub struct SimulatedPty {
     truth_rx: Option<Receiver<TruthSample>>,
     truth_enabled: Arc<AtomicBool>,
     truth_dropped: Arc<AtomicU64>,
+    can_rx: Option<Receiver<CanRecord>>,
+    can_enabled: Arc<AtomicBool>,
+    can_dropped: Arc<AtomicU64>,
 }
 
 /// Start the simulated rig with `config` and noise `seed` on a new pty.
@@ -187,11 +212,18 @@ pub fn start_simulated_pty(config: SimConfig, seed: u64) -> io::Result<Simulated
     let truth_enabled = Arc::new(AtomicBool::new(false));
     let truth_dropped = Arc::new(AtomicU64::new(0));
     let (truth_tx, truth_rx) = sync_channel(TRUTH_FEED_CAPACITY);
+    let can_enabled = Arc::new(AtomicBool::new(false));
+    let can_dropped = Arc::new(AtomicU64::new(0));
+    let (can_tx, can_rx) = sync_channel(CAN_FEED_CAPACITY);
+    rig.log_can(true);
     let mut tap = TruthTap {
         enabled: truth_enabled.clone(),
         dropped: truth_dropped.clone(),
         tx: truth_tx,
         last_sent: 0,
+        can_enabled: can_enabled.clone(),
+        can_dropped: can_dropped.clone(),
+        can_tx,
     };
     let thread = std::thread::Builder::new()
         .name("loadrig-sim-pty".into())
@@ -218,6 +250,9 @@ pub fn start_simulated_pty(config: SimConfig, seed: u64) -> io::Result<Simulated
         truth_rx: Some(truth_rx),
         truth_enabled,
         truth_dropped,
+        can_rx: Some(can_rx),
+        can_enabled,
+        can_dropped,
     })
 }
 
@@ -241,6 +276,20 @@ impl SimulatedPty {
         let rx = self.truth_rx.take()?;
         self.truth_enabled.store(true, Ordering::SeqCst);
         Some(rx)
+    }
+
+    /// Every frame on the simulated rig's motor bus, from now on (the first
+    /// call only; None after). Bounded like the truth feed
+    /// ([`CAN_FEED_CAPACITY`], [`SimulatedPty::can_dropped`]).
+    pub fn take_can_feed(&mut self) -> Option<Receiver<CanRecord>> {
+        let rx = self.can_rx.take()?;
+        self.can_enabled.store(true, Ordering::SeqCst);
+        Some(rx)
+    }
+
+    /// CAN frames dropped because the feed was full.
+    pub fn can_dropped(&self) -> u64 {
+        self.can_dropped.load(Ordering::Relaxed)
     }
 
     /// Truth samples dropped because the feed was full.

@@ -49,6 +49,9 @@ pub enum HostMsg {
     /// Feeds the watchdog; echoed back with the host's own timestamp so the
     /// host can measure the round trip.
     Heartbeat { host_time_us: u64 },
+    /// Make the motor's present position its zero (the MIT set-zero frame;
+    /// only while disabled, sent out of motor mode).
+    ZeroMotor,
 }
 
 /// What the set points command.
@@ -241,6 +244,12 @@ pub mod fault {
     pub const OVER_VELOCITY: u16 = 1 << 3;
     /// The e-stop was pressed (host command or device button).
     pub const ESTOP: u16 = 1 << 4;
+    /// The motor stopped answering on its bus (no reply for more than a few
+    /// command periods) or its frames could not be sent.
+    pub const MOTOR_COMM: u16 = 1 << 5;
+    /// The device computed a command that is not a finite number; nothing
+    /// was sent to the motor but its exit frame.
+    pub const NOT_FINITE: u16 = 1 << 6;
 }
 
 /// Bits of [`Telemetry::status`].
@@ -255,6 +264,9 @@ pub mod status {
     /// enabled: the device holds the motor where it was (its own position
     /// loop) until the next set point, instead of keeping a stale command.
     pub const SETPOINT_STALE: u16 = 1 << 3;
+    /// The motor's driver is in motor mode (the device has sent its enter
+    /// frame and not yet its exit frame).
+    pub const MOTOR_MODE: u16 = 1 << 4;
 }
 
 /// Why a command was refused.
@@ -277,10 +289,13 @@ pub enum RejectReason {
     NoHandshake,
     /// The device has no such capability (for example no clutch).
     Unsupported,
+    /// The motor has not answered on its bus yet (or has stopped): the
+    /// drive cannot be enabled without knowing where the motor is.
+    MotorOffline,
 }
 
 impl crate::framing::WireMessage for HostFrame {
-    const VARIANTS: u32 = 12;
+    const VARIANTS: u32 = 13;
     const VARINTS_BEFORE_TAG: usize = 1;
 }
 

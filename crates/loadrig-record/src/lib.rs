@@ -47,7 +47,8 @@ pub use metadata::{
 pub use reader::{ChannelInfo, ReadStatus, Stamped};
 pub use records::{
     ArcInternals, ChannelKind, Event, GainChange, LinkStats, LowerLoop, ObserverState,
-    OperatorCommand, Record, RecorderStats, Recording, SetPointSample, SimTruth, TelemetrySample,
+    OperatorCommand, Record, RecorderStats, Recording, SetPointSample, SimCan, SimTruth,
+    TelemetrySample,
 };
 pub use schema::{MESSAGE_ENCODING, SCHEMA_ENCODING};
 pub use writer::{Compression, Recorder, RecorderHandle, RecorderOptions, RecordingSummary};

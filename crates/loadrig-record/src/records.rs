@@ -294,6 +294,22 @@ pub struct SimTruth {
     pub clutch_torque_nm: f64,
 }
 
+/// One frame on the simulated rig's CAN bus between the STM32 and the HT04
+/// (`/sim/can`): recorded only with the built-in simulated rig, so that a
+/// recording can be checked against the motor's protocol on its own.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
+pub struct SimCan {
+    /// Device clock at the end of the frame's transmission, s.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub t_s: f64,
+    /// Standard 11-bit identifier.
+    pub id: u16,
+    /// "to_motor" or "from_motor".
+    pub dir: String,
+    /// The 6 or 8 data bytes as lowercase hex.
+    pub data_hex: String,
+}
+
 /// The recorder's own health (`/recorder`), written by the writer thread at
 /// most once a second and once more at finish. Not a [`Record`]: the
 /// station does not write these.
@@ -474,6 +490,8 @@ channels! {
     Gains(GainChange) => gains, "/gains";
     /// `/sim/truth`: the simulated rig's ground truth at telemetry instants.
     SimTruth(SimTruth) => sim_truth, "/sim/truth";
+    /// `/sim/can`: every frame on the simulated rig's motor bus.
+    SimCan(SimCan) => sim_can, "/sim/can";
 }
 
 /// Number of channels, the recorder's included.

@@ -3,11 +3,58 @@
 
 use std::path::Path;
 
-use loadrig_device::DeviceConfig;
+use loadrig_device::{BoardConfig, DeviceConfig, LowerLoop, MotorConfig, TransducerCalibration};
 use loadrig_proto::{FirmwareVersion, PROTOCOL_VERSION, ServoGains, capability};
 use serde::{Deserialize, Serialize};
 
+use crate::can::BusConfig;
+use crate::ht04::DriverSettings;
 use crate::params::{ParamError, RigParams};
+
+/// The lower-loop strategy as written in the rig file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LowerLoopSetting {
+    MotorPd,
+    Cascade,
+}
+
+impl From<LowerLoopSetting> for LowerLoop {
+    fn from(s: LowerLoopSetting) -> Self {
+        match s {
+            LowerLoopSetting::MotorPd => LowerLoop::MotorPd,
+            LowerLoopSetting::Cascade => LowerLoop::Cascade,
+        }
+    }
+}
+
+impl LowerLoopSetting {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LowerLoopSetting::MotorPd => "motor_pd",
+            LowerLoopSetting::Cascade => "cascade",
+        }
+    }
+}
+
+/// The CAN bus as written in the rig file's `[can]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BusSettings {
+    pub bit_rate_bps: u32,
+    pub tx_mailboxes: usize,
+    pub rx_fifo_depth: usize,
+}
+
+impl From<BusSettings> for BusConfig {
+    fn from(b: BusSettings) -> Self {
+        BusConfig {
+            bit_rate_bps: b.bit_rate_bps,
+            tx_mailboxes: b.tx_mailboxes,
+            rx_fifo_depth: b.rx_fifo_depth,
+        }
+    }
+}
 
 /// Firmware settings of the simulated STM32. Limits are at the reducer
 /// output, SI units.
@@ -28,6 +75,13 @@ pub struct DeviceSettings {
     pub velocity_limit_rad_s: f32,
     pub clutch_max_nm: f32,
     pub velocity_observer_hz: f32,
+    /// `motor_pd` (the HT04's own PD) or `cascade` (loops on the STM32).
+    pub lower_loop: LowerLoopSetting,
+    /// A motor silent for more than this many servo ticks is a fault.
+    pub motor_reply_timeout_ticks: u16,
+    /// Motor angle units per reducer-output unit (1: the driver reports the
+    /// output angle).
+    pub motor_gear: f32,
     pub servo_gains: ServoGainsToml,
 }
 
@@ -57,6 +111,8 @@ impl From<ServoGainsToml> for ServoGains {
 pub struct SimConfig {
     pub rig: RigParams,
     pub device: DeviceSettings,
+    pub bus: BusSettings,
+    pub driver: DriverSettings,
     /// Protocol version the simulated device claims (tests of the version
     /// check change it; everything else leaves it at [`PROTOCOL_VERSION`]).
     pub protocol_version: u16,
@@ -76,9 +132,15 @@ pub enum SimConfigError {
     Device(String),
 }
 
-#[derive(Deserialize)]
-struct DeviceOnly {
-    device: DeviceSettings,
+fn take_table<T: serde::de::DeserializeOwned>(
+    table: &mut toml::Table,
+    name: &str,
+) -> Result<T, SimConfigError> {
+    let t = table
+        .remove(name)
+        .ok_or_else(|| SimConfigError::Device(format!("the [{name}] table is missing")))?;
+    t.try_into()
+        .map_err(|e: toml::de::Error| SimConfigError::Device(format!("[{name}]: {e}")))
 }
 
 impl SimConfig {
@@ -94,21 +156,22 @@ impl SimConfig {
         let mut table: toml::Table = text
             .parse()
             .map_err(|e: toml::de::Error| SimConfigError::Device(e.to_string()))?;
-        let device_table = table
-            .remove("device")
-            .ok_or_else(|| SimConfigError::Device("the [device] table is missing".to_string()))?;
-        let device = DeviceOnly {
-            device: device_table
-                .try_into()
-                .map_err(|e: toml::de::Error| SimConfigError::Device(e.to_string()))?,
-        }
-        .device;
+        let device: DeviceSettings = take_table(&mut table, "device")?;
+        let bus: BusSettings = take_table(&mut table, "can")?;
+        let driver: DriverSettings = take_table(&mut table, "motor_driver")?;
         let rig = RigParams::from_toml_str(text)?;
-        Ok(Self {
+        let cfg = Self {
             rig,
             device,
+            bus,
+            driver,
             protocol_version: PROTOCOL_VERSION,
-        })
+        };
+        cfg.driver
+            .limits()
+            .validate()
+            .map_err(|e| SimConfigError::Device(format!("[motor_driver]: {e}")))?;
+        Ok(cfg)
     }
 
     pub fn load(path: &Path) -> Result<Self, SimConfigError> {
@@ -144,11 +207,29 @@ impl SimConfig {
             clutch_max_nm: d.clutch_max_nm,
             torque_constant_nm_per_a: torque_constant_nm_per_a as f32,
             velocity_observer_hz: d.velocity_observer_hz,
+            lower_loop: d.lower_loop.into(),
             default_gains: d.servo_gains.into(),
             flags: capability::SIMULATED
                 | capability::TORQUE_SENSOR
                 | capability::CLUTCH
                 | capability::SERVO_LOOPS,
+        }
+    }
+
+    /// The board side of the simulated STM32: the motor on its bus, the
+    /// transducer's ADC, the shaft encoder's timer.
+    pub fn board_config(&self) -> BoardConfig {
+        let ts = &self.rig.torque_sensor;
+        BoardConfig {
+            motor: MotorConfig {
+                motor_id: self.driver.motor_id,
+                limits: self.driver.limits(),
+                gear: self.device.motor_gear,
+                reply_timeout_ticks: self.device.motor_reply_timeout_ticks,
+            },
+            transducer: TransducerCalibration::full_scale(ts.range_nm as f32, ts.adc_bits),
+            encoder_counts_per_rev: self.rig.shaft.encoder_counts_per_rev,
+            encoder_inverted: false,
         }
     }
 }

@@ -8,14 +8,18 @@
 //! firmware logic) in virtual time; [`pty`] serves them in real time on a
 //! pseudo-terminal.
 
+pub mod can;
 pub mod config;
+pub mod ht04;
 pub mod lockstep;
 pub mod params;
 pub mod physics;
 pub mod pty;
 
-pub use config::{DeviceSettings, SimConfig, SimConfigError};
-pub use lockstep::{LockstepError, SimRig};
+pub use can::{BusStats, CanBus, Direction};
+pub use config::{BusSettings, DeviceSettings, LowerLoopSetting, SimConfig, SimConfigError};
+pub use ht04::{DriverSettings, DriverStats, Ht04};
+pub use lockstep::{CanRecord, LockstepError, SimRig};
 pub use params::{ParamError, RigParams};
 pub use physics::{MechanicalState, Physics, Sensors, Truth};
 pub use pty::{Pty, ServeStats, serve, serve_with};

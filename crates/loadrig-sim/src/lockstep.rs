@@ -5,24 +5,57 @@
 //! of [`SimRig::take_output`]. The same framing and the same device code run
 //! as on the pty and on the bench; only the clock differs.
 
-use loadrig_device::{Device, Inputs};
+use loadrig_device::{
+    BusBusy, CanFrame, Clock, Clutch, Device, Firmware, MotorBus, ShaftEncoder, Transducer,
+};
 use loadrig_proto::MAX_FRAME_LEN;
 
+use crate::can::{BusFrame, BusStats, CanBus, Direction, RxFifo};
 use crate::config::SimConfig;
-use crate::physics::{Physics, Truth};
+use crate::ht04::{DriverStats, Ht04};
+use crate::physics::{Physics, Sensors, Truth};
 
-/// Physics and device in lockstep.
+/// One CAN frame as it left the bus, for `/sim/can`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CanRecord {
+    /// Device clock at the end of the frame's transmission, s.
+    pub t_s: f64,
+    pub id: u16,
+    pub direction: Direction,
+    pub len: u8,
+    pub data: [u8; 8],
+}
+
+impl CanRecord {
+    /// The data bytes as lowercase hex.
+    pub fn data_hex(&self) -> String {
+        let mut s = String::with_capacity(16);
+        for b in &self.data[..usize::from(self.len.min(8))] {
+            s.push_str(&format!("{b:02x}"));
+        }
+        s
+    }
+}
+
+/// Physics, the HT04's driver, the CAN bus and the device core in lockstep.
 pub struct SimRig {
     physics: Physics,
-    device: Device,
+    motor: Ht04,
+    bus: CanBus,
+    rx_fifo: RxFifo,
+    firmware: Firmware,
+    clutch_max_nm: f64,
     now_us: u64,
     servo_period_us: u64,
     physics_steps_per_servo: usize,
+    step_us: f64,
     out: Vec<u8>,
     telemetry_sent: u64,
     truth_at_telemetry: Option<Truth>,
     /// Device clock (`Telemetry::time_us`) of the latest telemetry frame.
     telemetry_time_us: Option<u64>,
+    /// CAN frames since the last [`SimRig::drain_can_log`], when logging.
+    can_log: Option<Vec<CanRecord>>,
 }
 
 /// Why a rig cannot be simulated with a configuration.
@@ -34,6 +67,60 @@ pub enum LockstepError {
     StepMismatch { servo_period_s: f64, step_s: f64 },
     #[error("device.servo_rate_hz must be between 1 and 1000000, got {0}")]
     ServoRate(u32),
+    #[error(
+        "motor_driver.loop_rate_hz ({loop_rate_hz}) must equal the physics rate (1/simulation.step_s = {physics_rate_hz} Hz): the simulator runs the driver's PD once per physics step"
+    )]
+    DriverRate {
+        loop_rate_hz: u32,
+        physics_rate_hz: f64,
+    },
+    #[error("the simulated board's configuration is invalid: {0}")]
+    Board(loadrig_device::BoardConfigError),
+}
+
+/// The board the firmware sees during one servo tick.
+struct TickBoard<'a> {
+    now_us: u64,
+    now_s: f64,
+    bus: &'a mut CanBus,
+    rx_fifo: &'a mut RxFifo,
+    sensors: Sensors,
+    torque_zero_code: i32,
+    duty: f32,
+}
+
+impl MotorBus for TickBoard<'_> {
+    fn transmit(&mut self, frame: &CanFrame) -> Result<(), BusBusy> {
+        if self.bus.transmit_from_device(self.now_s, *frame) {
+            Ok(())
+        } else {
+            Err(BusBusy)
+        }
+    }
+    fn receive(&mut self) -> Option<CanFrame> {
+        self.rx_fifo.pop()
+    }
+}
+impl Transducer for TickBoard<'_> {
+    fn read_code(&mut self) -> u16 {
+        (self.sensors.torque_code + self.torque_zero_code).clamp(0, i32::from(u16::MAX)) as u16
+    }
+}
+impl ShaftEncoder for TickBoard<'_> {
+    fn read_count(&mut self) -> u16 {
+        // A 16-bit timer sees the count modulo 2^16.
+        self.sensors.shaft_counts.rem_euclid(1 << 16) as u16
+    }
+}
+impl Clutch for TickBoard<'_> {
+    fn set_duty(&mut self, duty: f32) {
+        self.duty = duty;
+    }
+}
+impl Clock for TickBoard<'_> {
+    fn now_us(&mut self) -> u64 {
+        self.now_us
+    }
 }
 
 impl SimRig {
@@ -56,16 +143,32 @@ impl SimRig {
                 step_s,
             });
         }
+        let physics_rate_hz = 1.0 / step_s;
+        if (f64::from(config.driver.loop_rate_hz) - physics_rate_hz).abs() > 1e-6 * physics_rate_hz
+        {
+            return Err(LockstepError::DriverRate {
+                loop_rate_hz: config.driver.loop_rate_hz,
+                physics_rate_hz,
+            });
+        }
+        let firmware =
+            Firmware::new(device_cfg, config.board_config()).map_err(LockstepError::Board)?;
         Ok(Self {
+            motor: Ht04::new(config.driver, step_s),
+            bus: CanBus::new(config.bus.into()),
+            rx_fifo: RxFifo::new(config.bus.rx_fifo_depth),
+            firmware,
+            clutch_max_nm: f64::from(config.device.clutch_max_nm),
             physics,
-            device: Device::new(device_cfg),
             now_us: 0,
             servo_period_us,
             physics_steps_per_servo: steps as usize,
+            step_us: step_s * 1e6,
             out: Vec::with_capacity(4096),
             telemetry_sent: 0,
             truth_at_telemetry: None,
             telemetry_time_us: None,
+            can_log: None,
         })
     }
 
@@ -88,7 +191,38 @@ impl SimRig {
     }
 
     pub fn device(&self) -> &Device {
-        &self.device
+        self.firmware.device()
+    }
+
+    /// The firmware around the device core (board counters).
+    pub fn firmware(&self) -> &Firmware {
+        &self.firmware
+    }
+
+    /// The simulated HT04 driver.
+    pub fn motor(&self) -> &Ht04 {
+        &self.motor
+    }
+
+    pub fn motor_stats(&self) -> DriverStats {
+        self.motor.stats()
+    }
+
+    pub fn bus_stats(&self) -> BusStats {
+        self.bus.stats()
+    }
+
+    /// Keep every CAN frame from now on for [`SimRig::drain_can_log`].
+    pub fn log_can(&mut self, on: bool) {
+        self.can_log = on.then(Vec::new);
+    }
+
+    /// The CAN frames since the last call (empty unless logging).
+    pub fn drain_can_log(&mut self) -> Vec<CanRecord> {
+        match &mut self.can_log {
+            Some(log) => core::mem::take(log),
+            None => Vec::new(),
+        }
     }
 
     /// True state behind the sensors.
@@ -110,38 +244,75 @@ impl SimRig {
 
     /// Telemetry frames the device has sent since power-up.
     pub fn telemetry_sent(&self) -> u64 {
-        self.device.stats().telemetry_sent
+        self.firmware.device().stats().telemetry_sent
     }
 
     /// Bytes from the host, arriving now.
     pub fn host_write(&mut self, bytes: &[u8]) {
-        self.device.receive(self.now_us, bytes);
+        self.firmware.uart_receive(self.now_us, bytes);
     }
 
-    /// One servo tick: read the sensors, run the device, apply its outputs,
-    /// advance the physics by one servo period.
+    /// One servo tick: read the sensors, run the firmware (which sends its
+    /// motor frame on the bus), apply the clutch, then advance the bus, the
+    /// motor's driver and the physics by one servo period, one physics step
+    /// at a time.
     pub fn step_servo(&mut self) {
-        let s = self.physics.read_sensors();
-        let inputs = Inputs {
-            motor_angle_rad: s.motor_angle_rad as f32,
-            shaft_angle_rad: s.shaft_angle_rad as f32,
-            torque_raw_nm: s.torque_nm as f32,
-            current_a: s.current_a as f32,
+        let sensors = self.physics.read_sensors();
+        let now_s = self.now_us as f64 * 1e-6;
+        let sent_before = self.firmware.device().stats().telemetry_sent;
+        let mut board = TickBoard {
+            now_us: self.now_us,
+            now_s,
+            bus: &mut self.bus,
+            rx_fifo: &mut self.rx_fifo,
+            sensors,
+            torque_zero_code: 1 << (self.physics.params().torque_sensor.adc_bits.min(16) - 1),
+            duty: 0.0,
         };
-        let sent_before = self.device.stats().telemetry_sent;
-        let o = self.device.tick(self.now_us, &inputs);
-        if self.device.stats().telemetry_sent != sent_before {
+        self.firmware.servo_tick(&mut board);
+        let duty = f64::from(board.duty);
+        if self.firmware.device().stats().telemetry_sent != sent_before {
             self.truth_at_telemetry = Some(self.physics.truth());
             self.telemetry_time_us = Some(self.now_us);
         }
-        self.physics.set_current_command(f64::from(o.current_cmd_a));
         self.physics
-            .set_clutch(o.clutch_engaged, f64::from(o.clutch_torque_nm));
+            .set_clutch(duty > 0.0, duty * self.clutch_max_nm);
         let mut buf = [0u8; MAX_FRAME_LEN];
-        while let Some(frame) = self.device.poll_transmit(&mut buf) {
+        while let Some(frame) = self.firmware.uart_transmit(&mut buf) {
             self.out.extend_from_slice(frame);
         }
-        for _ in 0..self.physics_steps_per_servo {
+        for k in 0..self.physics_steps_per_servo {
+            let t_s = (self.now_us as f64 + k as f64 * self.step_us) * 1e-6;
+            let (motor, rx_fifo, physics, log) = (
+                &mut self.motor,
+                &mut self.rx_fifo,
+                &self.physics,
+                &mut self.can_log,
+            );
+            self.bus.advance(t_s, |bus, bf: BusFrame| {
+                if let Some(log) = log.as_mut() {
+                    log.push(CanRecord {
+                        t_s: bf.t_s,
+                        id: bf.frame.id,
+                        direction: bf.direction,
+                        len: bf.frame.len,
+                        data: bf.frame.data,
+                    });
+                }
+                match bf.direction {
+                    Direction::ToMotor => {
+                        if let Some(reply) = motor.on_frame(bf.t_s, &bf.frame, physics) {
+                            bus.transmit_from_motor(bf.t_s + motor.settings().reply_delay_s, reply);
+                        }
+                    }
+                    Direction::FromMotor => {
+                        if !rx_fifo.push(bf.frame) {
+                            bus.count_rx_overrun();
+                        }
+                    }
+                }
+            });
+            self.motor.control_step(t_s, &mut self.physics);
             self.physics.step();
         }
         self.now_us += self.servo_period_us;
@@ -160,7 +331,7 @@ impl SimRig {
         let deadline = self.now_us + max_us;
         while self.now_us < deadline {
             self.step_servo();
-            let sent = self.device.stats().telemetry_sent;
+            let sent = self.firmware.device().stats().telemetry_sent;
             if sent > self.telemetry_sent {
                 self.telemetry_sent = sent;
                 return true;

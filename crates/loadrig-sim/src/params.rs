@@ -249,11 +249,14 @@ impl RigParams {
 
     /// Parse and validate rig parameters from TOML text.
     pub fn from_toml_str(text: &str) -> Result<Self, ParamError> {
-        // The `[device]` table holds the simulated firmware's settings
-        // (read by `SimConfig`); the physics ignores it.
+        // The `[device]`, `[can]` and `[motor_driver]` tables hold the
+        // simulated firmware's, bus's and motor driver's settings (read by
+        // `SimConfig`); the physics ignores them.
         let mut table: toml::Table =
             toml::from_str(text).map_err(|source| ParamError::Parse { source })?;
-        table.remove("device");
+        for name in ["device", "can", "motor_driver"] {
+            table.remove(name);
+        }
         let params: RigParams = table
             .try_into()
             .map_err(|source| ParamError::Parse { source })?;

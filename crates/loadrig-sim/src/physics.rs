@@ -65,6 +65,14 @@ pub struct Sensors {
     pub torque_nm: f64,
     /// Measured motor current, noisy and quantized, A.
     pub current_a: f64,
+    /// The transducer's ADC code, signed about the zero code (the ADC's
+    /// mid-code): `torque_nm = torque_code · lsb`.
+    pub torque_code: i32,
+    /// The shaft encoder's count, multi-turn (a 16-bit timer sees it modulo
+    /// 2^16).
+    pub shaft_counts: i64,
+    /// The motor's rotor encoder count referred to its zero at start, multi-turn.
+    pub motor_counts: i64,
 }
 
 /// The true state, for tests and ground-truth reporting.
@@ -467,79 +475,25 @@ impl Columns {
     }
 }
 
-/// `e^M` by scaling and squaring with a Taylor series (M small and dense).
-fn expm<const D: usize>(m: &[[f64; D]; D]) -> [[f64; D]; D] {
-    let norm = m
-        .iter()
-        .map(|row| row.iter().map(|x| x.abs()).sum::<f64>())
-        .fold(0.0, f64::max);
-    let mut squarings = 0;
-    let mut scale = 1.0;
-    while norm * scale > 0.25 && squarings < 64 {
-        scale *= 0.5;
-        squarings += 1;
-    }
-    let mut a = [[0.0; D]; D];
-    for r in 0..D {
-        for c in 0..D {
-            a[r][c] = m[r][c] * scale;
-        }
-    }
-    let mul = |x: &[[f64; D]; D], y: &[[f64; D]; D]| {
-        let mut z = [[0.0; D]; D];
-        for r in 0..D {
-            for k in 0..D {
-                let xr = x[r][k];
-                if xr != 0.0 {
-                    for c in 0..D {
-                        z[r][c] += xr * y[k][c];
-                    }
-                }
-            }
-        }
-        z
-    };
-    // Taylor: sum a^n / n!, to n = 20 (||a|| <= 0.25: remainder < 1e-30).
-    let mut result = [[0.0; D]; D];
-    let mut term = [[0.0; D]; D];
-    for d in 0..D {
-        result[d][d] = 1.0;
-        term[d][d] = 1.0;
-    }
-    for n in 1..=20 {
-        term = mul(&term, &a);
-        let inv = 1.0 / n as f64;
-        for r in 0..D {
-            for c in 0..D {
-                term[r][c] *= inv;
-                result[r][c] += term[r][c];
-            }
-        }
-    }
-    for _ in 0..squarings {
-        result = mul(&result, &result);
-    }
-    result
-}
-
 /// `Φ = e^(A·h)` and `Ψ = ∫₀ʰ e^(A·s) ds`, from the exponential of the
 /// augmented matrix `h·[[A, I], [0, 0]]`.
+/// nalgebra's matrix exponential (Padé with scaling and squaring).
 fn propagator(a: &Mat, h: f64) -> Propagator {
     const D2: usize = 2 * DIM;
-    let mut m = [[0.0; D2]; D2];
+    let mut m = nalgebra::SMatrix::<f64, D2, D2>::zeros();
     for r in 0..DIM {
         for c in 0..DIM {
-            m[r][c] = a[r][c] * h;
+            m[(r, c)] = a[r][c] * h;
         }
-        m[r][DIM + r] = h;
+        m[(r, DIM + r)] = h;
     }
-    let e = expm(&m);
+    let e = m.exp();
     let mut phi = [[0.0; DIM]; DIM];
     let mut psi = [[0.0; DIM]; DIM];
     for r in 0..DIM {
         for c in 0..DIM {
-            phi[r][c] = e[r][c];
-            psi[r][c] = e[r][DIM + c];
+            phi[r][c] = e[(r, c)];
+            psi[r][c] = e[(r, DIM + c)];
         }
     }
     Propagator { phi, psi }
@@ -751,6 +705,19 @@ impl Physics {
     /// Output-side torque per ampere, `Kt·N`, N·m/A.
     pub fn torque_constant_nm_per_a(&self) -> f64 {
         self.torque_per_amp_nm
+    }
+
+    /// The motor's rotor encoder as its driver reads it: the reducer-output
+    /// angle quantized to one rotor count (floor), rad. Draws no noise.
+    #[inline]
+    pub fn motor_encoder_angle_rad(&self) -> f64 {
+        (self.state.q1_rad * self.ratio / self.motor_count_rad).floor() * self.motor_count_out_rad
+    }
+
+    /// The actual motor current now, A.
+    #[inline]
+    pub fn current_a(&self) -> f64 {
+        self.state.current_a
     }
 
     /// Command the driver's current, A. Clamped to ±the driver's limit (a
@@ -1178,6 +1145,9 @@ impl Physics {
             shaft_angle_rad: shaft_counts * self.shaft_count_rad,
             torque_nm: torque_code * self.torque_lsb_nm,
             current_a: current_code * self.current_lsb_a,
+            torque_code: torque_code as i32,
+            shaft_counts: shaft_counts as i64,
+            motor_counts: motor_counts as i64,
         }
     }
 

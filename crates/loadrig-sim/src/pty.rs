@@ -131,7 +131,7 @@ pub fn serve_with(
     pty: &mut Pty,
     rig: &mut SimRig,
     stop: &Arc<AtomicBool>,
-    mut after_tick: impl FnMut(&SimRig),
+    mut after_tick: impl FnMut(&mut SimRig),
 ) -> io::Result<ServeStats> {
     let mut stats = ServeStats::default();
     let start = Instant::now();

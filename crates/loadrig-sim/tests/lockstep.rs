@@ -49,6 +49,10 @@ impl Host {
         self.send(HostMsg::Hello {
             protocol_version: PROTOCOL_VERSION,
         });
+        // The motor answers within a tick; before that the device refuses
+        // Enable (MotorOffline).
+        self.next_telemetry();
+        self.next_telemetry();
         self.send(HostMsg::SetDriveMode(DriveMode::Position));
         self.send(HostMsg::Enable);
         self.next_telemetry();

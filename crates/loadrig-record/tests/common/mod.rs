@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use loadrig_record::{
     ArcInternals, Event, GainChange, LinkStats, LowerLoop, ObserverState, OperatorCommand, Record,
-    SessionMetadata, SetPointSample, SimTruth, TelemetrySample,
+    SessionMetadata, SetPointSample, SimCan, SimTruth, TelemetrySample,
 };
 use serde_json::json;
 
@@ -175,6 +175,15 @@ pub fn sim_truth(i: u32) -> SimTruth {
     }
 }
 
+pub fn sim_can(i: u32) -> SimCan {
+    SimCan {
+        t_s: f64::from(i) * 5e-4,
+        id: 1,
+        dir: "to_motor".into(),
+        data_hex: "7fff7ff0000007ff".into(),
+    }
+}
+
 /// One of every record type, all optional fields set (so that every field
 /// of every schema shows in its JSON).
 pub fn one_of_each() -> Vec<Record> {
@@ -194,5 +203,6 @@ pub fn one_of_each() -> Vec<Record> {
         command(0.001).into(),
         gains(0.001).into(),
         sim_truth(1).into(),
+        sim_can(1).into(),
     ]
 }

@@ -666,6 +666,8 @@ fn constant_spec() -> TargetSpec {
 fn fine(sim: &SimConfig, factor: u32) -> SimConfig {
     let mut s = sim.clone();
     s.rig.simulation.step_s /= f64::from(factor);
+    // The simulated driver runs its PD once per physics step.
+    s.driver.loop_rate_hz *= factor;
     s
 }
 

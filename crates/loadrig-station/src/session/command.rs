@@ -52,6 +52,9 @@ pub enum Command {
     SetGains(Box<GainUpdate>),
     /// Take the present torque reading as zero (disarmed only).
     Tare,
+    /// Make the motor's present position its zero (disarmed only; the MIT
+    /// set-zero frame).
+    ZeroMotor,
     /// Engage the powder clutch at `torque_nm`, or release it.
     SetClutch { engaged: bool, torque_nm: f64 },
     /// For tests of the device's watchdog: drop the link at once without a
@@ -84,6 +87,7 @@ impl Command {
             Command::StopProfile => "stop_profile",
             Command::SetGains(_) => "set_gains",
             Command::Tare => "tare",
+            Command::ZeroMotor => "zero_motor",
             Command::SetClutch { .. } => "set_clutch",
             Command::AbandonLink => "abandon_link",
             Command::NewRecording => "new_recording",
@@ -151,6 +155,9 @@ pub(crate) fn reject_hint(reason: RejectReason) -> &'static str {
         RejectReason::OutOfRange => "a value is outside what the device accepts",
         RejectReason::NoHandshake => "the device lost the handshake: reconnect",
         RejectReason::Unsupported => "the device has no such capability",
+        RejectReason::MotorOffline => {
+            "the motor does not answer on its CAN bus: check its power, CAN wiring and termination"
+        }
     }
 }
 

@@ -148,6 +148,16 @@ pub(crate) fn link(t_s: f64, s: &loadrig_link::LinkStats, dropped: u64) -> rec::
 }
 
 /// The simulator's ground truth at the instant of a telemetry frame.
+/// One frame of the simulated rig's motor bus at session time `t_s`.
+pub(crate) fn sim_can(t_s: f64, f: &loadrig_link::CanRecord) -> rec::SimCan {
+    rec::SimCan {
+        t_s,
+        id: f.id,
+        dir: f.direction.as_str().to_string(),
+        data_hex: f.data_hex(),
+    }
+}
+
 pub(crate) fn sim_truth(t_s: f64, s: &TruthSample) -> rec::SimTruth {
     truth(t_s, s.device_time_us, &s.truth)
 }
@@ -176,6 +186,8 @@ pub fn fault_names(bits: u16) -> String {
         (fault::ANGLE_LIMIT, "angle limit"),
         (fault::OVER_VELOCITY, "over-velocity"),
         (fault::ESTOP, "e-stop"),
+        (fault::MOTOR_COMM, "motor not answering on CAN"),
+        (fault::NOT_FINITE, "non-finite motor command"),
     ];
     let words: Vec<&str> = names
         .iter()

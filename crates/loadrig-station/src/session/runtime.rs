@@ -106,6 +106,7 @@ enum PendingKind {
     ServoGains,
     Clutch { engaged: bool, torque_nm: f64 },
     Tare,
+    ZeroMotor,
     Arm,
     ClearFault,
 }
@@ -165,6 +166,7 @@ pub(crate) struct Runtime {
     port: Option<PortSlot>,
     port_name: Option<Arc<str>>,
     truth_rx: Option<Receiver<TruthSample>>,
+    can_rx: Option<Receiver<loadrig_link::CanRecord>>,
     handshake: Option<HandshakeReply>,
     limits: Option<RigLimits>,
     reconnect: Option<ReconnectPlan>,
@@ -256,6 +258,7 @@ impl Runtime {
             port: None,
             port_name: None,
             truth_rx: None,
+            can_rx: None,
             handshake: None,
             limits: None,
             reconnect: None,
@@ -560,6 +563,16 @@ impl Runtime {
             }
             Command::SetGains(update) => self.set_gains(*update, reply),
             Command::Tare => self.tare(reply),
+            Command::ZeroMotor => {
+                self.require_disarmed("zero_motor")?;
+                self.require_link("zero_motor")?;
+                self.send_pending(
+                    HostMsg::ZeroMotor,
+                    PendingKind::ZeroMotor,
+                    "zero_motor",
+                    reply.take(),
+                )
+            }
             Command::SetClutch { engaged, torque_nm } => self.set_clutch(engaged, torque_nm, reply),
             Command::AbandonLink => {
                 self.abandon_link();
@@ -654,6 +667,7 @@ impl Runtime {
         let shown = port.describe();
         self.reconnect = None;
         self.truth_rx = None;
+        self.can_rx = None;
         let slot = match port {
             Port::Serial { path, baud } => PortSlot::Serial { path, baud },
             Port::Opener { name, open } => PortSlot::Opener { name, open },
@@ -665,6 +679,7 @@ impl Runtime {
                         message: e.to_string(),
                     })?;
                 self.truth_rx = pty.take_truth_feed();
+                self.can_rx = pty.take_can_feed();
                 if !self.rig_config_known
                     && let Some(r) = &self.recorder
                 {
@@ -915,6 +930,7 @@ impl Runtime {
     /// Drop the port; a simulated rig is stopped and its counters recorded.
     fn close_port(&mut self) {
         self.truth_rx = None;
+        self.can_rx = None;
         if let Some(PortSlot::Simulated { pty }) = self.port.take() {
             let path = pty.path().display().to_string();
             let truth_dropped = pty.truth_dropped();
@@ -1664,6 +1680,18 @@ impl Runtime {
                     format!("transducer tared (reading before: {reading:.4} N·m)"),
                 );
             }
+            (Ok(()), PendingKind::ZeroMotor) => {
+                let before = self
+                    .latest
+                    .map_or(f64::NAN, |t| f64::from(t.motor_angle_rad));
+                self.event(
+                    EventKind::Tare,
+                    format!(
+                        "motor zeroed at its present position (reported angle before: {:.2}°)",
+                        before.to_degrees()
+                    ),
+                );
+            }
             (Ok(()), PendingKind::ClearFault) => {
                 self.estop_latched = false;
                 self.event(
@@ -1836,6 +1864,14 @@ impl Runtime {
             n += 1;
         }
         self.counters.truth_samples += n;
+        if let Some(rx) = &self.can_rx {
+            while let Ok(frame) = rx.try_recv() {
+                let lag_s = t.time_us as f64 * 1e-6 - frame.t_s;
+                if let Some(r) = &self.recorder {
+                    r.record(records::sim_can(t_s - lag_s, &frame));
+                }
+            }
+        }
     }
 
     fn record_link(&self, stats: &LinkStats) {

@@ -218,6 +218,15 @@ fn torque_controls(ui: &mut Ui, app: &mut StationApp, armed: bool, connected: bo
         } else {
             "not tared (arming needs a tare)"
         });
+        if ui
+            .add_enabled(connected && !armed, egui::Button::new("Zero motor"))
+            .on_hover_text(
+                "Make the motor's present position its zero (disarmed; the HT04's set-zero frame)",
+            )
+            .clicked()
+        {
+            app.send(Command::ZeroMotor);
+        }
     });
     ui.horizontal(|ui| {
         let l = ui.label("Target torque");
