@@ -74,14 +74,34 @@ fn reproduce_json_has_every_experiment_and_plots_are_written() {
     // PD and VS-PID, clutch off and on; 40 seeds each); with the measured
     // host stalls the count is reported, not asserted.
     let rows = v["robustness"]["rows"].as_array().expect("robustness rows");
-    assert_eq!(rows.len(), 20);
+    assert_eq!(rows.len(), 24);
     for r in rows {
         assert_eq!(num(r, &["runs"]), 40.0, "{r}");
         if r["host_stalls"] == false {
             assert_eq!(num(r, &["trips"]), 0.0, "the drive tripped: {r}");
         }
     }
-    assert_eq!(rows.iter().filter(|r| r["host_stalls"] == true).count(), 10);
+    assert_eq!(rows.iter().filter(|r| r["host_stalls"] == true).count(), 12);
+
+    // The faithful rig: which lower loop the device ran, the floors its
+    // fields imply, both strategies, and the hold ripple per configuration.
+    assert_eq!(v["lower_loop_strategy"], "motor_pd");
+    let lsb = num(&v, &["floors", "position_command_lsb_deg"]);
+    assert!((lsb - 191.0 / 65535.0 * 180.0 / std::f64::consts::PI).abs() < 1e-6);
+    assert!(num(&v, &["floors", "position_command_lsb_twist_nm"]) > 1.0);
+    let strategies: Vec<&str> = v["device_servo_strategies"]
+        .as_array()
+        .expect("strategies")
+        .iter()
+        .map(|s| s["lower_loop_strategy"].as_str().expect("name"))
+        .collect();
+    assert_eq!(strategies, ["cascade", "motor_pd"]);
+    let ripple = v["hold_ripple"].as_array().expect("hold_ripple");
+    assert_eq!(ripple.len(), 4);
+    for h in ripple {
+        assert!(num(h, &["torque_rms_true_nm"]) >= 0.0);
+        assert!(num(h, &["shaft_max_dev_counts"]) >= 0.0);
+    }
 
     let pngs = std::fs::read_dir(&plots)
         .expect("the plot folder exists")

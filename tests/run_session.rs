@@ -230,6 +230,7 @@ fn torque_staircase_on_the_simulated_rig() {
         "/commands",
         "/gains",
         "/sim/truth",
+        "/sim/can",
         "/recorder",
     ] {
         assert!(
@@ -275,6 +276,39 @@ fn torque_staircase_on_the_simulated_rig() {
     assert!(
         !kinds.contains("link_loss") && !kinds.contains("fault"),
         "{kinds:?}"
+    );
+
+    // The simulated rig's CAN traffic, checkable against the MIT protocol on
+    // its own: commands of 8 bytes to the motor, replies of 6 from it
+    // carrying the motor id, the enter frame once at arming, the exit frame
+    // at disarming.
+    assert!(r.sim_can.len() > 1000, "{} CAN frames", r.sim_can.len());
+    for f in &r.sim_can {
+        let f = &f.value;
+        match f.dir.as_str() {
+            "to_motor" => assert_eq!(f.data_hex.len(), 16, "{f:?}"),
+            "from_motor" => {
+                assert_eq!(f.data_hex.len(), 12, "{f:?}");
+                assert!(f.data_hex.starts_with("01"), "motor id 1: {f:?}");
+            }
+            other => panic!("direction {other}"),
+        }
+        assert!(
+            f.data_hex
+                .chars()
+                .all(|c| c.is_ascii_digit() || ('a'..='f').contains(&c)),
+            "{f:?}"
+        );
+    }
+    let count_of = |hex: &str| r.sim_can.iter().filter(|f| f.value.data_hex == hex).count();
+    assert_eq!(
+        count_of("fffffffffffffffc"),
+        1,
+        "one enter-motor-mode frame"
+    );
+    assert!(
+        count_of("fffffffffffffffd") >= 1,
+        "an exit-motor-mode frame"
     );
 
     // Telemetry: every frame of the armed window, at the device's rate.

@@ -19,6 +19,7 @@ pub mod pty;
 pub use can::{BusStats, CanBus, Direction};
 pub use config::{BusSettings, DeviceSettings, LowerLoopSetting, SimConfig, SimConfigError};
 pub use ht04::{DriverSettings, DriverStats, Ht04};
+pub use loadrig_device::mit;
 pub use lockstep::{CanRecord, LockstepError, SimRig};
 pub use params::{ParamError, RigParams};
 pub use physics::{MechanicalState, Physics, Sensors, Truth};

@@ -332,6 +332,63 @@ pub fn tables(r: &Reproduction) -> String {
                 .map_or(String::new(), |t| format!("  (first: {t})"))
         );
     }
+    let f = &r.floors;
+    let _ = writeln!(
+        s,
+        "\nResolution floors (HT04 CAN fields, sensors; twist at the series stiffness)\n\n\
+         position command / reply LSB  {:.4}° = {:.2} N·m of twist\n\
+         torque command LSB            {:.4} N·m\n\
+         velocity command LSB          {:.4} rad/s\n\
+         shaft encoder count           {:.4}° = {:.2} N·m of twist\n\
+         transducer ADC code           {:.4} N·m",
+        f.position_command_lsb_deg,
+        f.position_command_lsb_twist_nm,
+        f.torque_command_lsb_nm,
+        f.velocity_lsb_rad_s,
+        f.shaft_encoder_count_deg,
+        f.shaft_encoder_count_twist_nm,
+        f.transducer_lsb_nm
+    );
+    let _ = writeln!(
+        s,
+        "\nHolding {:.0}° (last second): torque ripple RMS about the mean, largest shaft deviation (goal: ≤ 0.05 N·m, ≤ 1 count)\n",
+        r.hold_ripple.first().map_or(f64::NAN, |h| h.target_deg)
+    );
+    for h in &r.hold_ripple {
+        let _ = writeln!(
+            s,
+            "{:>7}, clutch {:<11} measured {:.4} N·m, true {:.4} N·m, shaft {:.2} counts",
+            h.controller,
+            if h.clutch_mounted {
+                "mounted"
+            } else {
+                "not mounted"
+            },
+            h.torque_rms_nm,
+            h.torque_rms_true_nm,
+            h.shaft_max_dev_counts
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nARC over the device servo per lower-loop strategy (results above: {})\n",
+        r.lower_loop_strategy
+    );
+    for st in &r.device_servo_strategies {
+        let _ = writeln!(
+            s,
+            "{:>9}: constant mean error {} N·m (true {}, true RMS {}); staircase max error {} N·m (true {}){}",
+            st.lower_loop_strategy,
+            opt(st.constant_mean_error_nm, 4),
+            opt(st.constant_mean_error_true_nm, 4),
+            opt(st.constant_rms_error_true_nm, 4),
+            opt(st.staircase_max_abs_error_nm, 4),
+            opt(st.staircase_max_abs_error_true_nm, 4),
+            st.trip
+                .as_ref()
+                .map_or(String::new(), |t| format!("; stopped: {t}"))
+        );
+    }
     let _ = writeln!(
         s,
         "\n{:.0} s of rig time simulated in {:.2} s of wall time",

@@ -37,7 +37,13 @@ pub fn run(args: TuneArgs) -> anyhow::Result<()> {
         None => GainSets::shipped()?,
     };
     let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
+    // The sweep tunes `device`: put the gains of the rig's lower-loop
+    // strategy there, and back after.
+    let strategy = sim.device.lower_loop;
+    let start = start.swap_device(strategy);
     let (best, cost, log) = tune::tune(args.controller, &sim, &start, args.passes, threads);
+    let best = best.swap_device(strategy);
+    println!("device lower loop: {}", strategy.as_str());
     for s in &log {
         println!(
             "pass {} {:<30} = {:<12.6} cost {:.5}",
@@ -48,8 +54,9 @@ pub fn run(args: TuneArgs) -> anyhow::Result<()> {
         );
     }
     println!("\nbest cost {cost:.5}; gains:");
+    let shown = best.swap_device(strategy);
     for p in tune::params(args.controller) {
-        println!("  {:<30} = {:.6}", p.name, (p.get)(&best));
+        println!("  {:<30} = {:.6}", p.name, (p.get)(&shown));
     }
     Ok(())
 }

@@ -5,6 +5,7 @@ use std::path::Path;
 
 use loadrig_control::{ChainConfig, ConfigFileError, PositionFeedback};
 use loadrig_proto::ServoGains;
+use loadrig_sim::LowerLoopSetting;
 
 /// The gain files the station ships (`configs/gains/*.toml`), embedded so
 /// that the binary works from any directory.
@@ -19,7 +20,13 @@ pub const ARC_VS_PID_TOML: &str = include_str!("../../../../configs/gains/arc_vs
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DeviceGainsFile {
+    /// For the device's default lower loop, the HT04's own PD
+    /// (`lower_loop = "motor_pd"` in the rig file).
     pub servo: ServoGainsToml,
+    /// For the cascade on the STM32 (`lower_loop = "cascade"`); absent:
+    /// `servo`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub servo_cascade: Option<ServoGainsToml>,
 }
 
 /// [`ServoGains`] with serde (the wire type has no TOML shape of its own).
@@ -53,8 +60,10 @@ pub struct GainSets {
     pub vs_pid: ChainConfig,
     /// ARC + observer over the device's own servo loop (torque loading).
     pub arc: ChainConfig,
-    /// The device's own servo loops.
+    /// The device's own servo loops with the motor's PD as lower loop.
     pub device: ServoGainsToml,
+    /// The device's own servo loops as a cascade on the STM32.
+    pub device_cascade: ServoGainsToml,
     /// PD as the ARC's lower loop (torque loading, figure 15).
     pub arc_pd: ChainConfig,
     /// VS-PID as the ARC's lower loop (torque loading, figure 15).
@@ -128,16 +137,16 @@ impl GainSets {
                 source,
             })
         };
+        let device = toml::from_str::<DeviceGainsFile>(dev.1).map_err(|e| GainsError::Device {
+            file: dev.0.to_string(),
+            message: e.to_string(),
+        })?;
         let sets = Self {
             pd: parse(pd)?,
             vs_pid: parse(vs)?,
             arc: parse(arc)?,
-            device: toml::from_str::<DeviceGainsFile>(dev.1)
-                .map_err(|e| GainsError::Device {
-                    file: dev.0.to_string(),
-                    message: e.to_string(),
-                })?
-                .servo,
+            device: device.servo,
+            device_cascade: device.servo_cascade.unwrap_or(device.servo),
             arc_pd: parse(arc_pd)?,
             arc_vs_pid: parse(arc_vs_pid)?,
         };
@@ -147,6 +156,23 @@ impl GainSets {
             });
         }
         Ok(sets)
+    }
+
+    /// The device servo's gains for a lower-loop strategy.
+    pub fn device_for(&self, strategy: LowerLoopSetting) -> ServoGainsToml {
+        match strategy {
+            LowerLoopSetting::MotorPd => self.device,
+            LowerLoopSetting::Cascade => self.device_cascade,
+        }
+    }
+
+    /// With the device gains of `strategy` in [`GainSets::device`] (the
+    /// sweep tunes that field), and back.
+    pub fn swap_device(mut self, strategy: LowerLoopSetting) -> Self {
+        if strategy == LowerLoopSetting::Cascade {
+            core::mem::swap(&mut self.device, &mut self.device_cascade);
+        }
+        self
     }
 
     /// ARC and its observer over a PC lower loop (the paper's figure 15):

@@ -22,7 +22,7 @@ use std::time::Instant;
 
 use loadrig_control::metrics::{self, Band, StepSpec, TimeWindow};
 use loadrig_control::{ChainConfig, MotionLimits, MotionPlan, Reference, Target};
-use loadrig_sim::SimConfig;
+use loadrig_sim::{LowerLoopSetting, SimConfig};
 use serde::Serialize;
 
 use super::gains::GainSets;
@@ -293,9 +293,70 @@ pub struct PhysicsStepCheck {
     pub rows: Vec<StepCheckRow>,
 }
 
+/// The resolution limits the HT04's CAN fields and the bench's sensors put
+/// on any controller (from the rig file).
+#[derive(Debug, Clone, Serialize)]
+pub struct Floors {
+    /// One LSB of the motor's 16-bit position command (and reply).
+    pub position_command_lsb_deg: f64,
+    /// That LSB as twist of the clutch-held shaft: LSB × series stiffness.
+    pub position_command_lsb_twist_nm: f64,
+    /// One LSB of the motor's 12-bit torque command (and reply).
+    pub torque_command_lsb_nm: f64,
+    /// One LSB of the motor's 12-bit velocity command (and reply).
+    pub velocity_lsb_rad_s: f64,
+    /// One count of the shaft encoder.
+    pub shaft_encoder_count_deg: f64,
+    /// One shaft encoder count × the series stiffness.
+    pub shaft_encoder_count_twist_nm: f64,
+    /// One code of the transducer's ADC.
+    pub transducer_lsb_nm: f64,
+}
+
+/// A position controller holding a target: how quiet it is.
+#[derive(Debug, Clone, Serialize)]
+pub struct HoldRipple {
+    pub controller: String,
+    /// The clutch mounted (released: its rotor rides on the shaft, as on
+    /// the live rig) or not (the paper's position tests).
+    pub clutch_mounted: bool,
+    pub target_deg: f64,
+    /// RMS of the measured torque about its mean over the last second.
+    pub torque_rms_nm: f64,
+    /// RMS of the true transducer torque about its mean.
+    pub torque_rms_true_nm: f64,
+    /// Largest |true shaft angle − target| over the last second, in shaft
+    /// encoder counts.
+    pub shaft_max_dev_counts: f64,
+}
+
+/// The ARC over the device servo with one lower-loop strategy.
+#[derive(Debug, Clone, Serialize)]
+pub struct StrategyResult {
+    /// "motor_pd" or "cascade".
+    pub lower_loop_strategy: String,
+    /// Table 3: constant 10 N·m over the three seeds (None: a run tripped).
+    pub constant_mean_error_nm: Option<f64>,
+    pub constant_mean_error_true_nm: Option<f64>,
+    pub constant_rms_error_true_nm: Option<f64>,
+    /// Table 4: the staircase's largest hold error.
+    pub staircase_max_abs_error_nm: Option<f64>,
+    pub staircase_max_abs_error_true_nm: Option<f64>,
+    /// Why a run stopped, if one did.
+    pub trip: Option<String>,
+}
+
 /// Everything `loadrig reproduce` reports.
 #[derive(Debug, Clone, Serialize)]
 pub struct Reproduction {
+    /// The device's lower-loop strategy of every result below that runs
+    /// over the device servo (the rig file's `[device] lower_loop`).
+    pub lower_loop_strategy: String,
+    pub floors: Floors,
+    /// Position controllers holding a target, per clutch configuration.
+    pub hold_ripple: Vec<HoldRipple>,
+    /// The ARC over the device servo with each lower-loop strategy.
+    pub device_servo_strategies: Vec<StrategyResult>,
     pub position: PositionResults,
     pub torque_constant: TorqueConstant,
     pub torque_staircase: TorqueStaircase,
@@ -346,10 +407,13 @@ fn robustness(sim: &SimConfig, g: &GainSets, threads: usize) -> (Robustness, f64
     let stair_s = STAIR_STEP_S * STAIRCASE_NM.len() as f64;
     let seeds = ROBUSTNESS_FIRST_SEED..ROBUSTNESS_FIRST_SEED + ROBUSTNESS_SEEDS;
     let mut cases = Vec::new();
-    for (name, controller) in [
-        ("ARC / device servo", g.arc),
-        ("ARC / PD", g.arc_over(&g.arc_pd)),
-        ("ARC / VS-PID", g.arc_over(&g.arc_vs_pid)),
+    let other = other_strategy(sim);
+    let other_name = format!("ARC / device servo ({})", other.device.lower_loop.as_str());
+    for (name, controller, sim) in [
+        ("ARC / device servo", g.arc, sim),
+        (other_name.as_str(), g.arc, &other),
+        ("ARC / PD", g.arc_over(&g.arc_pd), sim),
+        ("ARC / VS-PID", g.arc_over(&g.arc_vs_pid), sim),
     ] {
         for (experiment, spec, run_s) in [
             ("constant 10 N·m", constant_spec(), TORQUE_RUN_S),
@@ -607,6 +671,164 @@ fn mean_true_over_hold(trace: &Trace, f: impl Fn(&super::Sample) -> f64, hold_s:
     v.iter().sum::<f64>() / v.len().max(1) as f64
 }
 
+/// The rig with the device's other lower-loop strategy.
+pub fn other_strategy(sim: &SimConfig) -> SimConfig {
+    let mut s = sim.clone();
+    s.device.lower_loop = match sim.device.lower_loop {
+        LowerLoopSetting::MotorPd => LowerLoopSetting::Cascade,
+        LowerLoopSetting::Cascade => LowerLoopSetting::MotorPd,
+    };
+    s
+}
+
+/// The resolution floors of the rig's fields and sensors.
+pub fn floors(sim: &SimConfig) -> Floors {
+    let lim = sim.driver.limits();
+    let c = &sim.rig.coupling;
+    let k = 1.0 / (1.0 / c.transducer_stiffness_nm_per_rad + 1.0 / c.coupling_stiffness_nm_per_rad);
+    let p_lsb = f64::from(lim.p_rad.lsb(loadrig_sim::mit::POSITION_BITS))
+        / f64::from(sim.device.motor_gear);
+    let count_rad = 2.0 * PI / f64::from(sim.rig.shaft.encoder_counts_per_rev);
+    let ts = &sim.rig.torque_sensor;
+    Floors {
+        position_command_lsb_deg: deg(p_lsb),
+        position_command_lsb_twist_nm: p_lsb * k,
+        torque_command_lsb_nm: f64::from(lim.t_nm.lsb(loadrig_sim::mit::TORQUE_BITS)),
+        velocity_lsb_rad_s: f64::from(lim.v_rad_s.lsb(loadrig_sim::mit::VELOCITY_BITS)),
+        shaft_encoder_count_deg: deg(count_rad),
+        shaft_encoder_count_twist_nm: count_rad * k,
+        transducer_lsb_nm: 2.0 * ts.range_nm / f64::from(1u32 << ts.adc_bits),
+    }
+}
+
+/// The hold-ripple runs: each position controller to the first target,
+/// clutch not mounted and mounted (released).
+fn hold_ripple_jobs(sim: &SimConfig, g: &GainSets) -> Vec<(String, bool, Job)> {
+    let mut out = Vec::new();
+    for (name, c) in [("PD", &g.pd), ("VS-PID", &g.vs_pid)] {
+        for mounted in [false, true] {
+            let mut j = position_jobs(sim, c).swap_remove(0);
+            j.setup.sim.rig.clutch.mounted = mounted;
+            out.push((name.to_string(), mounted, j));
+        }
+    }
+    out
+}
+
+fn hold_ripple(name: &str, mounted: bool, job: &Job, trace: &Trace) -> HoldRipple {
+    let target_rad = match job.target {
+        TargetSpec::AngleStep { to_rad } => to_rad,
+        TargetSpec::TorqueLevels { .. } => f64::NAN,
+    };
+    let end = trace.samples.last().map_or(0.0, |s| s.t_s);
+    let hold: Vec<&super::Sample> = trace
+        .samples
+        .iter()
+        .filter(|s| s.t_s >= end - POSITION_HOLD_S)
+        .collect();
+    let rms_about_mean = |v: &[f64]| {
+        let n = v.len().max(1) as f64;
+        let m = v.iter().sum::<f64>() / n;
+        (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n).sqrt()
+    };
+    let measured: Vec<f64> = hold
+        .iter()
+        .map(|s| f64::from(s.telemetry.torque_nm))
+        .collect();
+    let truth: Vec<f64> = hold.iter().map(|s| s.truth.transducer_torque_nm).collect();
+    let count_rad = 2.0 * PI / f64::from(job.setup.sim.rig.shaft.encoder_counts_per_rev);
+    let dev = hold
+        .iter()
+        .map(|s| (s.truth.shaft_angle_rad - target_rad).abs())
+        .fold(0.0, f64::max);
+    HoldRipple {
+        controller: name.to_string(),
+        clutch_mounted: mounted,
+        target_deg: deg(target_rad),
+        torque_rms_nm: rms_about_mean(&measured),
+        torque_rms_true_nm: rms_about_mean(&truth),
+        shaft_max_dev_counts: dev / count_rad,
+    }
+}
+
+/// Table 3 and 4 figures of the ARC over the device servo from its runs
+/// (the three constant runs, then the staircase).
+fn strategy_result(strategy: LowerLoopSetting, runs: &[Result<Trace, RunError>]) -> StrategyResult {
+    let mut out = StrategyResult {
+        lower_loop_strategy: strategy.as_str().to_string(),
+        constant_mean_error_nm: None,
+        constant_mean_error_true_nm: None,
+        constant_rms_error_true_nm: None,
+        staircase_max_abs_error_nm: None,
+        staircase_max_abs_error_true_nm: None,
+        trip: None,
+    };
+    let holds: Result<Vec<TorqueHold>, RunError> = runs[..TORQUE_SEEDS.len()]
+        .iter()
+        .zip(TORQUE_SEEDS)
+        .map(|(r, seed)| {
+            r.as_ref()
+                .map_err(|e| RunError::Target(format!("seed {seed}: {e}")))
+                .and_then(|t| constant_hold(t, seed))
+        })
+        .collect();
+    let avg = |v: &[TorqueHold], f: fn(&TorqueHold) -> f64| {
+        v.iter().map(f).sum::<f64>() / v.len().max(1) as f64
+    };
+    match holds {
+        Ok(h) => {
+            out.constant_mean_error_nm = Some(avg(&h, |x| x.abs_error_nm));
+            out.constant_mean_error_true_nm = Some(avg(&h, |x| x.abs_error_true_nm));
+            out.constant_rms_error_true_nm = Some(avg(&h, |x| x.rms_error_true_nm));
+        }
+        Err(e) => out.trip = Some(format!("constant 10 N·m, {e}")),
+    }
+    match &runs[TORQUE_SEEDS.len()] {
+        Ok(t) => {
+            let mut worst = (0.0_f64, 0.0_f64);
+            for (i, &level) in STAIRCASE_NM.iter().enumerate() {
+                let from = if i == 0 { 0.0 } else { STAIRCASE_NM[i - 1] };
+                let start = i as f64 * STAIR_STEP_S;
+                if let Ok(h) =
+                    torque_hold(t, 1, start, start + STAIR_STEP_S, STAIR_HOLD_S, from, level)
+                {
+                    worst = (
+                        worst.0.max(h.abs_error_nm),
+                        worst.1.max(h.abs_error_true_nm),
+                    );
+                }
+            }
+            out.staircase_max_abs_error_nm = Some(worst.0);
+            out.staircase_max_abs_error_true_nm = Some(worst.1);
+        }
+        Err(e) => {
+            out.trip.get_or_insert(format!("staircase, seed 1: {e}"));
+        }
+    }
+    out
+}
+
+/// The constant runs and the staircase of the ARC over the device servo.
+fn device_servo_jobs(sim: &SimConfig, g: &GainSets) -> Vec<Job> {
+    let mut jobs: Vec<Job> = TORQUE_SEEDS
+        .iter()
+        .map(|&seed| torque_job(sim, g, &g.arc, seed, constant_spec(), TORQUE_RUN_S))
+        .collect();
+    let stair_spec = TargetSpec::TorqueLevels {
+        levels_nm: STAIRCASE_NM.to_vec(),
+        step_s: STAIR_STEP_S,
+    };
+    jobs.push(torque_job(
+        sim,
+        g,
+        &g.arc,
+        1,
+        stair_spec,
+        STAIR_STEP_S * STAIRCASE_NM.len() as f64,
+    ));
+    jobs
+}
+
 // ---------------------------------------------------------------- the runs
 
 pub fn position_jobs(sim: &SimConfig, controller: &ChainConfig) -> Vec<Job> {
@@ -648,7 +870,7 @@ pub fn torque_job(
             clutch_nm: Some(CLUTCH_HOLD_NM),
             settle_s: CLUTCH_SETTLE_S,
             duration_s: run_s,
-            servo_gains: Some(gains.device.to_wire()),
+            servo_gains: Some(gains.device_for(sim.device.lower_loop).to_wire()),
             host_stalls: None,
         },
         controller: *controller,
@@ -887,6 +1109,40 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
 
     let (robustness, robustness_time_s) = robustness(sim, g, opts.threads);
 
+    // The hold ripple and the other lower-loop strategy: runs that may stop
+    // the drive without stopping the reproduction (a finding, reported).
+    let ripple_jobs = hold_ripple_jobs(sim, g);
+    let other = other_strategy(sim);
+    let mut extra: Vec<Job> = ripple_jobs.iter().map(|(_, _, j)| j.clone()).collect();
+    extra.extend(device_servo_jobs(&other, g));
+    let extra_time_s: f64 = extra
+        .iter()
+        .map(|j| j.setup.duration_s + j.setup.settle_s)
+        .sum();
+    let extra_results = run_jobs(&extra, opts.threads);
+    let mut hold_ripples = Vec::new();
+    for ((name, mounted, job), r) in ripple_jobs.iter().zip(&extra_results) {
+        match r {
+            Ok(t) => hold_ripples.push(hold_ripple(name, *mounted, job, t)),
+            Err(e) => {
+                return Err(RunError::Job {
+                    job: job.describe(),
+                    source: Box::new(RunError::Target(e.to_string())),
+                });
+            }
+        }
+    }
+    let main_runs: Vec<Result<Trace, RunError>> = constant
+        .clone()
+        .chain(stair.clone())
+        .map(|i| Ok(traces[i].clone()))
+        .collect();
+    let mut strategies = vec![
+        strategy_result(sim.device.lower_loop, &main_runs),
+        strategy_result(other.device.lower_loop, &extra_results[ripple_jobs.len()..]),
+    ];
+    strategies.sort_by(|a, b| a.lower_loop_strategy.cmp(&b.lower_loop_strategy));
+
     let figures = Figures {
         position_pd: take(pd),
         position_vs_pid: take(vs),
@@ -897,6 +1153,10 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
     };
     Ok((
         Reproduction {
+            lower_loop_strategy: sim.device.lower_loop.as_str().to_string(),
+            floors: floors(sim),
+            hold_ripple: hold_ripples,
+            device_servo_strategies: strategies,
             position: PositionResults {
                 pd: pd_res,
                 vs_pid: vs_res,
@@ -908,7 +1168,7 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
             physics_step_check,
             robustness,
             wall_time_s: started.elapsed().as_secs_f64(),
-            simulated_time_s: simulated_time_s + robustness_time_s,
+            simulated_time_s: simulated_time_s + robustness_time_s + extra_time_s,
         },
         figures,
     ))

@@ -4,9 +4,11 @@
 //! figures are not what the gains were fitted to.
 //!
 //! Position (PD, VS-PID): steps to 50°, 130°, 170°, 250°, 330° along the same
-//! motion profile as the experiments, clutch uncoupled, seed 7. Cost per target, in
-//! degrees: |steady error (true)| + RMS error over the hold (measured)
-//! + 0.2·overshoot (°) + 0.2·settling time (s; 5 s if it never settles).
+//! motion profile as the experiments, clutch not mounted and mounted
+//! (released, as on the live rig), seed 7. Cost per target, in degrees:
+//! |steady error (true)| + RMS error over the hold (measured) + 0.2·overshoot
+//! (°) + 0.2·settling time (s; 5 s if it never settles) + 10·torque ripple
+//! over the hold (N·m RMS, true).
 //!
 //! Torque (ARC + observer + device servo): levels 0, 4, 9, 6, 2 N·m of
 //! 1.5 s each, clutch holding, seeds 7 to 22 (16 runs: whether the loop
@@ -41,6 +43,9 @@ pub enum Tunable {
     Pd,
     VsPid,
     Arc,
+    /// The device servo alone under the ARC (ARC gains fixed): for the
+    /// other lower-loop strategy, whose servo gains are separate.
+    Device,
     /// PD as the ARC's lower loop (ARC gains fixed).
     ArcPd,
     /// VS-PID as the ARC's lower loop (ARC gains fixed).
@@ -180,12 +185,21 @@ fn arc_params() -> Vec<Param> {
     ]
 }
 
+fn device_params() -> Vec<Param> {
+    vec![
+        dev_param!("device.pos_kp_per_s", pos_kp_per_s),
+        dev_param!("device.vel_kp_nm_s_per_rad", vel_kp_nm_s_per_rad),
+        dev_param!("device.vel_ki_nm_per_rad", vel_ki_nm_per_rad),
+    ]
+}
+
 /// The gains of a tunable.
 pub fn params(t: Tunable) -> Vec<Param> {
     match t {
         Tunable::Pd => pd_params(),
         Tunable::VsPid => vs_params(),
         Tunable::Arc => arc_params(),
+        Tunable::Device => device_params(),
         Tunable::ArcPd => arc_pd_params(),
         Tunable::ArcVsPid => arc_vs_params(),
     }
@@ -209,20 +223,33 @@ fn jobs(t: Tunable, sim: &SimConfig, g: &GainSets) -> Vec<Job> {
             let c = if t == Tunable::Pd { &g.pd } else { &g.vs_pid };
             // Where a stick-slip loop comes to rest depends on the target
             // (encoder counts, friction), so the sweep uses five of them.
+            // Each target with the clutch not mounted (the paper's tests)
+            // and mounted, released (the live rig): operators hold targets
+            // in both, and the loop must be quiet in both.
             let template = position_jobs(sim, c).swap_remove(0);
-            TUNE_TARGETS_DEG
+            [false, true]
                 .iter()
-                .map(|d| {
-                    let mut j = template.clone();
-                    j.setup.seed = TUNE_SEED;
-                    j.target = TargetSpec::AngleStep {
-                        to_rad: d.to_radians(),
-                    };
-                    j
+                .flat_map(|&mounted| {
+                    let template = template.clone();
+                    TUNE_TARGETS_DEG.iter().map(move |d| {
+                        let mut j = template.clone();
+                        j.setup.seed = TUNE_SEED;
+                        j.setup.sim.rig.clutch.mounted = mounted;
+                        j.target = TargetSpec::AngleStep {
+                            to_rad: d.to_radians(),
+                        };
+                        j
+                    })
                 })
                 .collect()
         }
-        Tunable::Arc | Tunable::ArcPd | Tunable::ArcVsPid => {
+        Tunable::Arc | Tunable::Device | Tunable::ArcPd | Tunable::ArcVsPid => {
+            // The sweep tunes `device` (the caller puts the gains of the
+            // rig's strategy there, see `GainSets::swap_device`): run with
+            // it whichever strategy the rig has.
+            let mut g = *g;
+            g.device_cascade = g.device;
+            let g = &g;
             let controller = match t {
                 Tunable::ArcPd => g.arc_over(&g.arc_pd),
                 Tunable::ArcVsPid => g.arc_over(&g.arc_vs_pid),
@@ -276,8 +303,25 @@ fn position_cost(trace: &Trace, target_rad: f64) -> Result<f64, RunError> {
         },
     )
     .map_err(err)?;
-    Ok((ess + rms + 0.2 * m.overshoot_abs).to_degrees() + 0.2 * m.settling_time_s.unwrap_or(5.0))
+    // Torque ripple while holding (true transducer torque, RMS about its
+    // mean): chatter across the backlash shows here and nowhere else.
+    let hold: Vec<f64> = trace
+        .samples
+        .iter()
+        .filter(|s| s.t_s >= POSITION_RUN_S - POSITION_HOLD_S)
+        .map(|s| s.truth.transducer_torque_nm)
+        .collect();
+    let n = hold.len().max(1) as f64;
+    let mean = hold.iter().sum::<f64>() / n;
+    let ripple_nm = (hold.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / n).sqrt();
+    Ok((ess + rms + 0.2 * m.overshoot_abs).to_degrees()
+        + 0.2 * m.settling_time_s.unwrap_or(5.0)
+        + RIPPLE_COST_DEG_PER_NM * ripple_nm)
 }
+
+/// Weight of the hold's torque ripple in the position cost: 0.05 N·m RMS
+/// (the goal) costs as much as 0.5° of error.
+const RIPPLE_COST_DEG_PER_NM: f64 = 10.0;
 
 fn torque_cost(trace: &Trace, seed: u64) -> Result<f64, RunError> {
     let mut cost = 0.0;
@@ -310,9 +354,10 @@ fn costs(t: Tunable, sim: &SimConfig, candidates: &[GainSets], threads: usize) -
             for (i, r) in rs.iter().enumerate() {
                 let c = match (t, r) {
                     (_, Err(_)) => TRIP_COST,
-                    (Tunable::Arc | Tunable::ArcPd | Tunable::ArcVsPid, Ok(tr)) => {
-                        torque_cost(tr, torque_seed(i)).unwrap_or(f64::INFINITY)
-                    }
+                    (
+                        Tunable::Arc | Tunable::Device | Tunable::ArcPd | Tunable::ArcVsPid,
+                        Ok(tr),
+                    ) => torque_cost(tr, torque_seed(i)).unwrap_or(f64::INFINITY),
                     (_, Ok(tr)) => position_cost(
                         tr,
                         TUNE_TARGETS_DEG[i % TUNE_TARGETS_DEG.len()].to_radians(),
@@ -324,6 +369,20 @@ fn costs(t: Tunable, sim: &SimConfig, candidates: &[GainSets], threads: usize) -
             total / per as f64
         })
         .collect()
+}
+
+/// With the motor's own PD as the device's lower loop, the device sends
+/// `kp = Kv·Kp` and `kd = Kv`: gains beyond the driver's KP and KD ranges
+/// would be clamped to their ends, so the sweep does not go there.
+fn within_motor_ranges(sim: &SimConfig, g: &GainSets) -> bool {
+    if sim.device.lower_loop != loadrig_sim::LowerLoopSetting::MotorPd {
+        return true;
+    }
+    let d = &g.device;
+    let gear2 = f64::from(sim.device.motor_gear).powi(2);
+    let kp = d.vel_kp_nm_s_per_rad * d.pos_kp_per_s / gear2;
+    let kd = d.vel_kp_nm_s_per_rad / gear2;
+    kp <= f64::from(sim.driver.kp_max_nm_per_rad) && kd <= f64::from(sim.driver.kd_max_nm_s_per_rad)
 }
 
 /// One line of the sweep's log.
@@ -366,6 +425,7 @@ pub fn tune(
                     [g.pd, g.vs_pid, g.arc, g.arc_pd, g.arc_vs_pid]
                         .iter()
                         .all(|c| c.validate().is_ok())
+                        && within_motor_ranges(sim, g)
                 })
                 .collect();
             if candidates.is_empty() {

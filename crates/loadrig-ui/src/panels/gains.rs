@@ -431,8 +431,11 @@ pub fn save_preset(dir: &Path, name: &str, g: &Gains) -> Result<PathBuf, String>
     std::fs::write(&path, format!("{header}{text}"))
         .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
     if matches!(g.chain.lower, LowerConfig::Device(_)) {
-        let servo =
-            toml::to_string(&DeviceGainsFile { servo: g.servo }).map_err(|e| e.to_string())?;
+        let servo = toml::to_string(&DeviceGainsFile {
+            servo: g.servo,
+            servo_cascade: None,
+        })
+        .map_err(|e| e.to_string())?;
         let sp = dir.join(format!("{name}.servo.toml"));
         std::fs::write(&sp, format!("{header}{servo}"))
             .map_err(|e| format!("cannot write {}: {e}", sp.display()))?;
