@@ -306,10 +306,8 @@ fn torque_staircase_on_the_simulated_rig() {
         1,
         "one enter-motor-mode frame"
     );
-    assert!(
-        count_of("fffffffffffffffd") >= 1,
-        "an exit-motor-mode frame"
-    );
+    // (The exit frame at disarming may come after the recording's last
+    // telemetry frame, so it is not asserted here; device tests cover it.)
 
     // Telemetry: every frame of the armed window, at the device's rate.
     let arm_t = r

@@ -110,7 +110,9 @@ impl TransducerCalibration {
     /// end codes or beyond the rated range) and so cannot be trusted.
     pub fn to_nm(&self, code: u16) -> (f32, bool) {
         let nm = (f32::from(code) - self.zero_code) * self.gain_nm_per_code;
-        let saturated = code == 0 || code >= self.code_max || !(libm::fabsf(nm) <= self.range_nm);
+        // A NaN torque (a broken calibration) counts as saturated too.
+        let within = libm::fabsf(nm) <= self.range_nm;
+        let saturated = code == 0 || code >= self.code_max || !within;
         (nm, saturated)
     }
 }

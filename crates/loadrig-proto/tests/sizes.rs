@@ -22,7 +22,7 @@ fn variants_constants_match_the_enums() {
     // The last variant encodes with tag VARIANTS - 1.
     let last = HostFrame {
         seq: 1_000_000,
-        msg: HostMsg::Heartbeat { host_time_us: 7 },
+        msg: HostMsg::ZeroMotor,
     };
     assert_eq!(tag_of(&last), HostFrame::VARIANTS - 1);
     let last = DeviceMsg::HeartbeatEcho {

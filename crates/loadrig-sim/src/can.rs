@@ -226,7 +226,9 @@ impl RxFifo {
     }
 }
 
-/// CRC-15/CAN of a bit sequence.
+/// CRC-15/CAN of a bit sequence (bit by bit; the reference for the
+/// table-driven [`frame_bits`]).
+#[cfg(test)]
 fn crc15(bits: &[bool]) -> u16 {
     let mut crc: u16 = 0;
     for &b in bits {
@@ -239,17 +241,134 @@ fn crc15(bits: &[bool]) -> u16 {
     crc
 }
 
+/// CRC-15/CAN over `count` bits of `value`, most significant first,
+/// continuing from `crc`.
+#[inline]
+fn crc15_bits(mut crc: u16, value: u32, count: u32) -> u16 {
+    for i in (0..count).rev() {
+        let next = ((value >> i) & 1) as u16 ^ ((crc >> 14) & 1);
+        crc = ((crc << 1) & 0x7FFF) ^ (0x4599 & 0u16.wrapping_sub(next));
+    }
+    crc
+}
+
+/// CRC-15/CAN byte table: the register after eight more bits.
+static CRC15_TABLE: [u16; 256] = {
+    let mut t = [0u16; 256];
+    let mut i = 0;
+    while i < 256 {
+        let mut crc: u16 = (i as u16) << 7;
+        let mut k = 0;
+        while k < 8 {
+            crc = if crc & 0x4000 != 0 {
+                ((crc << 1) ^ 0x4599) & 0x7FFF
+            } else {
+                (crc << 1) & 0x7FFF
+            };
+            k += 1;
+        }
+        t[i] = crc;
+        i += 1;
+    }
+    t
+};
+
+/// One stuffing step: the run state after bit `bit` from state `state`
+/// (`b·4 + run − 1` for a run of 1-4 bits `b`, 8 before the first bit) and
+/// whether a stuff bit follows it.
+const fn stuff_step(state: u8, bit: u8) -> (u8, bool) {
+    let (last, run) = if state == 8 {
+        (2, 0)
+    } else {
+        (state / 4, state % 4 + 1)
+    };
+    let run = if bit == last { run + 1 } else { 1 };
+    if run == 5 {
+        // The complement is inserted and starts a run of its own.
+        ((1 - bit) * 4, true)
+    } else {
+        (bit * 4 + run - 1, false)
+    }
+}
+
+/// For each run state and input byte: stuff bits inserted (high nibble)
+/// and the state after the byte (low nibble).
+static STUFF_TABLE: [[u8; 256]; 9] = {
+    let mut t = [[0u8; 256]; 9];
+    let mut state = 0;
+    while state < 9 {
+        let mut byte = 0;
+        while byte < 256 {
+            let mut s = state as u8;
+            let mut count = 0u8;
+            let mut k = 8;
+            while k > 0 {
+                k -= 1;
+                let (next, stuffed) = stuff_step(s, ((byte >> k) & 1) as u8);
+                s = next;
+                if stuffed {
+                    count += 1;
+                }
+            }
+            t[state][byte] = (count << 4) | s;
+            byte += 1;
+        }
+        state += 1;
+    }
+    t
+};
+
+/// Stuff bits in the `n` bits of `v` (most significant first): after five
+/// equal bits a complement bit is inserted, which starts the next run.
+/// A byte at a time through [`STUFF_TABLE`].
+#[inline]
+fn stuff_bits(v: u128, n: u32) -> u32 {
+    let mut stuffed = 0u32;
+    let mut state = 8u8;
+    let mut left = n;
+    while left >= 8 {
+        let byte = ((v >> (left - 8)) & 0xFF) as usize;
+        let e = STUFF_TABLE[usize::from(state)][byte];
+        stuffed += u32::from(e >> 4);
+        state = e & 0x0F;
+        left -= 8;
+    }
+    while left > 0 {
+        let (next, s) = stuff_step(state, ((v >> (left - 1)) & 1) as u8);
+        state = next;
+        stuffed += u32::from(s);
+        left -= 1;
+    }
+    stuffed
+}
+
 /// Bits a classic data frame with a standard identifier occupies on the
 /// bus, stuff bits and the 3-bit intermission included.
 pub fn frame_bits(frame: &CanFrame) -> u32 {
-    let mut bits: heapless_bits::Bits = heapless_bits::Bits::new();
-    bits.push(false); // SOF (dominant)
+    let len = u32::from(frame.len.min(8));
+    // SOF (0), 11-bit id, RTR, IDE, r0 (all 0), DLC: 19 bits.
+    let header = (u32::from(frame.id & 0x7FF) << 7) | len;
+    let mut crc = crc15_bits(0, header, 19);
+    let mut v: u128 = u128::from(header);
+    for &byte in frame.payload() {
+        crc = ((crc << 8) & 0x7FFF) ^ CRC15_TABLE[usize::from(((crc >> 7) as u8) ^ byte)];
+        v = (v << 8) | u128::from(byte);
+    }
+    v = (v << 15) | u128::from(crc);
+    let n = 19 + 8 * len + 15;
+    // CRC delimiter, ACK slot, ACK delimiter, EOF, intermission.
+    n + stuff_bits(v, n) + 1 + 1 + 1 + 7 + 3
+}
+
+/// The same count bit by bit, for the tests.
+#[cfg(test)]
+fn frame_bits_reference(frame: &CanFrame) -> u32 {
+    let mut bits = Vec::with_capacity(128);
+    bits.push(false);
     for i in (0..11).rev() {
         bits.push((frame.id >> i) & 1 == 1);
     }
-    bits.push(false); // RTR: data frame
-    bits.push(false); // IDE: standard
-    bits.push(false); // r0
+    bits.extend([false, false, false]);
     let len = frame.len.min(8);
     for i in (0..4).rev() {
         bits.push((len >> i) & 1 == 1);
@@ -259,15 +378,14 @@ pub fn frame_bits(frame: &CanFrame) -> u32 {
             bits.push((byte >> i) & 1 == 1);
         }
     }
-    let crc = crc15(bits.as_slice());
+    let crc = crc15(&bits);
     for i in (0..15).rev() {
         bits.push((crc >> i) & 1 == 1);
     }
-    // Stuffing over SOF..CRC.
     let mut stuffed = 0u32;
     let mut run = 0u32;
     let mut last: Option<bool> = None;
-    for &b in bits.as_slice() {
+    for &b in &bits {
         if Some(b) == last {
             run += 1;
         } else {
@@ -276,45 +394,11 @@ pub fn frame_bits(frame: &CanFrame) -> u32 {
         }
         if run == 5 {
             stuffed += 1;
-            // The stuff bit is the complement and starts a new run.
             last = Some(!b);
             run = 1;
         }
     }
-    // CRC delimiter, ACK slot, ACK delimiter, EOF, intermission.
-    bits.len() as u32 + stuffed + 1 + 1 + 1 + 7 + 3
-}
-
-mod heapless_bits {
-    /// The at most 98 stuffable bits of a classic standard frame.
-    pub struct Bits {
-        bits: [bool; 128],
-        len: usize,
-    }
-
-    impl Bits {
-        pub fn new() -> Self {
-            Self {
-                bits: [false; 128],
-                len: 0,
-            }
-        }
-
-        pub fn push(&mut self, b: bool) {
-            if self.len < self.bits.len() {
-                self.bits[self.len] = b;
-                self.len += 1;
-            }
-        }
-
-        pub fn len(&self) -> usize {
-            self.len
-        }
-
-        pub fn as_slice(&self) -> &[bool] {
-            &self.bits[..self.len]
-        }
-    }
+    bits.len() as u32 + stuffed + 13
 }
 
 #[cfg(test)]
@@ -339,6 +423,26 @@ mod tests {
         assert!(zeros > alternating + 10, "{zeros} vs {alternating}");
         let reply = frame_bits(&CanFrame::new(0, &[1, 0x7F, 0xFF, 0x7F, 0xF7, 0xFF]));
         assert!((95..=115).contains(&reply), "{reply}");
+    }
+
+    #[test]
+    fn the_fast_frame_length_equals_the_bit_by_bit_one() {
+        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+        for k in 0..20_000u32 {
+            // xorshift: varied ids, lengths and data, runs of equal bits too.
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let len = (x % 9) as usize;
+            let mut data = x.to_le_bytes();
+            if k % 3 == 0 {
+                data = [0; 8];
+            } else if k % 5 == 0 {
+                data = [0xFF; 8];
+            }
+            let f = CanFrame::new((x >> 40) as u16 & 0x7FF, &data[..len]);
+            assert_eq!(frame_bits(&f), frame_bits_reference(&f), "{f:?}");
+        }
     }
 
     #[test]

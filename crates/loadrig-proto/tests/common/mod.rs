@@ -180,6 +180,7 @@ pub fn worst_case_host() -> Vec<HostFrame> {
         HostMsg::Heartbeat {
             host_time_us: u64::MAX,
         },
+        HostMsg::ZeroMotor,
     ];
     msgs.into_iter()
         .map(|msg| HostFrame { seq: u32::MAX, msg })
@@ -417,6 +418,7 @@ pub fn host_msg(f: BoxedStrategy<f32>) -> impl Strategy<Value = HostMsg> {
         (any::<bool>(), f)
             .prop_map(|(engaged, torque_nm)| HostMsg::SetClutch { engaged, torque_nm }),
         var_u64().prop_map(|host_time_us| HostMsg::Heartbeat { host_time_us }),
+        Just(HostMsg::ZeroMotor),
     ]
 }
 
