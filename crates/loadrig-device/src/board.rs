@@ -8,7 +8,7 @@
 //! (ADC codes, timer counts) to SI units; [`Firmware::servo_tick`] is called
 //! at the motor bus's command rate.
 
-use loadrig_mit::{Limits, ReplyFilter, ReplyStats};
+use loadrig_mit::{Command, Limits, ReplyFilter, ReplyStats};
 use loadrig_proto::MAX_FRAME_LEN;
 
 use crate::device::{Device, DeviceConfig, Inputs, MotorFeedback};
@@ -175,6 +175,41 @@ pub struct MotorConfig {
     pub reply_timeout_ticks: u16,
 }
 
+impl MotorConfig {
+    /// A reply in the motor's units -> the reducer output.
+    pub fn feedback(&self, r: &loadrig_mit::Reply) -> MotorFeedback {
+        let g = self.gear;
+        if g == 1.0 {
+            return MotorFeedback {
+                angle_rad: r.position_rad,
+                velocity_rad_s: r.velocity_rad_s,
+                torque_nm: r.torque_nm,
+            };
+        }
+        MotorFeedback {
+            angle_rad: r.position_rad / g,
+            velocity_rad_s: r.velocity_rad_s / g,
+            torque_nm: r.torque_nm * g,
+        }
+    }
+
+    /// A command at the reducer output -> the motor's units.
+    pub fn command(&self, c: Command) -> Command {
+        let g = self.gear;
+        if g == 1.0 {
+            return c;
+        }
+        let g2 = g * g;
+        Command {
+            p_des_rad: c.p_des_rad * g,
+            v_des_rad_s: c.v_des_rad_s * g,
+            kp_nm_per_rad: c.kp_nm_per_rad / g2,
+            kd_nm_s_per_rad: c.kd_nm_s_per_rad / g2,
+            t_ff_nm: c.t_ff_nm / g,
+        }
+    }
+}
+
 /// Why a board configuration cannot be used.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum BoardConfigError {
@@ -302,20 +337,7 @@ impl Firmware {
                 continue;
             }
             if let Some(r) = self.replies.accept(frame.payload()) {
-                let g = self.cfg.motor.gear;
-                feedback = Some(if g == 1.0 {
-                    MotorFeedback {
-                        angle_rad: r.position_rad,
-                        velocity_rad_s: r.velocity_rad_s,
-                        torque_nm: r.torque_nm,
-                    }
-                } else {
-                    MotorFeedback {
-                        angle_rad: r.position_rad / g,
-                        velocity_rad_s: r.velocity_rad_s / g,
-                        torque_nm: r.torque_nm * g,
-                    }
-                });
+                feedback = Some(self.cfg.motor.feedback(&r));
             }
         }
         let (torque_raw_nm, torque_saturated) = self.cfg.transducer.to_nm(board.read_code());

@@ -191,8 +191,6 @@ pub struct Device {
     next_telemetry_us: u64,
     /// Servo period, s.
     dt_s: f32,
-    /// 1 / the motor's gear factor.
-    inv_gear: f32,
     /// Half an LSB of the motor's torque field.
     t_half_lsb_nm: f32,
     /// Start the telemetry grid at the next tick (after a handshake).
@@ -244,7 +242,6 @@ impl Device {
             torque_cmd_nm: 0.0,
             telemetry_period_us: period_us(cfg.telemetry_rate_hz),
             dt_s: dt,
-            inv_gear: 1.0 / motor.gear,
             t_half_lsb_nm: 0.5 * motor.limits.t_nm.lsb(loadrig_mit::TORQUE_BITS),
             next_telemetry_us: 0,
             telemetry_restart: false,
@@ -336,21 +333,23 @@ impl Device {
         self.torque_filtered_raw_nm += a * (inputs.torque_raw_nm - self.torque_filtered_raw_nm);
         self.shaft_obs.update(inputs.shaft_angle_rad, dt_s);
 
-        if self.ticks_since_reply > u32::from(self.motor_cfg.reply_timeout_ticks) {
+        if self.motor_silent() {
             self.raise(fault::MOTOR_COMM);
         }
         self.check_watchdog();
         self.check_limits(self.motor_velocity_rad_s);
 
         let mut request = self.motor_request(dt_s);
-        let mut frame = self.pack(&mut request);
-        if frame.is_none() {
-            // Not finite: never send it; leave motor mode instead.
-            self.raise(fault::NOT_FINITE);
-            request = MotorRequest::ExitMotorMode;
-            self.motor_mode = false;
-            frame = Some(EXIT_MOTOR_MODE);
-        }
+        let frame = match self.pack(&mut request) {
+            Some(frame) => frame,
+            None => {
+                // Not finite: never send it; leave motor mode instead.
+                self.raise(fault::NOT_FINITE);
+                request = MotorRequest::ExitMotorMode;
+                self.motor_mode = false;
+                EXIT_MOTOR_MODE
+            }
+        };
         if self.motor_mode {
             self.status |= status::MOTOR_MODE;
         } else {
@@ -377,7 +376,7 @@ impl Device {
         };
         Outputs {
             motor: request,
-            motor_frame: frame.unwrap_or(EXIT_MOTOR_MODE),
+            motor_frame: frame,
             clutch_engaged: self.clutch_engaged,
             clutch_torque_nm: self.clutch_torque_nm,
             clutch_duty,
@@ -409,23 +408,17 @@ impl Device {
             return MotorRequest::EnterMotorMode;
         }
         let out = self.servo_output(self.motor_velocity_rad_s, dt_s);
-        MotorRequest::Command(self.to_motor_units(out))
+        MotorRequest::Command(self.motor_cfg.command(out))
     }
 
-    /// Output-side command -> the motor's units.
-    fn to_motor_units(&self, c: Command) -> Command {
-        let g = self.motor_cfg.gear;
-        if g == 1.0 {
-            return c;
-        }
-        let ig = self.inv_gear;
-        Command {
-            p_des_rad: c.p_des_rad * g,
-            v_des_rad_s: c.v_des_rad_s * g,
-            kp_nm_per_rad: c.kp_nm_per_rad * ig * ig,
-            kd_nm_s_per_rad: c.kd_nm_s_per_rad * ig * ig,
-            t_ff_nm: c.t_ff_nm * ig,
-        }
+    /// The motor has answered since power-up and not been silent for
+    /// longer than its reply timeout.
+    fn motor_online(&self) -> bool {
+        self.motor_seen && !self.motor_silent()
+    }
+
+    fn motor_silent(&self) -> bool {
+        self.ticks_since_reply > u32::from(self.motor_cfg.reply_timeout_ticks)
     }
 
     /// Pack `request`. For a command, the quantization residuals of the
@@ -445,19 +438,9 @@ impl Device {
             MotorRequest::SetZero => Some(SET_ZERO),
             MotorRequest::Command(c) => {
                 let lim = &self.motor_cfg.limits;
-                let finite = c.p_des_rad.is_finite()
-                    && c.v_des_rad_s.is_finite()
-                    && c.kp_nm_per_rad.is_finite()
-                    && c.kd_nm_s_per_rad.is_finite()
-                    && c.t_ff_nm.is_finite();
-                if !finite {
-                    return None;
-                }
-                // Each field coded once; the residuals from the codes.
-                let (p, cp) = float_to_uint(c.p_des_rad, lim.p_rad, POSITION_BITS);
-                let (v, cv) = float_to_uint(c.v_des_rad_s, lim.v_rad_s, VELOCITY_BITS);
-                let (kp, ckp) = float_to_uint(c.kp_nm_per_rad, lim.kp_nm_per_rad, KP_BITS);
-                let (kd, ckd) = float_to_uint(c.kd_nm_s_per_rad, lim.kd_nm_s_per_rad, KD_BITS);
+                // The fields coded (refused when not finite); the residuals
+                // from the codes, then the torque field again.
+                let ([p, v, kp, kd, _], clamped) = loadrig_mit::command_codes_of(c, lim).ok()?;
                 if kp != 0 {
                     let kp_q = uint_to_float(kp, lim.kp_nm_per_rad, KP_BITS);
                     let p_q = uint_to_float(p, lim.p_rad, POSITION_BITS);
@@ -473,7 +456,7 @@ impl Device {
                     c.t_ff_nm += half_lsb;
                 }
                 let (t, ct) = float_to_uint(c.t_ff_nm, lim.t_nm, TORQUE_BITS);
-                if cp || cv || ckp || ckd || ct {
+                if clamped || ct {
                     self.stats.motor_clamped += 1;
                 }
                 Some(loadrig_mit::pack_codes([p, v, kp, kd, t]))
@@ -801,11 +784,7 @@ impl Device {
         match frame.msg {
             HostMsg::Hello { .. } | HostMsg::Heartbeat { .. } => {}
             HostMsg::Enable => match self.state {
-                DriveState::Disabled
-                    if !self.motor_seen
-                        || self.ticks_since_reply
-                            > u32::from(self.motor_cfg.reply_timeout_ticks) =>
-                {
+                DriveState::Disabled if !self.motor_online() => {
                     self.reject(seq, RejectReason::MotorOffline)
                 }
                 DriveState::Disabled => {

@@ -58,7 +58,7 @@ pub use stats::{
 pub use transport::{DEFAULT_READ_TIMEOUT, DEFAULT_WRITE_TIMEOUT, SerialTransport, Transport};
 
 /// Re-exported so that users need not depend on `loadrig-sim` for these.
-pub use loadrig_sim::{CanRecord, ServeStats, SimConfig, Truth};
+pub use loadrig_sim::{BusFrame, ServeStats, SimConfig, Truth};
 
 #[cfg(test)]
 mod tests {

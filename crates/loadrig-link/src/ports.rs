@@ -9,7 +9,7 @@ use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use loadrig_sim::{CanRecord, Pty, ServeStats, SimConfig, SimRig, Truth, serve_with};
+use loadrig_sim::{BusFrame, Pty, ServeStats, SimConfig, SimRig, Truth, serve_with};
 
 /// One port the station can open.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -124,14 +124,15 @@ struct TruthTap {
     last_sent: u64,
     can_enabled: Arc<AtomicBool>,
     can_dropped: Arc<AtomicU64>,
-    can_tx: SyncSender<CanRecord>,
+    can_tx: SyncSender<BusFrame>,
 }
 
 impl TruthTap {
     fn after_tick(&mut self, rig: &mut SimRig) {
-        let frames = rig.drain_can_log();
-        if self.can_enabled.load(Ordering::Relaxed) {
-            for f in frames {
+        // Drained whether or not anyone listens (the log would grow).
+        let listening = self.can_enabled.load(Ordering::Relaxed);
+        for f in rig.drain_can_log() {
+            if listening {
                 match self.can_tx.try_send(f) {
                     Ok(()) => {}
                     Err(TrySendError::Full(_)) => {
@@ -182,7 +183,7 @@ pub struct SimulatedPty {
     truth_rx: Option<Receiver<TruthSample>>,
     truth_enabled: Arc<AtomicBool>,
     truth_dropped: Arc<AtomicU64>,
-    can_rx: Option<Receiver<CanRecord>>,
+    can_rx: Option<Receiver<BusFrame>>,
     can_enabled: Arc<AtomicBool>,
     can_dropped: Arc<AtomicU64>,
 }
@@ -281,7 +282,7 @@ impl SimulatedPty {
     /// Every frame on the simulated rig's motor bus, from now on (the first
     /// call only; None after). Bounded like the truth feed
     /// ([`CAN_FEED_CAPACITY`], [`SimulatedPty::can_dropped`]).
-    pub fn take_can_feed(&mut self) -> Option<Receiver<CanRecord>> {
+    pub fn take_can_feed(&mut self) -> Option<Receiver<BusFrame>> {
         let rx = self.can_rx.take()?;
         self.can_enabled.store(true, Ordering::SeqCst);
         Some(rx)

@@ -254,6 +254,17 @@ fn finite(x: f32, field: Field) -> Result<f32, PackError> {
 /// instead. Such a command is sent with kd one code lower (one LSB, within
 /// the quantization of every other command; not reported as clamped).
 pub fn pack_command(cmd: &Command, lim: &Limits) -> Result<Packed, PackError> {
+    let (codes, clamped) = command_codes_of(cmd, lim)?;
+    Ok(Packed {
+        data: pack_codes(codes),
+        clamped,
+    })
+}
+
+/// The fields' codes (p, v, kp, kd, t) and whether any was clamped: the
+/// first half of [`pack_command`], same policy (clamped if finite, refused
+/// if not), for callers that adjust a field before packing.
+pub fn command_codes_of(cmd: &Command, lim: &Limits) -> Result<([u16; 5], bool), PackError> {
     let (p, cp) = float_to_uint(
         finite(cmd.p_des_rad, Field::Position)?,
         lim.p_rad,
@@ -275,10 +286,7 @@ pub fn pack_command(cmd: &Command, lim: &Limits) -> Result<Packed, PackError> {
         KD_BITS,
     );
     let (t, ct) = float_to_uint(finite(cmd.t_ff_nm, Field::Torque)?, lim.t_nm, TORQUE_BITS);
-    Ok(Packed {
-        data: pack_codes([p, v, kp, kd, t]),
-        clamped: cp || cv || ckp || ckd || ct,
-    })
+    Ok(([p, v, kp, kd, t], cp || cv || ckp || ckd || ct))
 }
 
 /// A command frame from codes already computed (p, v, kp, kd, t), each

@@ -46,15 +46,26 @@ impl Direction {
     }
 }
 
-/// A frame as it left the bus.
+/// A frame as it left the bus (and as `/sim/can` records it).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BusFrame {
-    /// End of its transmission (when the receiver has it), s.
+    /// End of its transmission (when the receiver has it), device clock, s.
     pub t_s: f64,
     /// When it was queued, s.
     pub queued_s: f64,
     pub direction: Direction,
     pub frame: CanFrame,
+}
+
+impl BusFrame {
+    /// The data bytes as lowercase hex.
+    pub fn data_hex(&self) -> String {
+        self.frame
+            .payload()
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect()
+    }
 }
 
 /// Counters of the bus.

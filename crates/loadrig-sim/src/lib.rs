@@ -16,11 +16,11 @@ pub mod params;
 pub mod physics;
 pub mod pty;
 
-pub use can::{BusStats, CanBus, Direction};
+pub use can::{BusFrame, BusStats, CanBus, Direction};
 pub use config::{BusSettings, DeviceSettings, LowerLoopSetting, SimConfig, SimConfigError};
 pub use ht04::{DriverSettings, DriverStats, Ht04};
 pub use loadrig_device::mit;
-pub use lockstep::{CanRecord, LockstepError, SimRig};
+pub use lockstep::{LockstepError, SimRig};
 pub use params::{ParamError, RigParams};
 pub use physics::{MechanicalState, Physics, Sensors, Truth};
 pub use pty::{Pty, ServeStats, serve, serve_with};

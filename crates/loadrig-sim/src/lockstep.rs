@@ -15,28 +15,6 @@ use crate::config::SimConfig;
 use crate::ht04::{DriverStats, Ht04};
 use crate::physics::{Physics, Sensors, Truth};
 
-/// One CAN frame as it left the bus, for `/sim/can`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CanRecord {
-    /// Device clock at the end of the frame's transmission, s.
-    pub t_s: f64,
-    pub id: u16,
-    pub direction: Direction,
-    pub len: u8,
-    pub data: [u8; 8],
-}
-
-impl CanRecord {
-    /// The data bytes as lowercase hex.
-    pub fn data_hex(&self) -> String {
-        let mut s = String::with_capacity(16);
-        for b in &self.data[..usize::from(self.len.min(8))] {
-            s.push_str(&format!("{b:02x}"));
-        }
-        s
-    }
-}
-
 /// Physics, the HT04's driver, the CAN bus and the device core in lockstep.
 pub struct SimRig {
     physics: Physics,
@@ -45,6 +23,9 @@ pub struct SimRig {
     rx_fifo: RxFifo,
     firmware: Firmware,
     clutch_max_nm: f64,
+    /// The transducer ADC's mid-code (the simulated sensor gives its code
+    /// signed about it).
+    torque_zero_code: i32,
     now_us: u64,
     servo_period_us: u64,
     physics_steps_per_servo: usize,
@@ -55,7 +36,7 @@ pub struct SimRig {
     /// Device clock (`Telemetry::time_us`) of the latest telemetry frame.
     telemetry_time_us: Option<u64>,
     /// CAN frames since the last [`SimRig::drain_can_log`], when logging.
-    can_log: Option<Vec<CanRecord>>,
+    can_log: Option<Vec<BusFrame>>,
 }
 
 /// Why a rig cannot be simulated with a configuration.
@@ -159,6 +140,7 @@ impl SimRig {
             rx_fifo: RxFifo::new(config.bus.rx_fifo_depth),
             firmware,
             clutch_max_nm: f64::from(config.device.clutch_max_nm),
+            torque_zero_code: 1 << (config.rig.torque_sensor.adc_bits.min(16) - 1),
             physics,
             now_us: 0,
             servo_period_us,
@@ -218,11 +200,10 @@ impl SimRig {
     }
 
     /// The CAN frames since the last call (empty unless logging).
-    pub fn drain_can_log(&mut self) -> Vec<CanRecord> {
-        match &mut self.can_log {
-            Some(log) => core::mem::take(log),
-            None => Vec::new(),
-        }
+    /// (Drained in place: the log keeps its capacity, so that the real-time
+    /// loop does not allocate per tick.)
+    pub fn drain_can_log(&mut self) -> impl Iterator<Item = BusFrame> + '_ {
+        self.can_log.iter_mut().flat_map(|log| log.drain(..))
     }
 
     /// True state behind the sensors.
@@ -266,7 +247,7 @@ impl SimRig {
             bus: &mut self.bus,
             rx_fifo: &mut self.rx_fifo,
             sensors,
-            torque_zero_code: 1 << (self.physics.params().torque_sensor.adc_bits.min(16) - 1),
+            torque_zero_code: self.torque_zero_code,
             duty: 0.0,
         };
         self.firmware.servo_tick(&mut board);
@@ -291,13 +272,7 @@ impl SimRig {
             );
             self.bus.advance(t_s, |bus, bf: BusFrame| {
                 if let Some(log) = log.as_mut() {
-                    log.push(CanRecord {
-                        t_s: bf.t_s,
-                        id: bf.frame.id,
-                        direction: bf.direction,
-                        len: bf.frame.len,
-                        data: bf.frame.data,
-                    });
+                    log.push(bf);
                 }
                 match bf.direction {
                     Direction::ToMotor => {

@@ -60,7 +60,7 @@ fn every_command_is_answered_and_the_bus_load_matches_the_frame_lengths() {
     rig.log_can(true);
     let t = hold(&mut rig, 0.3, 500);
     assert_eq!(t.state, DriveState::Enabled, "faults {:#x}", t.faults);
-    let log = rig.drain_can_log();
+    let log: Vec<_> = rig.drain_can_log().collect();
     let to_motor: Vec<_> = log
         .iter()
         .filter(|r| r.direction == Direction::ToMotor)
@@ -80,26 +80,23 @@ fn every_command_is_answered_and_the_bus_load_matches_the_frame_lengths() {
         "every command answered"
     );
     for r in &to_motor {
-        assert_eq!(r.id, u16::from(cfg.driver.motor_id));
-        assert_eq!(r.len, 8);
+        assert_eq!(r.frame.id, u16::from(cfg.driver.motor_id));
+        assert_eq!(r.frame.len, 8);
         assert_eq!(r.data_hex().len(), 16);
     }
     for r in &from_motor {
-        assert_eq!(r.id, cfg.driver.reply_id);
-        assert_eq!(r.len, 6);
-        assert_eq!(r.data[0], cfg.driver.motor_id);
+        assert_eq!(r.frame.id, cfg.driver.reply_id);
+        assert_eq!(r.frame.len, 6);
+        assert_eq!(r.frame.data[0], cfg.driver.motor_id);
     }
     // Exactly one enter frame, at the first tick after Enable.
     let enters = to_motor
         .iter()
-        .filter(|r| r.data[..8] == mit::ENTER_MOTOR_MODE)
+        .filter(|r| r.frame.data[..8] == mit::ENTER_MOTOR_MODE)
         .count();
     assert_eq!(enters, 1);
     // The bus was busy exactly as long as the frames' bit lengths say.
-    let bits: u32 = log
-        .iter()
-        .map(|r| frame_bits(&CanFrame::new(r.id, &r.data[..usize::from(r.len)])))
-        .sum();
+    let bits: u32 = log.iter().map(|r| frame_bits(&r.frame)).sum();
     let busy_s = rig.bus_stats().busy_s;
     let expected_s = f64::from(bits) / f64::from(cfg.bus.bit_rate_bps);
     // Frames still on the wire at the end are counted busy but not logged.
@@ -151,7 +148,7 @@ fn replies_are_quantized_to_the_field_widths() {
         if r.direction != Direction::FromMotor {
             continue;
         }
-        let d: [u8; 6] = r.data[..6].try_into().expect("6 bytes");
+        let d: [u8; 6] = r.frame.data[..6].try_into().expect("6 bytes");
         let reply = mit::unpack_reply(&d, &lim);
         let codes = (reply.position_rad - lim.p_rad.min) / p_lsb;
         assert!((codes - codes.round()).abs() < 1e-2, "{reply:?}");

@@ -19,13 +19,10 @@ use core::hint::black_box;
 use cortex_m as _;
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
-use loadrig_device::mit::Limits;
-use loadrig_device::{
-    BoardConfig, DeviceConfig, Firmware, LowerLoop, MotorConfig, TransducerCalibration,
-};
+use loadrig_device::{BoardConfig, DeviceConfig, Firmware, LowerLoop};
 use loadrig_proto::{
-    Decoder, DeviceMsg, DriveMode, DriveState, FirmwareVersion, HostFrame, HostMsg, MAX_FRAME_LEN,
-    PROTOCOL_VERSION, ServoGains, SetPoint, capability, encode_frame,
+    Decoder, DeviceMsg, DriveMode, DriveState, HostFrame, HostMsg, MAX_FRAME_LEN, PROTOCOL_VERSION,
+    SetPoint, encode_frame,
 };
 
 use meter::Meter;
@@ -63,55 +60,29 @@ const CH_LOOP_1000: usize = 14;
 const CH_PD_TICK_STALE: usize = 15;
 const CH_CASCADE_TICK_STALE: usize = 16;
 
+/// The firmware's own settings, so that the budget measures what ships.
+#[path = "../../stm32f103/src/config.rs"]
+#[allow(dead_code)]
+mod fw_config;
+
+/// The firmware's device settings with `lower_loop`; the run's rates must
+/// be the firmware's (checked).
 fn device_config(lower_loop: LowerLoop) -> DeviceConfig {
-    // configs/rig/ht04.toml [device], at the servo rate above.
-    DeviceConfig {
-        device_id: 0x4C52_0001,
-        firmware: FirmwareVersion {
-            major: 0,
-            minor: 1,
-            patch: 0,
-        },
-        protocol_version: PROTOCOL_VERSION,
-        servo_rate_hz: SERVO_RATE_HZ,
-        telemetry_rate_hz: TELEMETRY_RATE_HZ,
-        max_telemetry_rate_hz: 2000,
-        watchdog_ms: 50,
-        setpoint_timeout_us: SETPOINT_TIMEOUT_US,
-        torque_limit_nm: 18.0,
-        torque_trip_nm: 19.5,
-        angle_min_rad: -12.566371,
-        angle_max_rad: 12.566371,
-        angle_trip_margin_rad: 0.2,
-        velocity_limit_rad_s: 25.0,
-        clutch_max_nm: 25.0,
-        // Kt 0.075 N·m/A × 6:1.
-        torque_constant_nm_per_a: 0.45,
-        velocity_observer_hz: 150.0,
+    let cfg = DeviceConfig {
         lower_loop,
-        default_gains: ServoGains {
-            pos_kp_per_s: 60.0,
-            vel_kp_nm_s_per_rad: 1.0,
-            vel_ki_nm_per_rad: 40.0,
-            inertia_ff_kg_m2: 0.0046,
-        },
-        flags: capability::TORQUE_SENSOR | capability::CLUTCH | capability::SERVO_LOOPS,
-    }
+        ..fw_config::device_config()
+    };
+    assert!(
+        cfg.servo_rate_hz == SERVO_RATE_HZ
+            && cfg.telemetry_rate_hz == TELEMETRY_RATE_HZ
+            && cfg.setpoint_timeout_us == SETPOINT_TIMEOUT_US,
+        "the budget run's rates differ from firmware/stm32f103/src/config.rs"
+    );
+    cfg
 }
 
-/// configs/rig/ht04.toml [motor_driver], [torque_sensor], [shaft].
 fn board_config() -> BoardConfig {
-    BoardConfig {
-        motor: MotorConfig {
-            motor_id: 1,
-            limits: Limits::ht04(18.0),
-            gear: 1.0,
-            reply_timeout_ticks: 3,
-        },
-        transducer: TransducerCalibration::full_scale(20.0, 12),
-        encoder_counts_per_rev: 4096,
-        encoder_inverted: false,
-    }
+    fw_config::board_config()
 }
 
 #[entry]

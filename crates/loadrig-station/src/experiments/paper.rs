@@ -400,11 +400,7 @@ pub const ROBUSTNESS_FIRST_SEED: u64 = 23;
 pub const ROBUSTNESS_SEEDS: u64 = 40;
 
 fn robustness(sim: &SimConfig, g: &GainSets, threads: usize) -> (Robustness, f64) {
-    let stair_spec = TargetSpec::TorqueLevels {
-        levels_nm: STAIRCASE_NM.to_vec(),
-        step_s: STAIR_STEP_S,
-    };
-    let stair_s = STAIR_STEP_S * STAIRCASE_NM.len() as f64;
+    let (stair_spec, stair_s) = stair_spec();
     let seeds = ROBUSTNESS_FIRST_SEED..ROBUSTNESS_FIRST_SEED + ROBUSTNESS_SEEDS;
     let mut cases = Vec::new();
     let other = other_strategy(sim);
@@ -715,6 +711,13 @@ fn hold_ripple_jobs(sim: &SimConfig, g: &GainSets) -> Vec<(String, bool, Job)> {
     out
 }
 
+/// RMS of `v` about its mean (0 for no samples): a hold's ripple.
+pub fn rms_about_mean(v: &[f64]) -> f64 {
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n).sqrt()
+}
+
 fn hold_ripple(name: &str, mounted: bool, job: &Job, trace: &Trace) -> HoldRipple {
     let target_rad = match job.target {
         TargetSpec::AngleStep { to_rad } => to_rad,
@@ -726,11 +729,6 @@ fn hold_ripple(name: &str, mounted: bool, job: &Job, trace: &Trace) -> HoldRippl
         .iter()
         .filter(|s| s.t_s >= end - POSITION_HOLD_S)
         .collect();
-    let rms_about_mean = |v: &[f64]| {
-        let n = v.len().max(1) as f64;
-        let m = v.iter().sum::<f64>() / n;
-        (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n).sqrt()
-    };
     let measured: Vec<f64> = hold
         .iter()
         .map(|s| f64::from(s.telemetry.torque_nm))
@@ -784,23 +782,15 @@ fn strategy_result(strategy: LowerLoopSetting, runs: &[Result<Trace, RunError>])
         Err(e) => out.trip = Some(format!("constant 10 N·m, {e}")),
     }
     match &runs[TORQUE_SEEDS.len()] {
-        Ok(t) => {
-            let mut worst = (0.0_f64, 0.0_f64);
-            for (i, &level) in STAIRCASE_NM.iter().enumerate() {
-                let from = if i == 0 { 0.0 } else { STAIRCASE_NM[i - 1] };
-                let start = i as f64 * STAIR_STEP_S;
-                if let Ok(h) =
-                    torque_hold(t, 1, start, start + STAIR_STEP_S, STAIR_HOLD_S, from, level)
-                {
-                    worst = (
-                        worst.0.max(h.abs_error_nm),
-                        worst.1.max(h.abs_error_true_nm),
-                    );
-                }
+        Ok(t) => match staircase(t) {
+            Ok(st) => {
+                out.staircase_max_abs_error_nm = Some(st.max_abs_error_nm);
+                out.staircase_max_abs_error_true_nm = Some(st.max_abs_error_true_nm);
             }
-            out.staircase_max_abs_error_nm = Some(worst.0);
-            out.staircase_max_abs_error_true_nm = Some(worst.1);
-        }
+            Err(e) => {
+                out.trip.get_or_insert(format!("staircase metrics: {e}"));
+            }
+        },
         Err(e) => {
             out.trip.get_or_insert(format!("staircase, seed 1: {e}"));
         }
@@ -814,18 +804,8 @@ fn device_servo_jobs(sim: &SimConfig, g: &GainSets) -> Vec<Job> {
         .iter()
         .map(|&seed| torque_job(sim, g, &g.arc, seed, constant_spec(), TORQUE_RUN_S))
         .collect();
-    let stair_spec = TargetSpec::TorqueLevels {
-        levels_nm: STAIRCASE_NM.to_vec(),
-        step_s: STAIR_STEP_S,
-    };
-    jobs.push(torque_job(
-        sim,
-        g,
-        &g.arc,
-        1,
-        stair_spec,
-        STAIR_STEP_S * STAIRCASE_NM.len() as f64,
-    ));
+    let (stair_spec, stair_s) = stair_spec();
+    jobs.push(torque_job(sim, g, &g.arc, 1, stair_spec, stair_s));
     jobs
 }
 
@@ -878,6 +858,46 @@ pub fn torque_job(
     }
 }
 
+/// Table 4's figures from a staircase run (seed 1).
+fn staircase(trace: &Trace) -> Result<TorqueStaircase, RunError> {
+    let mut steps = Vec::new();
+    for (i, &level) in STAIRCASE_NM.iter().enumerate() {
+        let from = if i == 0 { 0.0 } else { STAIRCASE_NM[i - 1] };
+        let start = i as f64 * STAIR_STEP_S;
+        steps.push(torque_hold(
+            trace,
+            1,
+            start,
+            start + STAIR_STEP_S,
+            STAIR_HOLD_S,
+            from,
+            level,
+        )?);
+    }
+    let max = |f: fn(&TorqueHold) -> f64| steps.iter().map(f).fold(0.0, f64::max);
+    Ok(TorqueStaircase {
+        max_abs_error_nm: max(|s| s.abs_error_nm),
+        max_abs_error_true_nm: max(|s| s.abs_error_true_nm),
+        max_overshoot_true_nm: max(|s| s.overshoot_true_nm),
+        max_settling_time_s: steps
+            .iter()
+            .map(|s| s.settling_time_s)
+            .try_fold(0.0, |acc: f64, s| s.map(|v| acc.max(v))),
+        steps,
+    })
+}
+
+/// Table 4's target (the paper's staircase, slewed) and its length, s.
+fn stair_spec() -> (TargetSpec, f64) {
+    (
+        TargetSpec::TorqueLevels {
+            levels_nm: STAIRCASE_NM.to_vec(),
+            step_s: STAIR_STEP_S,
+        },
+        STAIR_STEP_S * STAIRCASE_NM.len() as f64,
+    )
+}
+
 fn constant_spec() -> TargetSpec {
     TargetSpec::TorqueLevels {
         levels_nm: vec![TORQUE_CONSTANT_NM],
@@ -916,18 +936,10 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
             push(position_jobs(&s, &g.vs_pid)),
         ));
     }
-    let constant = push(
-        TORQUE_SEEDS
-            .iter()
-            .map(|&seed| torque_job(sim, g, &g.arc, seed, constant_spec(), TORQUE_RUN_S))
-            .collect(),
-    );
-    let stair_spec = TargetSpec::TorqueLevels {
-        levels_nm: STAIRCASE_NM.to_vec(),
-        step_s: STAIR_STEP_S,
-    };
-    let stair_s = STAIR_STEP_S * STAIRCASE_NM.len() as f64;
-    let stair = push(vec![torque_job(sim, g, &g.arc, 1, stair_spec, stair_s)]);
+    // Tables 3 and 4: the constant runs, then the staircase.
+    let device_servo = push(device_servo_jobs(sim, g));
+    let constant = device_servo.start..device_servo.end - 1;
+    let stair = device_servo.end - 1..device_servo.end;
     let lower = push(vec![
         torque_job(
             sim,
@@ -1021,32 +1033,7 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
         mean_error_true_nm,
     };
 
-    let stair_trace = &traces[stair.start];
-    let mut steps = Vec::new();
-    for (i, &level) in STAIRCASE_NM.iter().enumerate() {
-        let from = if i == 0 { 0.0 } else { STAIRCASE_NM[i - 1] };
-        let start = i as f64 * STAIR_STEP_S;
-        steps.push(torque_hold(
-            stair_trace,
-            1,
-            start,
-            start + STAIR_STEP_S,
-            STAIR_HOLD_S,
-            from,
-            level,
-        )?);
-    }
-    let max = |f: fn(&TorqueHold) -> f64| steps.iter().map(f).fold(0.0, f64::max);
-    let torque_staircase = TorqueStaircase {
-        max_abs_error_nm: max(|s| s.abs_error_nm),
-        max_abs_error_true_nm: max(|s| s.abs_error_true_nm),
-        max_overshoot_true_nm: max(|s| s.overshoot_true_nm),
-        max_settling_time_s: steps
-            .iter()
-            .map(|s| s.settling_time_s)
-            .try_fold(0.0, |acc: f64, s| s.map(|v| acc.max(v))),
-        steps,
-    };
+    let torque_staircase = staircase(&traces[stair.start])?;
 
     let torque_lower_loop = TorqueLowerLoop {
         device: constant_hold(&traces[constant.start], 1)?,

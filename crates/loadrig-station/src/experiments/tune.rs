@@ -31,8 +31,8 @@ use loadrig_sim::SimConfig;
 use super::gains::GainSets;
 use super::harness::{HostStalls, RunError, Trace};
 use super::paper::{
-    Job, POSITION_HOLD_S, POSITION_RUN_S, TargetSpec, position_jobs, run_jobs, torque_hold,
-    torque_job,
+    Job, POSITION_HOLD_S, POSITION_RUN_S, TargetSpec, position_jobs, rms_about_mean, run_jobs,
+    torque_hold, torque_job,
 };
 use loadrig_control::LowerConfig;
 use loadrig_control::metrics::{self, Band, StepSpec, TimeWindow};
@@ -311,9 +311,7 @@ fn position_cost(trace: &Trace, target_rad: f64) -> Result<f64, RunError> {
         .filter(|s| s.t_s >= POSITION_RUN_S - POSITION_HOLD_S)
         .map(|s| s.truth.transducer_torque_nm)
         .collect();
-    let n = hold.len().max(1) as f64;
-    let mean = hold.iter().sum::<f64>() / n;
-    let ripple_nm = (hold.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / n).sqrt();
+    let ripple_nm = rms_about_mean(&hold);
     Ok((ess + rms + 0.2 * m.overshoot_abs).to_degrees()
         + 0.2 * m.settling_time_s.unwrap_or(5.0)
         + RIPPLE_COST_DEG_PER_NM * ripple_nm)

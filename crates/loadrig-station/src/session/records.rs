@@ -149,10 +149,10 @@ pub(crate) fn link(t_s: f64, s: &loadrig_link::LinkStats, dropped: u64) -> rec::
 
 /// The simulator's ground truth at the instant of a telemetry frame.
 /// One frame of the simulated rig's motor bus at session time `t_s`.
-pub(crate) fn sim_can(t_s: f64, f: &loadrig_link::CanRecord) -> rec::SimCan {
+pub(crate) fn sim_can(t_s: f64, f: &loadrig_link::BusFrame) -> rec::SimCan {
     rec::SimCan {
         t_s,
-        id: f.id,
+        id: f.frame.id,
         dir: f.direction.as_str().to_string(),
         data_hex: f.data_hex(),
     }

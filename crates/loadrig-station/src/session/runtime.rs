@@ -166,7 +166,7 @@ pub(crate) struct Runtime {
     port: Option<PortSlot>,
     port_name: Option<Arc<str>>,
     truth_rx: Option<Receiver<TruthSample>>,
-    can_rx: Option<Receiver<loadrig_link::CanRecord>>,
+    can_rx: Option<Receiver<loadrig_link::BusFrame>>,
     handshake: Option<HandshakeReply>,
     limits: Option<RigLimits>,
     reconnect: Option<ReconnectPlan>,
