@@ -438,9 +438,22 @@ impl Device {
             MotorRequest::SetZero => Some(SET_ZERO),
             MotorRequest::Command(c) => {
                 let lim = &self.motor_cfg.limits;
-                // The fields coded (refused when not finite); the residuals
-                // from the codes, then the torque field again.
-                let ([p, v, kp, kd, _], clamped) = loadrig_mit::command_codes_of(c, lim).ok()?;
+                let finite = c.p_des_rad.is_finite()
+                    && c.v_des_rad_s.is_finite()
+                    && c.kp_nm_per_rad.is_finite()
+                    && c.kd_nm_s_per_rad.is_finite()
+                    && c.t_ff_nm.is_finite();
+                if !finite {
+                    return None;
+                }
+                // Each field coded once, the residuals from the codes (not
+                // through `command_codes_of`, which codes the torque field
+                // before the residual too: +550 instructions a tick, 51.6 %
+                // of the F103 at worst instead of 49.3 %).
+                let (p, cp) = float_to_uint(c.p_des_rad, lim.p_rad, POSITION_BITS);
+                let (v, cv) = float_to_uint(c.v_des_rad_s, lim.v_rad_s, VELOCITY_BITS);
+                let (kp, ckp) = float_to_uint(c.kp_nm_per_rad, lim.kp_nm_per_rad, KP_BITS);
+                let (kd, ckd) = float_to_uint(c.kd_nm_s_per_rad, lim.kd_nm_s_per_rad, KD_BITS);
                 if kp != 0 {
                     let kp_q = uint_to_float(kp, lim.kp_nm_per_rad, KP_BITS);
                     let p_q = uint_to_float(p, lim.p_rad, POSITION_BITS);
@@ -456,7 +469,7 @@ impl Device {
                     c.t_ff_nm += half_lsb;
                 }
                 let (t, ct) = float_to_uint(c.t_ff_nm, lim.t_nm, TORQUE_BITS);
-                if clamped || ct {
+                if cp || cv || ckp || ckd || ct {
                     self.stats.motor_clamped += 1;
                 }
                 Some(loadrig_mit::pack_codes([p, v, kp, kd, t]))
