@@ -295,8 +295,9 @@ impl Device {
     /// Bytes from the UART, received at `now_us`.
     pub fn receive(&mut self, now_us: u64, bytes: &[u8]) {
         self.now_us = self.now_us.max(now_us);
-        for &b in bytes {
-            if let Some(Ok(frame)) = self.decoder.push(b) {
+        let mut rest = bytes;
+        while let Some(result) = self.decoder.pull(&mut rest) {
+            if let Ok(frame) = result {
                 self.handle(frame);
             }
         }

@@ -380,14 +380,20 @@ impl<T: Transport> Link<T> {
             return Ok(());
         }
         let now = Instant::now();
-        for i in 0..n.min(READ_CHUNK) {
-            match self.decoder.push(self.rx_buf[i]) {
-                Some(Ok(msg)) => {
+        let end = n.min(READ_CHUNK);
+        let mut pos = 0;
+        while pos < end {
+            let mut rest = &self.rx_buf[pos..end];
+            let Some(result) = self.decoder.pull(&mut rest) else {
+                break;
+            };
+            pos = end - rest.len();
+            match result {
+                Ok(msg) => {
                     self.account(now, &msg);
                     self.queue.push_back(msg);
                 }
-                Some(Err(e)) => tracing::debug!("dropped a frame from {}: {e}", self.name),
-                None => {}
+                Err(e) => tracing::debug!("dropped a frame from {}: {e}", self.name),
             }
         }
         Ok(())

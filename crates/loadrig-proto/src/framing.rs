@@ -9,7 +9,16 @@ use crate::cobs;
 /// The frame check: CRC-32/ISO-HDLC (poly 0x04C11DB7 reflected, init and
 /// xorout 0xFFFFFFFF; check value 0xCBF43926), appended least significant
 /// byte first.
-pub const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+pub const CRC: crc::Crc<u32, CrcTable> = crc::Crc::<u32, CrcTable>::new(&crc::CRC_32_ISO_HDLC);
+
+/// The CRC's lookup table: slice-by-16 (16 KiB) on the host, where the
+/// lockstep harness frames thousands of messages per simulated second; one
+/// 1 KiB table on the device, whose flash is 64 KiB. Both give the same
+/// checksum.
+#[cfg(feature = "std")]
+pub type CrcTable = crc::Table<16>;
+#[cfg(not(feature = "std"))]
+pub type CrcTable = crc::Table<1>;
 
 /// Bytes of CRC after the postcard payload.
 pub const CRC_LEN: usize = 4;
@@ -198,12 +207,38 @@ impl<M: WireMessage> Decoder<M> {
     }
 
     /// Push a chunk of bytes, calling `on_frame` for each completed frame.
-    pub fn feed(&mut self, bytes: &[u8], mut on_frame: impl FnMut(Result<M, DecodeError>)) {
-        for &b in bytes {
-            if let Some(r) = self.push(b) {
-                on_frame(r);
+    pub fn feed(&mut self, mut bytes: &[u8], mut on_frame: impl FnMut(Result<M, DecodeError>)) {
+        while let Some(r) = self.pull(&mut bytes) {
+            on_frame(r);
+        }
+    }
+
+    /// Consume `bytes` up to and including the first delimiter that ends a
+    /// frame, and return that frame; `None` when the bytes ran out first
+    /// (everything was consumed). The same as [`Decoder::push`] on each byte,
+    /// but runs between delimiters are copied in one go.
+    pub fn pull(&mut self, bytes: &mut &[u8]) -> Option<Result<M, DecodeError>> {
+        while !bytes.is_empty() {
+            let run = bytes.iter().position(|&b| b == 0).unwrap_or(bytes.len());
+            let (block, rest) = bytes.split_at(run);
+            self.stats.bytes += block.len() as u64;
+            let room = self.buf.len() - self.len;
+            let take = block.len().min(room);
+            self.buf[self.len..self.len + take].copy_from_slice(&block[..take]);
+            self.len += take;
+            if take < block.len() {
+                self.overflowed = true;
+            }
+            let Some((_, after)) = rest.split_first() else {
+                *bytes = rest;
+                return None;
+            };
+            *bytes = after;
+            if let Some(r) = self.push(0) {
+                return Some(r);
             }
         }
+        None
     }
 
     fn decode_block(block: &mut [u8]) -> Result<M, DecodeError> {

@@ -236,3 +236,42 @@ fn decode_chunked<M: WireMessage>(stream: &[u8], cuts: &[usize]) -> Vec<M> {
     }
     oks
 }
+
+proptest! {
+    /// `feed` (which copies runs between delimiters in one go through
+    /// `pull`) gives exactly what `push` gives byte by byte, for any stream
+    /// cut into any chunks: valid frames, garbage, and runs longer than a
+    /// frame (oversize) alike, with the same counters.
+    #[test]
+    fn chunked_feed_equals_bytewise_push(
+        pieces in proptest::collection::vec(
+            prop_oneof![
+                device_msg(finite_f32()).prop_map(|m| frame(&m)),
+                proptest::collection::vec(any::<u8>(), 0..40),
+                proptest::collection::vec(1u8..=255, 150..400),
+            ],
+            0..12,
+        ),
+        cuts in proptest::collection::vec(0usize..64, 0..20),
+    ) {
+        let stream: Vec<u8> = pieces.concat();
+        let mut bytewise = Decoder::<DeviceMsg>::new();
+        let mut want = Vec::new();
+        for &b in &stream {
+            if let Some(r) = bytewise.push(b) {
+                want.push(r);
+            }
+        }
+        let mut chunked = Decoder::<DeviceMsg>::new();
+        let mut got = Vec::new();
+        let mut rest = stream.as_slice();
+        for &c in &cuts {
+            let (chunk, r) = rest.split_at(c.min(rest.len()));
+            chunked.feed(chunk, |m| got.push(m));
+            rest = r;
+        }
+        chunked.feed(rest, |m| got.push(m));
+        prop_assert_eq!(got, want);
+        prop_assert_eq!(chunked.stats(), bytewise.stats());
+    }
+}

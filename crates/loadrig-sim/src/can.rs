@@ -98,6 +98,11 @@ pub struct CanBus {
     pending: Vec<Pending>,
     in_flight: Option<(f64, Pending)>,
     idle_from_s: f64,
+    /// Nothing happens on the bus before this instant (the end of the frame
+    /// in flight, or the earliest a pending frame can start; never later
+    /// than either), so that [`CanBus::advance`] can return at once before
+    /// it.
+    next_event_s: f64,
     stats: BusStats,
 }
 
@@ -109,6 +114,7 @@ impl CanBus {
             pending: Vec::with_capacity(8),
             in_flight: None,
             idle_from_s: 0.0,
+            next_event_s: f64::INFINITY,
             stats: BusStats::default(),
         }
     }
@@ -141,6 +147,7 @@ impl CanBus {
             direction: Direction::ToMotor,
             frame,
         });
+        self.next_event_s = self.next_event_s.min(now_s.max(self.idle_from_s));
         true
     }
 
@@ -151,6 +158,7 @@ impl CanBus {
             direction: Direction::FromMotor,
             frame,
         });
+        self.next_event_s = self.next_event_s.min(ready_s.max(self.idle_from_s));
     }
 
     /// A reply was lost at the STM32's full receive FIFO.
@@ -161,10 +169,18 @@ impl CanBus {
     /// Run the bus up to `until_s`; every frame whose transmission ends by
     /// then is passed to `deliver` in the order it ended. A frame delivered
     /// may queue another (a reply) through the bus handed back.
-    pub fn advance(&mut self, until_s: f64, mut deliver: impl FnMut(&mut CanBus, BusFrame)) {
+    #[inline]
+    pub fn advance(&mut self, until_s: f64, deliver: impl FnMut(&mut CanBus, BusFrame)) {
+        if self.next_event_s <= until_s {
+            self.advance_events(until_s, deliver);
+        }
+    }
+
+    fn advance_events(&mut self, until_s: f64, mut deliver: impl FnMut(&mut CanBus, BusFrame)) {
         loop {
             if let Some((end_s, p)) = self.in_flight {
                 if end_s > until_s {
+                    self.next_event_s = end_s;
                     return;
                 }
                 self.in_flight = None;
@@ -188,16 +204,19 @@ impl CanBus {
             // Idle: the next frame starts when the bus is free and a frame
             // is ready; among those ready then, the lowest id wins.
             let Some(earliest_s) = self.pending.iter().map(|p| p.ready_s).reduce(f64::min) else {
+                self.next_event_s = f64::INFINITY;
                 return;
             };
             let start_s = earliest_s.max(self.idle_from_s);
             if start_s > until_s {
+                self.next_event_s = start_s;
                 return;
             }
             let Some(i) = (0..self.pending.len())
                 .filter(|&i| self.pending[i].ready_s <= start_s)
                 .min_by_key(|&i| (self.pending[i].frame.id, i))
             else {
+                self.next_event_s = start_s;
                 return;
             };
             let p = self.pending.remove(i);
@@ -334,21 +353,23 @@ static STUFF_TABLE: [[u8; 256]; 9] = {
 /// A byte at a time through [`STUFF_TABLE`].
 #[inline]
 fn stuff_bits(v: u128, n: u32) -> u32 {
+    debug_assert!((1..=128).contains(&n));
+    // Left-aligned, so that the bits are read as whole bytes from the top.
+    let bytes = (v << (128 - n)).to_be_bytes();
+    let whole = (n / 8) as usize;
     let mut stuffed = 0u32;
     let mut state = 8u8;
-    let mut left = n;
-    while left >= 8 {
-        let byte = ((v >> (left - 8)) & 0xFF) as usize;
-        let e = STUFF_TABLE[usize::from(state)][byte];
+    for &byte in &bytes[..whole] {
+        let e = STUFF_TABLE[usize::from(state)][usize::from(byte)];
         stuffed += u32::from(e >> 4);
         state = e & 0x0F;
-        left -= 8;
     }
-    while left > 0 {
-        let (next, s) = stuff_step(state, ((v >> (left - 1)) & 1) as u8);
-        state = next;
-        stuffed += u32::from(s);
-        left -= 1;
+    if let Some(&last) = bytes.get(whole) {
+        for k in 0..n % 8 {
+            let (next, s) = stuff_step(state, (last >> (7 - k)) & 1);
+            state = next;
+            stuffed += u32::from(s);
+        }
     }
     stuffed
 }
@@ -359,7 +380,11 @@ pub fn frame_bits(frame: &CanFrame) -> u32 {
     let len = u32::from(frame.len.min(8));
     // SOF (0), 11-bit id, RTR, IDE, r0 (all 0), DLC: 19 bits.
     let header = (u32::from(frame.id & 0x7FF) << 7) | len;
-    let mut crc = crc15_bits(0, header, 19);
+    // Its top 3 bits bit by bit, then two whole bytes through the table.
+    let mut crc = crc15_bits(0, header >> 16, 3);
+    for byte in [(header >> 8) as u8, header as u8] {
+        crc = ((crc << 8) & 0x7FFF) ^ CRC15_TABLE[usize::from(((crc >> 7) as u8) ^ byte)];
+    }
     let mut v: u128 = u128::from(header);
     for &byte in frame.payload() {
         crc = ((crc << 8) & 0x7FFF) ^ CRC15_TABLE[usize::from(((crc >> 7) as u8) ^ byte)];

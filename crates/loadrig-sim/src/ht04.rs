@@ -75,7 +75,10 @@ pub struct Ht04 {
     history: Vec<f64>,
     head: usize,
     filled: usize,
-    step_s: f64,
+    /// 1 / (the velocity window's span), 1/s.
+    inv_window_s: f64,
+    /// The CAN timeout, s (0 = never).
+    timeout_s: f64,
     velocity_rad_s: f64,
     torque_cmd_nm: f64,
     stats: DriverStats,
@@ -95,7 +98,8 @@ impl Ht04 {
             history: vec![0.0; window + 1],
             head: 0,
             filled: 0,
-            step_s,
+            inv_window_s: 1.0 / (window as f64 * step_s),
+            timeout_s: f64::from(cfg.can_timeout_ms) * 1e-3,
             velocity_rad_s: 0.0,
             torque_cmd_nm: 0.0,
             stats: DriverStats::default(),
@@ -180,16 +184,16 @@ impl Ht04 {
         let p = self.position_rad(physics);
         let n = self.history.len();
         self.history[self.head] = p;
-        let oldest = (self.head + 1) % n;
+        let oldest = if self.head + 1 == n { 0 } else { self.head + 1 };
         self.filled = (self.filled + 1).min(n);
         self.velocity_rad_s = if self.filled == n {
-            (p - self.history[oldest]) / ((n - 1) as f64 * self.step_s)
+            (p - self.history[oldest]) * self.inv_window_s
         } else {
             0.0
         };
         self.head = oldest;
 
-        let timeout_s = f64::from(self.cfg.can_timeout_ms) * 1e-3;
+        let timeout_s = self.timeout_s;
         if self.motor_mode && timeout_s > 0.0 && t_s - self.last_command_s > timeout_s {
             self.motor_mode = false;
             self.stats.can_timeouts += 1;

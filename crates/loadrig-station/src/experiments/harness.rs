@@ -6,8 +6,8 @@
 
 use loadrig_control::{Chain, ChainConfig, Controller, Internals, Target};
 use loadrig_proto::{
-    Decoder, DeviceMsg, DriveState, HostFrame, HostMsg, PROTOCOL_VERSION, RejectReason, Telemetry,
-    encode_frame_vec,
+    Decoder, DeviceMsg, DriveState, HostFrame, HostMsg, MAX_FRAME_LEN, PROTOCOL_VERSION,
+    RejectReason, Telemetry, encode_frame,
 };
 use loadrig_sim::{SimConfig, SimRig, Truth};
 
@@ -162,6 +162,9 @@ pub struct LockstepHost {
     last_seq: Option<u32>,
     gaps: u64,
     handshake: Option<u16>,
+    /// The device's bytes since the last telemetry (kept, so that the loop
+    /// does not allocate per frame).
+    rx_bytes: Vec<u8>,
 }
 
 impl LockstepHost {
@@ -175,6 +178,7 @@ impl LockstepHost {
             last_seq: None,
             gaps: 0,
             handshake: None,
+            rx_bytes: Vec::with_capacity(4096),
         })
     }
 
@@ -186,8 +190,9 @@ impl LockstepHost {
         self.seq = self.seq.wrapping_add(1);
         // HostFrame always fits the payload limit (a proto test checks the
         // worst case), so this cannot fail.
-        if let Ok(bytes) = encode_frame_vec(&HostFrame { seq: self.seq, msg }) {
-            self.rig.host_write(&bytes);
+        let mut buf = [0u8; MAX_FRAME_LEN];
+        if let Ok(bytes) = encode_frame(&HostFrame { seq: self.seq, msg }, &mut buf) {
+            self.rig.host_write(bytes);
         }
     }
 
@@ -196,17 +201,17 @@ impl LockstepHost {
         if !self.rig.run_until_telemetry(10_000) {
             return Err(RunError::NoTelemetry);
         }
-        let bytes = self.rig.take_output();
+        self.rx_bytes.clear();
+        self.rig.drain_output_into(&mut self.rx_bytes);
         let mut fresh = None;
-        let mut rejects = Vec::new();
         let mut hello = None;
-        self.rx.feed(&bytes, |m| match m {
+        let rejects = &mut self.rejects;
+        self.rx.feed(&self.rx_bytes, |m| match m {
             Ok(DeviceMsg::Telemetry(t)) => fresh = Some(t),
             Ok(DeviceMsg::Reject { reason, .. }) => rejects.push(reason),
             Ok(DeviceMsg::HelloReply(r)) => hello = Some(r.protocol_version),
             _ => {}
         });
-        self.rejects.extend(rejects);
         if hello.is_some() {
             self.handshake = hello;
         }
