@@ -216,6 +216,7 @@ pub enum BoardConfigError {
     MotorLimits(loadrig_mit::InvalidLimits),
     Gear,
     Transducer,
+    Device(crate::DeviceConfigError),
 }
 
 impl core::fmt::Display for BoardConfigError {
@@ -225,6 +226,7 @@ impl core::fmt::Display for BoardConfigError {
             BoardConfigError::Gear => {
                 write!(f, "the motor's gear factor must be finite and positive")
             }
+            BoardConfigError::Device(e) => write!(f, "{e}"),
             BoardConfigError::Transducer => write!(
                 f,
                 "the transducer calibration needs a finite non-zero gain, a finite zero code and a positive range"
@@ -291,7 +293,7 @@ impl Firmware {
     pub fn new(device: DeviceConfig, board: BoardConfig) -> Result<Self, BoardConfigError> {
         board.validate()?;
         Ok(Self {
-            device: Device::new(device, board.motor),
+            device: Device::new(device, board.motor).map_err(BoardConfigError::Device)?,
             replies: ReplyFilter::new(board.motor.motor_id, board.motor.limits),
             encoder: EncoderCounter::new(board.encoder_counts_per_rev, board.encoder_inverted),
             cfg: board,

@@ -46,8 +46,12 @@ pub struct DeviceConfig {
     pub setpoint_timeout_us: u32,
     /// Torque command limit at the reducer output.
     pub torque_limit_nm: f32,
-    /// |measured torque| above this latches `OVER_TORQUE`.
+    /// |measured torque| above this latches `OVER_TORQUE`. It is checked on
+    /// the tared reading and on the raw one, so a tare cannot move the trip.
     pub torque_trip_nm: f32,
+    /// A tare is refused when the transducer reads more than this at rest:
+    /// a larger reading means a load on the shaft, not the zero offset.
+    pub tare_max_nm: f32,
     /// Allowed range of the reducer-output angle; position set points are
     /// clamped into it, leaving it by more than `angle_trip_margin_rad`
     /// latches `ANGLE_LIMIT`.
@@ -68,6 +72,124 @@ pub struct DeviceConfig {
     pub default_gains: ServoGains,
     /// Capability flags reported in the handshake.
     pub flags: u16,
+}
+
+/// A [`DeviceConfig`] value the device cannot run with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DeviceConfigError {
+    /// The setting, as named in [`DeviceConfig`].
+    pub field: &'static str,
+    /// What it must be.
+    pub requirement: &'static str,
+}
+
+impl core::fmt::Display for DeviceConfigError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(
+            f,
+            "device setting `{}` must be {}: fix the firmware or rig configuration",
+            self.field, self.requirement
+        )
+    }
+}
+
+impl DeviceConfig {
+    /// Every setting the limits, the clamps and the timers rely on: finite,
+    /// in order, non-zero where a division or a period needs it. (A NaN or
+    /// an inverted range here would make `f32::clamp` panic in the servo
+    /// tick, or a limit check never trip.)
+    pub fn validate(&self) -> Result<(), DeviceConfigError> {
+        fn need(
+            ok: bool,
+            field: &'static str,
+            requirement: &'static str,
+        ) -> Result<(), DeviceConfigError> {
+            if ok {
+                Ok(())
+            } else {
+                Err(DeviceConfigError { field, requirement })
+            }
+        }
+        let positive = |x: f32| x.is_finite() && x > 0.0;
+        let non_negative = |x: f32| x.is_finite() && x >= 0.0;
+        need(
+            (1..=100_000).contains(&self.servo_rate_hz),
+            "servo_rate_hz",
+            "between 1 and 100000 Hz",
+        )?;
+        need(
+            self.max_telemetry_rate_hz > 0,
+            "max_telemetry_rate_hz",
+            "at least 1 Hz",
+        )?;
+        need(
+            self.telemetry_rate_hz > 0 && self.telemetry_rate_hz <= self.max_telemetry_rate_hz,
+            "telemetry_rate_hz",
+            "between 1 Hz and max_telemetry_rate_hz",
+        )?;
+        need(self.watchdog_ms > 0, "watchdog_ms", "at least 1 ms")?;
+        need(
+            positive(self.torque_limit_nm),
+            "torque_limit_nm",
+            "finite and positive",
+        )?;
+        need(
+            positive(self.torque_trip_nm),
+            "torque_trip_nm",
+            "finite and positive",
+        )?;
+        need(
+            non_negative(self.tare_max_nm) && self.tare_max_nm < self.torque_trip_nm,
+            "tare_max_nm",
+            "finite, not negative and below torque_trip_nm",
+        )?;
+        need(
+            self.angle_min_rad.is_finite()
+                && self.angle_max_rad.is_finite()
+                && self.angle_min_rad < self.angle_max_rad,
+            "angle_min_rad / angle_max_rad",
+            "finite with angle_min_rad < angle_max_rad",
+        )?;
+        need(
+            non_negative(self.angle_trip_margin_rad),
+            "angle_trip_margin_rad",
+            "finite and not negative",
+        )?;
+        need(
+            positive(self.velocity_limit_rad_s),
+            "velocity_limit_rad_s",
+            "finite and positive",
+        )?;
+        need(
+            non_negative(self.clutch_max_nm),
+            "clutch_max_nm",
+            "finite and not negative",
+        )?;
+        need(
+            non_negative(self.torque_constant_nm_per_a),
+            "torque_constant_nm_per_a",
+            "finite and not negative",
+        )?;
+        need(
+            positive(self.velocity_observer_hz),
+            "velocity_observer_hz",
+            "finite and positive",
+        )?;
+        let g = &self.default_gains;
+        need(
+            [
+                g.pos_kp_per_s,
+                g.vel_kp_nm_s_per_rad,
+                g.vel_ki_nm_per_rad,
+                g.inertia_ff_kg_m2,
+            ]
+            .into_iter()
+            .all(non_negative),
+            "default_gains",
+            "finite and not negative",
+        )?;
+        Ok(())
+    }
 }
 
 /// The motor's state from its latest reply, at the reducer output.
@@ -134,6 +256,11 @@ pub struct DeviceStats {
     pub motor_reply_misses: u64,
     /// Motor commands whose fields were clamped into the driver's ranges.
     pub motor_clamped: u64,
+    /// Ticks or receptions whose time was earlier than the latest seen (a
+    /// clock fault: the timers then count servo ticks instead).
+    pub clock_backwards: u64,
+    /// Ticks with a non-finite reading (the reading was not taken).
+    pub non_finite_inputs: u64,
 }
 
 /// Messages the device can hold for the UART (about 2 KiB of the F103's 20 KiB RAM).
@@ -157,11 +284,19 @@ pub struct Device {
     faults: u16,
     status: u16,
     last_host_frame_us: u64,
+    /// Servo ticks since the last host frame: the watchdog trips on this or
+    /// on the clock, whichever says later, so a clock that stops or goes
+    /// backwards cannot hold it off.
+    ticks_since_host_frame: u32,
     last_host_seq: Option<u32>,
     last_setpoint_seq: u32,
     setpoint: SetPoint,
     /// When the last set point arrived (or the drive was enabled).
     last_setpoint_us: u64,
+    /// Servo ticks since then (as for the watchdog).
+    ticks_since_setpoint: u32,
+    /// Servo period, µs.
+    servo_period_us: u64,
     /// Motor angle held while the set point is stale.
     stale_hold_rad: f32,
     /// The motor PD's position command: follows the set point at no more
@@ -202,9 +337,12 @@ pub struct Device {
 
 impl Device {
     /// A device with firmware settings `cfg` commanding the motor `motor`.
-    pub fn new(cfg: DeviceConfig, motor: MotorConfig) -> Self {
+    /// Refuses settings that would make a limit, a clamp or a timer
+    /// meaningless ([`DeviceConfig::validate`]).
+    pub fn new(cfg: DeviceConfig, motor: MotorConfig) -> Result<Self, DeviceConfigError> {
+        cfg.validate()?;
         let dt = 1.0 / cfg.servo_rate_hz.max(1) as f32;
-        Self {
+        Ok(Self {
             decoder: Decoder::new(),
             tx: [None; TX_QUEUE],
             tx_head: 0,
@@ -218,10 +356,13 @@ impl Device {
             faults: 0,
             status: 0,
             last_host_frame_us: 0,
+            ticks_since_host_frame: 0,
             last_host_seq: None,
             last_setpoint_seq: 0,
             setpoint: SetPoint::Torque { torque_nm: 0.0 },
             last_setpoint_us: 0,
+            ticks_since_setpoint: 0,
+            servo_period_us: 1_000_000 / u64::from(cfg.servo_rate_hz.max(1)),
             stale_hold_rad: 0.0,
             pd_ref_rad: None,
             servo: ServoLoops::new(cfg.default_gains),
@@ -249,7 +390,7 @@ impl Device {
             clutch_engaged: false,
             clutch_torque_nm: 0.0,
             cfg,
-        }
+        })
     }
 
     pub fn config(&self) -> &DeviceConfig {
@@ -294,7 +435,7 @@ impl Device {
 
     /// Bytes from the UART, received at `now_us`.
     pub fn receive(&mut self, now_us: u64, bytes: &[u8]) {
-        self.now_us = self.now_us.max(now_us);
+        self.advance_clock(now_us);
         let mut rest = bytes;
         while let Some(result) = self.decoder.pull(&mut rest) {
             if let Ok(frame) = result {
@@ -311,8 +452,22 @@ impl Device {
     /// One servo tick at `now_us` with fresh readings; returns what to apply.
     pub fn tick(&mut self, now_us: u64, inputs: &Inputs) -> Outputs {
         let dt_s = self.dt_s;
-        self.now_us = self.now_us.max(now_us);
-        match inputs.motor {
+        self.advance_clock(now_us);
+        self.ticks_since_host_frame = self.ticks_since_host_frame.saturating_add(1);
+        self.ticks_since_setpoint = self.ticks_since_setpoint.saturating_add(1);
+        let finite = inputs.shaft_angle_rad.is_finite()
+            && inputs.torque_raw_nm.is_finite()
+            && inputs.motor.is_none_or(|m| {
+                m.angle_rad.is_finite() && m.velocity_rad_s.is_finite() && m.torque_nm.is_finite()
+            });
+        if !finite {
+            // A reading that is not a number is a sensor or conversion
+            // fault: latch it and keep the previous readings, so that the
+            // observers and filters are not poisoned.
+            self.stats.non_finite_inputs += 1;
+            self.raise(fault::NOT_FINITE);
+        }
+        match inputs.motor.filter(|_| finite) {
             Some(m) => {
                 self.motor_seen = true;
                 self.ticks_since_reply = 0;
@@ -326,13 +481,15 @@ impl Device {
                 self.stats.motor_reply_misses += 1;
             }
         }
-        self.shaft_angle_rad = inputs.shaft_angle_rad;
-        self.torque_raw_nm = inputs.torque_raw_nm;
         self.torque_saturated = inputs.torque_saturated;
-        // ~10 ms low-pass of the raw torque, used by the tare.
-        let a = (dt_s / 0.01).min(1.0);
-        self.torque_filtered_raw_nm += a * (inputs.torque_raw_nm - self.torque_filtered_raw_nm);
-        self.shaft_obs.update(inputs.shaft_angle_rad, dt_s);
+        if finite {
+            self.shaft_angle_rad = inputs.shaft_angle_rad;
+            self.torque_raw_nm = inputs.torque_raw_nm;
+            // ~10 ms low-pass of the raw torque, used by the tare.
+            let a = (dt_s / 0.01).min(1.0);
+            self.torque_filtered_raw_nm += a * (inputs.torque_raw_nm - self.torque_filtered_raw_nm);
+            self.shaft_obs.update(inputs.shaft_angle_rad, dt_s);
+        }
 
         if self.motor_silent() {
             self.raise(fault::MOTOR_COMM);
@@ -532,10 +689,27 @@ impl Device {
         });
     }
 
+    /// Take `now_us` as the present unless it is earlier than the latest
+    /// time seen (counted: the timers then go by servo ticks).
+    fn advance_clock(&mut self, now_us: u64) {
+        if now_us < self.now_us {
+            self.stats.clock_backwards += 1;
+        }
+        self.now_us = self.now_us.max(now_us);
+    }
+
+    /// Time since `since_us`, or the servo ticks since then, whichever is
+    /// longer.
+    fn elapsed_us(&self, since_us: u64, ticks: u32) -> u64 {
+        self.now_us
+            .saturating_sub(since_us)
+            .max(u64::from(ticks) * self.servo_period_us)
+    }
+
     fn check_watchdog(&mut self) {
         let period_us = u64::from(self.cfg.watchdog_ms) * 1000;
         if self.state == DriveState::Enabled
-            && self.now_us.saturating_sub(self.last_host_frame_us) > period_us
+            && self.elapsed_us(self.last_host_frame_us, self.ticks_since_host_frame) > period_us
         {
             self.stats.watchdog_trips += 1;
             self.raise(fault::WATCHDOG);
@@ -550,17 +724,22 @@ impl Device {
         if self.state != DriveState::Enabled {
             return;
         }
-        let torque = self.torque_raw_nm - self.tare_nm;
-        if self.torque_saturated || libm::fabsf(torque) > self.cfg.torque_trip_nm {
+        // Each check is written "within the limit, else trip", so that a
+        // NaN trips. The torque is checked raw and tared: the tare is
+        // bounded, but the transducer's range is what the trip protects.
+        let trip = self.cfg.torque_trip_nm;
+        let tared = self.torque_raw_nm - self.tare_nm;
+        let within = libm::fabsf(self.torque_raw_nm) <= trip && libm::fabsf(tared) <= trip;
+        if self.torque_saturated || !within {
             self.raise(fault::OVER_TORQUE);
         }
         let m = self.cfg.angle_trip_margin_rad;
-        if self.motor_angle_rad < self.cfg.angle_min_rad - m
-            || self.motor_angle_rad > self.cfg.angle_max_rad + m
-        {
+        let a = self.motor_angle_rad;
+        if !(a >= self.cfg.angle_min_rad - m && a <= self.cfg.angle_max_rad + m) {
             self.raise(fault::ANGLE_LIMIT);
         }
-        if libm::fabsf(motor_vel_rad_s) > 1.5 * self.cfg.velocity_limit_rad_s {
+        let speed_ok = libm::fabsf(motor_vel_rad_s) <= 1.5 * self.cfg.velocity_limit_rad_s;
+        if !speed_ok {
             self.raise(fault::OVER_VELOCITY);
         }
     }
@@ -571,7 +750,7 @@ impl Device {
         let vlim = self.cfg.velocity_limit_rad_s;
         let timeout_us = u64::from(self.cfg.setpoint_timeout_us);
         let stale = timeout_us > 0
-            && self.now_us.saturating_sub(self.last_setpoint_us) > timeout_us
+            && self.elapsed_us(self.last_setpoint_us, self.ticks_since_setpoint) > timeout_us
             && self.has(capability::SERVO_LOOPS);
         let command = if stale {
             if self.status & status::SETPOINT_STALE == 0 {
@@ -758,7 +937,11 @@ impl Device {
 
     fn handle(&mut self, frame: HostFrame) {
         let seq = frame.seq;
-        self.last_host_frame_us = self.now_us;
+        if self.handshake_done {
+            // Only a host that has completed the handshake feeds the watchdog.
+            self.last_host_frame_us = self.now_us;
+            self.ticks_since_host_frame = 0;
+        }
         if let Some(prev) = self.last_host_seq
             && seq != prev.wrapping_add(1)
         {
@@ -767,13 +950,25 @@ impl Device {
         self.last_host_seq = Some(seq);
 
         match frame.msg {
-            HostMsg::Hello { .. } => {
-                // Always answer with our own version; the host decides.
-                self.handshake_done = true;
-                self.status |= status::HANDSHAKE_DONE;
-                if !self.streaming {
-                    self.streaming = true;
-                    self.telemetry_restart = true;
+            HostMsg::Hello { protocol_version } => {
+                // Always answer with our own version, so that the host can
+                // say what is wrong; but a host of another version does not
+                // complete the handshake (it may not read our telemetry or
+                // mean what we read in its commands): no commands, no
+                // telemetry, and a host that was connected is dropped.
+                let same = protocol_version == self.cfg.protocol_version;
+                self.handshake_done = same;
+                if same {
+                    self.status |= status::HANDSHAKE_DONE;
+                    self.last_host_frame_us = self.now_us;
+                    self.ticks_since_host_frame = 0;
+                    if !self.streaming {
+                        self.streaming = true;
+                        self.telemetry_restart = true;
+                    }
+                } else {
+                    self.status &= !status::HANDSHAKE_DONE;
+                    self.streaming = false;
                 }
                 let reply = HandshakeReply {
                     protocol_version: self.cfg.protocol_version,
@@ -788,6 +983,19 @@ impl Device {
                 self.queue(DeviceMsg::HeartbeatEcho { seq, host_time_us });
                 return;
             }
+            // Stopping is always allowed: before a handshake, after the
+            // watchdog dropped it, from a host of any version.
+            HostMsg::EStop => {
+                self.estop(seq);
+                return;
+            }
+            HostMsg::Disable => {
+                if self.state == DriveState::Enabled {
+                    self.state = DriveState::Disabled;
+                }
+                self.ack(seq);
+                return;
+            }
             _ if !self.handshake_done => {
                 self.reject(seq, RejectReason::NoHandshake);
                 return;
@@ -796,7 +1004,10 @@ impl Device {
         }
 
         match frame.msg {
-            HostMsg::Hello { .. } | HostMsg::Heartbeat { .. } => {}
+            HostMsg::Hello { .. }
+            | HostMsg::Heartbeat { .. }
+            | HostMsg::EStop
+            | HostMsg::Disable => {}
             HostMsg::Enable => match self.state {
                 DriveState::Disabled if !self.motor_online() => {
                     self.reject(seq, RejectReason::MotorOffline)
@@ -806,6 +1017,7 @@ impl Device {
                     self.servo.reset();
                     self.setpoint = self.holding_setpoint();
                     self.last_setpoint_us = self.now_us;
+                    self.ticks_since_setpoint = 0;
                     self.status &= !status::SETPOINT_STALE;
                     self.ack(seq);
                 }
@@ -814,23 +1026,6 @@ impl Device {
                     self.reject(seq, RejectReason::FaultLatched)
                 }
             },
-            HostMsg::Disable => {
-                if self.state == DriveState::Enabled {
-                    self.state = DriveState::Disabled;
-                }
-                self.ack(seq);
-            }
-            HostMsg::EStop => {
-                self.state = DriveState::EStop;
-                self.ack(seq);
-                if self.faults & fault::ESTOP == 0 {
-                    self.faults |= fault::ESTOP;
-                    self.queue(DeviceMsg::Fault {
-                        time_us: self.now_us,
-                        faults: self.faults,
-                    });
-                }
-            }
             HostMsg::ClearFault => {
                 self.faults = 0;
                 if self.state != DriveState::Enabled {
@@ -867,6 +1062,7 @@ impl Device {
                     self.setpoint = sp;
                     self.last_setpoint_seq = seq;
                     self.last_setpoint_us = self.now_us;
+                    self.ticks_since_setpoint = 0;
                 }
             }
             HostMsg::SetServoGains(g) => {
@@ -909,9 +1105,13 @@ impl Device {
                     self.reject(seq, RejectReason::Unsupported);
                 } else if self.state == DriveState::Enabled {
                     self.reject(seq, RejectReason::NotDisabled);
-                } else {
+                } else if libm::fabsf(self.torque_filtered_raw_nm) <= self.cfg.tare_max_nm {
                     self.tare_nm = self.torque_filtered_raw_nm;
                     self.ack(seq);
+                } else {
+                    // More than a zero offset (or NaN): a load on the shaft,
+                    // or a faulty transducer. Taring it would hide it.
+                    self.reject(seq, RejectReason::OutOfRange);
                 }
             }
             HostMsg::SetClutch { engaged, torque_nm } => {
@@ -932,6 +1132,18 @@ impl Device {
                     self.ack(seq);
                 }
             }
+        }
+    }
+
+    fn estop(&mut self, seq: u32) {
+        self.state = DriveState::EStop;
+        self.ack(seq);
+        if self.faults & fault::ESTOP == 0 {
+            self.faults |= fault::ESTOP;
+            self.queue(DeviceMsg::Fault {
+                time_us: self.now_us,
+                faults: self.faults,
+            });
         }
     }
 

@@ -33,7 +33,8 @@ pub use board::{
     TransducerCalibration,
 };
 pub use device::{
-    Device, DeviceConfig, DeviceStats, Inputs, LowerLoop, MotorFeedback, MotorRequest, Outputs,
+    Device, DeviceConfig, DeviceConfigError, DeviceStats, Inputs, LowerLoop, MotorFeedback,
+    MotorRequest, Outputs,
 };
 pub use loadrig_mit as mit;
 pub use servo::{ServoLoops, TrackingObserver};

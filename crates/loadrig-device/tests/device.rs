@@ -26,6 +26,7 @@ fn config() -> DeviceConfig {
         setpoint_timeout_us: 5_000,
         torque_limit_nm: 12.0,
         torque_trip_nm: 22.0,
+        tare_max_nm: 1.0,
         angle_min_rad: -7.0,
         angle_max_rad: 14.0,
         angle_trip_margin_rad: 0.5,
@@ -83,7 +84,7 @@ impl Bench {
 
     fn with(cfg: DeviceConfig) -> Self {
         Self {
-            dev: Device::new(cfg, motor_config()),
+            dev: Device::new(cfg, motor_config()).expect("a valid configuration"),
             now_us: 0,
             seq: 0,
             rx: Decoder::new(),
@@ -469,7 +470,7 @@ fn commands_for_missing_hardware_are_unsupported() {
     let mut cfg = config();
     cfg.flags = capability::SIMULATED;
     let mut b = Bench::new();
-    b.dev = Device::new(cfg, motor_config());
+    b.dev = Device::new(cfg, motor_config()).expect("a valid configuration");
     b.handshake();
     for msg in [
         HostMsg::SetDriveMode(DriveMode::Position),
@@ -759,4 +760,222 @@ fn zero_motor_sends_the_set_zero_frame_only_while_disabled() {
             reason: RejectReason::NotDisabled
         }
     );
+}
+
+// ---------------------------------------------------------------------------
+// Safety rules (ARCHITECTURE.md, "Safety"). Each of these failed before its
+// fix.
+
+#[test]
+fn a_tare_under_load_is_refused_and_the_trip_acts_on_the_raw_reading() {
+    let mut b = Bench::new();
+    b.handshake();
+    // 10 N·m held on the shaft is not a zero offset.
+    b.inputs.torque_raw_nm = 10.0;
+    b.run_ms(100);
+    let seq = b.send(HostMsg::TareTorque);
+    assert_eq!(
+        b.reply_to(seq),
+        DeviceMsg::Reject {
+            seq,
+            reason: RejectReason::OutOfRange
+        }
+    );
+    assert!((b.latest_telemetry().torque_nm - 10.0).abs() < 1e-3);
+    // A real offset (0.8 N·m, under tare_max_nm = 1) is taken.
+    b.inputs.torque_raw_nm = 0.8;
+    b.run_ms(100);
+    let seq = b.send(HostMsg::TareTorque);
+    assert_eq!(b.reply_to(seq), DeviceMsg::Ack { seq });
+    // 22.5 N·m raw is 21.7 tared, under the 22 N·m trip; the raw reading
+    // still trips.
+    b.send(HostMsg::Enable);
+    b.inputs.torque_raw_nm = 22.5;
+    b.send(HostMsg::Heartbeat { host_time_us: 0 });
+    b.run_ms(1);
+    assert_eq!(b.dev.state(), DriveState::Fault);
+    assert_ne!(b.dev.faults() & fault::OVER_TORQUE, 0);
+}
+
+#[test]
+fn a_nan_reading_trips_and_does_not_poison_the_velocity_observer() {
+    for poison in 0..3 {
+        let mut b = Bench::new();
+        b.handshake();
+        b.send(HostMsg::Enable);
+        b.run_ms(5);
+        assert_eq!(b.dev.state(), DriveState::Enabled);
+        match poison {
+            0 => b.inputs.torque_raw_nm = f32::NAN,
+            1 => b.inputs.shaft_angle_rad = f32::NAN,
+            _ => b.motor.velocity_rad_s = f32::NAN,
+        }
+        b.send(HostMsg::Heartbeat { host_time_us: 0 });
+        b.run_ms(1);
+        assert_eq!(b.dev.state(), DriveState::Fault, "poison {poison}");
+        assert_ne!(b.dev.faults() & fault::NOT_FINITE, 0, "poison {poison}");
+        assert_eq!(b.last_current_a, 0.0, "poison {poison}");
+        b.inputs.torque_raw_nm = 0.0;
+        b.inputs.shaft_angle_rad = 0.5;
+        b.motor.velocity_rad_s = 0.0;
+        let t = b.latest_telemetry();
+        assert!(
+            t.shaft_velocity_rad_s.is_finite()
+                && t.torque_nm.is_finite()
+                && t.motor_velocity_rad_s.is_finite(),
+            "poison {poison}: {t:?}"
+        );
+    }
+}
+
+#[test]
+fn configurations_that_would_panic_or_never_trip_are_refused() {
+    type Spoil = fn(&mut DeviceConfig);
+    let spoils: [(&str, Spoil); 9] = [
+        ("angle_min_rad / angle_max_rad", |c| c.angle_min_rad = 20.0),
+        ("angle_min_rad / angle_max_rad", |c| {
+            c.angle_max_rad = f32::NAN
+        }),
+        ("torque_limit_nm", |c| c.torque_limit_nm = f32::NAN),
+        ("torque_limit_nm", |c| c.torque_limit_nm = -1.0),
+        ("torque_trip_nm", |c| c.torque_trip_nm = f32::INFINITY),
+        ("tare_max_nm", |c| c.tare_max_nm = 30.0),
+        ("velocity_limit_rad_s", |c| c.velocity_limit_rad_s = 0.0),
+        ("telemetry_rate_hz", |c| c.telemetry_rate_hz = 5000),
+        ("default_gains", |c| {
+            c.default_gains.vel_ki_nm_per_rad = f32::NAN
+        }),
+    ];
+    for (field, spoil) in spoils {
+        let mut cfg = config();
+        spoil(&mut cfg);
+        match Device::new(cfg, motor_config()) {
+            Err(e) => {
+                assert_eq!(e.field, field);
+                assert!(e.to_string().contains(field), "{e}");
+            }
+            Ok(_) => panic!("{field}: an invalid configuration was accepted"),
+        }
+    }
+    assert!(Device::new(config(), motor_config()).is_ok());
+}
+
+#[test]
+fn a_host_of_another_protocol_version_does_not_complete_the_handshake() {
+    let mut b = Bench::new();
+    b.send(HostMsg::Hello {
+        protocol_version: PROTOCOL_VERSION + 1,
+    });
+    let msgs = b.run_ms(5);
+    // It is told our version, and nothing else flows.
+    assert!(
+        msgs.iter().any(
+            |m| matches!(m, DeviceMsg::HelloReply(r) if r.protocol_version == PROTOCOL_VERSION)
+        )
+    );
+    assert!(!msgs.iter().any(|m| matches!(m, DeviceMsg::Telemetry(_))));
+    let seq = b.send(HostMsg::Enable);
+    assert_eq!(
+        b.reply_to(seq),
+        DeviceMsg::Reject {
+            seq,
+            reason: RejectReason::NoHandshake
+        }
+    );
+    // A connected host is dropped by a Hello of another version.
+    b.handshake();
+    b.send(HostMsg::Hello {
+        protocol_version: PROTOCOL_VERSION.wrapping_sub(1),
+    });
+    let seq = b.send(HostMsg::Enable);
+    assert_eq!(
+        b.reply_to(seq),
+        DeviceMsg::Reject {
+            seq,
+            reason: RejectReason::NoHandshake
+        }
+    );
+}
+
+#[test]
+fn a_clock_that_goes_backwards_does_not_hold_off_the_watchdog() {
+    let mut b = Bench::new();
+    b.run_ms(1100);
+    b.handshake();
+    b.send(HostMsg::Enable);
+    b.send(HostMsg::SetPoint(SetPoint::Torque { torque_nm: 2.0 }));
+    b.run_ms(1);
+    assert!(b.last_current_a > 0.0);
+    // The clock jumps back by a second and runs on from there; the host is
+    // silent.
+    b.now_us -= 1_000_000;
+    b.run_ms(60);
+    assert_eq!(
+        b.dev.state(),
+        DriveState::Fault,
+        "60 ms of servo ticks is past the 50 ms watchdog"
+    );
+    assert_ne!(b.dev.faults() & fault::WATCHDOG, 0);
+    assert_eq!(b.last_current_a, 0.0);
+    assert!(b.dev.stats().clock_backwards > 0);
+}
+
+#[test]
+fn estop_and_disable_are_taken_without_a_handshake_and_after_a_watchdog_trip() {
+    // Before any handshake.
+    let mut b = Bench::new();
+    let seq = b.send(HostMsg::EStop);
+    assert_eq!(b.reply_to(seq), DeviceMsg::Ack { seq });
+    assert_eq!(b.dev.state(), DriveState::EStop);
+    let seq = b.send(HostMsg::Disable);
+    assert_eq!(b.reply_to(seq), DeviceMsg::Ack { seq });
+
+    // After the watchdog dropped the handshake.
+    let mut b = Bench::new();
+    b.handshake();
+    b.send(HostMsg::Enable);
+    b.run_ms(60);
+    assert_ne!(b.dev.faults() & fault::WATCHDOG, 0);
+    let seq = b.send(HostMsg::EStop);
+    assert_eq!(b.reply_to(seq), DeviceMsg::Ack { seq });
+    assert_eq!(b.dev.state(), DriveState::EStop);
+    assert_ne!(b.dev.faults() & fault::ESTOP, 0);
+}
+
+#[test]
+fn leaving_the_angle_range_or_overspeeding_trips_the_drive() {
+    // The test configuration: angle -7..14 rad with a 0.5 rad margin,
+    // velocity limit 20 rad/s (trip above 30).
+    let cases: [(f32, f32, u16); 4] = [
+        (14.6, 0.0, fault::ANGLE_LIMIT),
+        (-7.6, 0.0, fault::ANGLE_LIMIT),
+        (0.0, 30.5, fault::OVER_VELOCITY),
+        (0.0, f32::INFINITY, fault::NOT_FINITE),
+    ];
+    for (angle_rad, velocity_rad_s, bit) in cases {
+        let mut b = Bench::new();
+        b.handshake();
+        b.send(HostMsg::Enable);
+        // Within the margin and below 1.5x: no trip.
+        b.motor.angle_rad = 14.4;
+        b.motor.velocity_rad_s = 29.5;
+        b.send(HostMsg::Heartbeat { host_time_us: 0 });
+        b.run_ms(2);
+        assert_eq!(b.dev.state(), DriveState::Enabled);
+        b.motor.angle_rad = angle_rad;
+        b.motor.velocity_rad_s = velocity_rad_s;
+        b.send(HostMsg::Heartbeat { host_time_us: 0 });
+        b.run_ms(1);
+        assert_eq!(
+            b.dev.state(),
+            DriveState::Fault,
+            "{angle_rad} rad, {velocity_rad_s} rad/s"
+        );
+        assert_ne!(
+            b.dev.faults() & bit,
+            0,
+            "{angle_rad} rad, {velocity_rad_s} rad/s"
+        );
+        assert_eq!(b.last_current_a, 0.0);
+    }
 }

@@ -247,8 +247,9 @@ pub mod fault {
     /// The motor stopped answering on its bus (no reply for more than a few
     /// command periods) or its frames could not be sent.
     pub const MOTOR_COMM: u16 = 1 << 5;
-    /// The device computed a command that is not a finite number; nothing
-    /// was sent to the motor but its exit frame.
+    /// A sensor reading or a command the device computed was not a finite
+    /// number; the reading was not taken and nothing was sent to the motor
+    /// but its exit frame.
     pub const NOT_FINITE: u16 = 1 << 6;
 }
 

@@ -69,6 +69,8 @@ pub struct DeviceSettings {
     pub setpoint_timeout_ms: u16,
     pub torque_limit_nm: f32,
     pub torque_trip_nm: f32,
+    /// The largest reading at rest a tare accepts.
+    pub tare_max_nm: f32,
     pub angle_min_rad: f32,
     pub angle_max_rad: f32,
     pub angle_trip_margin_rad: f32,
@@ -200,6 +202,7 @@ impl SimConfig {
             setpoint_timeout_us: u32::from(d.setpoint_timeout_ms) * 1000,
             torque_limit_nm: d.torque_limit_nm,
             torque_trip_nm: d.torque_trip_nm,
+            tare_max_nm: d.tare_max_nm,
             angle_min_rad: d.angle_min_rad,
             angle_max_rad: d.angle_max_rad,
             angle_trip_margin_rad: d.angle_trip_margin_rad,

@@ -89,6 +89,9 @@ pub fn device_config() -> DeviceConfig {
         setpoint_timeout_us: 5_000,
         torque_limit_nm: 18.0,
         torque_trip_nm: 19.5,
+        // Tare at most 1 N·m (5 % of the DYN-207's range): more at rest is a
+        // load on the shaft, not the zero offset (stated assumption).
+        tare_max_nm: 1.0,
         angle_min_rad: -12.566_371,
         angle_max_rad: 12.566_371,
         angle_trip_margin_rad: 0.2,
