@@ -543,8 +543,8 @@ fn a_silent_device_is_a_link_loss_within_100_ms() {
 
 /// (b) The host goes silent while the device keeps running (the station
 /// drops its link without disabling the drive): the simulated device's
-/// watchdog disables the drive; reconnecting, the session finds the trip,
-/// clears it and stays disarmed.
+/// watchdog disables the drive; reconnecting, the session finds the trip
+/// and shows it until the operator clears it; the drive stays disarmed.
 #[test]
 fn the_device_watchdog_disables_the_drive_of_a_silent_host() {
     let _pty = one_pty_at_a_time();
@@ -579,11 +579,30 @@ fn the_device_watchdog_disables_the_drive_of_a_silent_host() {
         assert!(telemetry.current_a.abs() < 0.5, "no current: {telemetry:?}");
         drop(link);
 
-        // The session reconnects: the trip is cleared, the drive stays off.
+        // The session reconnects and finds the trip: it stays faulted until
+        // the operator clears it (ARCHITECTURE.md, Safety), then stays off.
         session
             .request(Command::Reconnect, Duration::from_secs(5))
             .expect("reconnect");
         let mut kinds: Vec<EventKind> = Vec::new();
+        let found = Instant::now() + Duration::from_secs(3);
+        while !kinds.contains(&EventKind::Fault) {
+            let left = found
+                .checked_duration_since(Instant::now())
+                .unwrap_or_else(|| panic!("the watchdog trip is not reported: {kinds:?}"));
+            if let Ok(e) = events.recv_timeout(left) {
+                kinds.push(e.kind);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(100));
+        assert_eq!(session.snapshot().state, SessionState::Faulted);
+        assert!(
+            !kinds.contains(&EventKind::FaultCleared),
+            "cleared without the operator: {kinds:?}"
+        );
+        session
+            .request(Command::ClearFault, Duration::from_secs(5))
+            .expect("the operator clears the trip");
         let cleared = Instant::now() + Duration::from_secs(3);
         while !kinds.contains(&EventKind::FaultCleared) {
             let left = cleared

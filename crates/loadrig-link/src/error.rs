@@ -58,6 +58,17 @@ pub enum LinkError {
     )]
     VersionMismatch { host: u16, device: u16 },
 
+    /// The device's handshake states limits or rates the station cannot
+    /// use (not finite, not positive, or an inverted range).
+    #[error(
+        "the device's handshake states an unusable {field} ({value}): it must be {requirement}; check the device firmware's configuration (the station will not control a device whose limits it cannot trust)"
+    )]
+    BadCapabilities {
+        field: &'static str,
+        value: String,
+        requirement: &'static str,
+    },
+
     /// No valid frame arrived for too long while connected.
     #[error(
         "link lost: no valid frame from the device for {silent_for_ms} ms; check the cable and that the device is powered and running, then reconnect"

@@ -46,7 +46,7 @@ mod transport;
 
 pub use error::LinkError;
 pub use inprocess::{InProcessTransport, Injector, PIPE_CAPACITY, SimControl, SimCounters};
-pub use link::{ConnectOptions, Link};
+pub use link::{ConnectOptions, Link, check_capabilities};
 pub use ports::{
     CAN_FEED_CAPACITY, PortEntry, SimulatedPty, TRUTH_FEED_CAPACITY, TruthSample, list_ports,
     start_simulated_pty,

@@ -133,6 +133,7 @@ impl<T: Transport> Link<T> {
                             device: reply.protocol_version,
                         });
                     }
+                    check_capabilities(&reply.capabilities)?;
                     link.handshake = reply;
                     link.last_rx = Instant::now();
                     tracing::info!(
@@ -466,4 +467,55 @@ const NO_HANDSHAKE: HandshakeReply = HandshakeReply {
 
 fn period_of(rate_hz: u16) -> Duration {
     Duration::from_micros(1_000_000 / u64::from(rate_hz.max(1)))
+}
+
+/// Refuse a handshake whose limits the station would clamp with or check
+/// against: a NaN or an inverted range there would make `f32::clamp` panic
+/// or a limit check pass everything.
+pub fn check_capabilities(c: &loadrig_proto::Capabilities) -> Result<(), LinkError> {
+    let bad = |field: &'static str, value: String, requirement: &'static str| {
+        Err(LinkError::BadCapabilities {
+            field,
+            value,
+            requirement,
+        })
+    };
+    let positive = [
+        ("torque_limit_nm", c.torque_limit_nm),
+        ("torque_trip_nm", c.torque_trip_nm),
+        ("velocity_limit_rad_s", c.velocity_limit_rad_s),
+    ];
+    for (field, v) in positive {
+        if !(v.is_finite() && v > 0.0) {
+            return bad(field, v.to_string(), "a finite positive number");
+        }
+    }
+    if !(c.clutch_max_nm.is_finite() && c.clutch_max_nm >= 0.0) {
+        return bad(
+            "clutch_max_nm",
+            c.clutch_max_nm.to_string(),
+            "a finite number, not negative",
+        );
+    }
+    if !(c.angle_min_rad.is_finite()
+        && c.angle_max_rad.is_finite()
+        && c.angle_min_rad < c.angle_max_rad)
+    {
+        return bad(
+            "angle range",
+            format!("[{}, {}] rad", c.angle_min_rad, c.angle_max_rad),
+            "finite with its minimum below its maximum",
+        );
+    }
+    if c.telemetry_rate_hz == 0 || c.watchdog_ms == 0 || c.servo_rate_hz == 0 {
+        return bad(
+            "rate or watchdog",
+            format!(
+                "telemetry {} Hz, servo {} Hz, watchdog {} ms",
+                c.telemetry_rate_hz, c.servo_rate_hz, c.watchdog_ms
+            ),
+            "non-zero",
+        );
+    }
+    Ok(())
 }

@@ -567,3 +567,35 @@ fn garbage_into_the_simulated_stream_is_counted_and_telemetry_goes_on() {
     assert_eq!(after.telemetry_missing, before.telemetry_missing);
     assert!(n > 150, "telemetry goes on: {n} frames in 300 ms");
 }
+
+#[test]
+fn a_handshake_with_unusable_limits_is_refused() {
+    type Spoil = fn(&mut HandshakeReply);
+    let spoils: [(&str, Spoil); 5] = [
+        ("torque_limit_nm", |r| {
+            r.capabilities.torque_limit_nm = f32::NAN
+        }),
+        ("torque_trip_nm", |r| r.capabilities.torque_trip_nm = -1.0),
+        ("velocity_limit_rad_s", |r| {
+            r.capabilities.velocity_limit_rad_s = f32::INFINITY
+        }),
+        ("angle range", |r| {
+            r.capabilities.angle_min_rad = 3.0;
+            r.capabilities.angle_max_rad = -3.0;
+        }),
+        ("rate or watchdog", |r| r.capabilities.watchdog_ms = 0),
+    ];
+    for (field, spoil) in spoils {
+        let (host, mut device) = InProcessTransport::pair();
+        let mut r = reply(PROTOCOL_VERSION, 1000);
+        spoil(&mut r);
+        device
+            .write_all(&frame(&DeviceMsg::HelloReply(r)))
+            .expect("pipe open");
+        match Link::connect(host, ConnectOptions::default()) {
+            Err(LinkError::BadCapabilities { field: f, .. }) => assert_eq!(f, field),
+            Err(other) => panic!("{field}: refused for another reason: {other}"),
+            Ok(_) => panic!("{field}: a handshake with unusable limits was accepted"),
+        }
+    }
+}

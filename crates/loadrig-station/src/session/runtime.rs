@@ -46,6 +46,9 @@ const LINK_RECORD: Duration = Duration::from_secs(1);
 /// A drive found enabled while the session is disarmed is disabled again
 /// at most this often.
 const DISABLE_RETRY: Duration = Duration::from_millis(50);
+/// An e-stop the device has not confirmed (its telemetry does not show
+/// state `EStop`) is sent again this often.
+const ESTOP_RETRY: Duration = Duration::from_millis(20);
 /// The longest the idle loop waits for a command.
 const IDLE_WAIT: Duration = Duration::from_millis(10);
 /// Metadata record of the simulated rig's counters (written when it stops):
@@ -195,6 +198,14 @@ pub(crate) struct Runtime {
     clutch_since: Option<Instant>,
     tared: bool,
     estop_latched: bool,
+    /// When `EStop` was last sent (None: not since the latch).
+    estop_sent_at: Option<Instant>,
+    /// The device's telemetry shows state `EStop` since the latch.
+    estop_confirmed: bool,
+    /// Armed, but the device reports `SETPOINT_STALE`: it holds on its own.
+    device_holding: bool,
+    /// The device reports `LIMIT_CLAMPED` on the latest set point.
+    device_clamping: bool,
     pending: Vec<Pending>,
     last_disable: Option<Instant>,
     clamping: bool,
@@ -283,6 +294,10 @@ impl Runtime {
             clutch_since: None,
             tared: false,
             estop_latched: false,
+            estop_sent_at: None,
+            estop_confirmed: false,
+            device_holding: false,
+            device_clamping: false,
             pending: Vec::new(),
             last_disable: None,
             clamping: false,
@@ -440,6 +455,9 @@ impl Runtime {
             link: self.link_stats,
             latest,
             estop_latched: self.estop_latched,
+            estop_confirmed: self.estop_latched && self.estop_confirmed,
+            device_holding: self.device_holding,
+            device_clamping: self.device_clamping,
             clutch: ClutchStatus {
                 engaged_for_s: self
                     .clutch_since
@@ -810,8 +828,8 @@ impl Runtime {
             let _ = r.write_metadata(loadrig_record::metadata_names::DEVICE, meta.clone());
         }
         self.device_metadata = Some(meta);
-        if self.estop_latched {
-            self.send(HostMsg::EStop);
+        if self.estop_latched && self.send(HostMsg::EStop).is_some() {
+            self.estop_sent_at = Some(Instant::now());
         }
         let reply = self.connect_reply.take();
         self.configure_device(reply);
@@ -1124,11 +1142,15 @@ impl Runtime {
 
     fn do_estop(&mut self, why: &str) {
         self.estop_latched = true;
+        self.estop_confirmed = false;
         let sent = self.link.is_some() && self.send(HostMsg::EStop).is_some();
+        self.estop_sent_at = sent.then(Instant::now);
+        // An Enable or a ClearFault still unanswered is void: a late ack
+        // of either must not arm the drive or undo this latch.
         let arming: Vec<Pending> = std::mem::take(&mut self.pending)
             .into_iter()
             .filter_map(|p| {
-                if p.kind == PendingKind::Arm {
+                if matches!(p.kind, PendingKind::Arm | PendingKind::ClearFault) {
                     if let Some(r) = p.reply {
                         let _ = r.try_send(Err(CommandError::EStopLatched));
                     }
@@ -1154,6 +1176,58 @@ impl Runtime {
         };
         self.event(EventKind::EStop, detail);
         self.publish();
+    }
+
+    /// While the session's e-stop is latched, the device must show it: until
+    /// its telemetry says `EStop`, send it again every [`ESTOP_RETRY`].
+    fn confirm_estop(&mut self, t: &Telemetry) {
+        if !self.estop_latched {
+            return;
+        }
+        if t.state == DriveState::EStop {
+            if !self.estop_confirmed {
+                self.estop_confirmed = true;
+                self.event(
+                    EventKind::EStop,
+                    "the device confirms the e-stop (state EStop, drive off)".into(),
+                );
+            }
+            return;
+        }
+        self.estop_confirmed = false;
+        if self
+            .estop_sent_at
+            .is_none_or(|at| at.elapsed() >= ESTOP_RETRY)
+            && self.send(HostMsg::EStop).is_some()
+        {
+            if self.estop_sent_at.is_some() {
+                self.counters.estop_resends += 1;
+            }
+            self.estop_sent_at = Some(Instant::now());
+        }
+    }
+
+    /// The device's own account of the set points: holding on its own
+    /// (`SETPOINT_STALE`) or clamping them (`LIMIT_CLAMPED`). Shown in the
+    /// snapshot, and an event when either starts.
+    fn watch_device_status(&mut self, t: &Telemetry) {
+        let holding = self.armed && t.status & status::SETPOINT_STALE != 0;
+        if holding && !self.device_holding {
+            self.counters.device_holds += 1;
+            self.event(
+                EventKind::Error,
+                "the device holds the drive on its own: its set points are late (SETPOINT_STALE); the controller is not in charge until they arrive again".into(),
+            );
+        }
+        self.device_holding = holding;
+        let clamping = self.armed && t.status & status::LIMIT_CLAMPED != 0;
+        if clamping && !self.device_clamping {
+            self.event(
+                EventKind::Clamp,
+                "the device clamped a set point into its own limits (LIMIT_CLAMPED): the station's and the device's limits differ".into(),
+            );
+        }
+        self.device_clamping = clamping;
     }
 
     fn clear_fault(&mut self, reply: &mut Option<Reply>) -> Result<(), CommandError> {
@@ -1202,15 +1276,10 @@ impl Runtime {
             return;
         }
         if t.faults == fault::WATCHDOG && !self.estop_latched {
+            // Not cleared here: the operator decides, having seen it.
             self.event(
                 EventKind::Fault,
-                "the device's watchdog disabled the drive while the link was down; cleared, the drive stays disarmed: arm again".into(),
-            );
-            let _ = self.send_pending(
-                HostMsg::ClearFault,
-                PendingKind::ClearFault,
-                "clear_fault",
-                None,
+                "the device's watchdog disabled the drive while the link was down: clear the fault (ClearFault) when it is safe, then arm again".into(),
             );
         } else {
             self.event(
@@ -1634,6 +1703,19 @@ impl Runtime {
                             hint: reject_hint(reason),
                         }),
                     );
+                } else {
+                    // Not a command awaiting an answer: a set point (or a
+                    // heartbeat). While armed the device is then not
+                    // following the controller: disarm, say why.
+                    self.counters.setpoint_rejects += 1;
+                    if self.armed {
+                        let detail = format!(
+                            "the device refused set point #{seq} ({reason:?}: {}); disarmed",
+                            reject_hint(reason)
+                        );
+                        self.last_error = Some(detail.as_str().into());
+                        self.disarm(&detail);
+                    }
                 }
             }
             DeviceMsg::Fault { faults, .. } => {
@@ -1694,6 +1776,8 @@ impl Runtime {
             }
             (Ok(()), PendingKind::ClearFault) => {
                 self.estop_latched = false;
+                self.estop_confirmed = false;
+                self.estop_sent_at = None;
                 self.event(
                     EventKind::FaultCleared,
                     "faults and e-stop cleared; the drive stays disarmed".into(),
@@ -1741,6 +1825,8 @@ impl Runtime {
                     .into(),
             );
         }
+        self.confirm_estop(&t);
+        self.watch_device_status(&t);
 
         let m = control_io::measurement(&t);
         let dt_s = self.prev_time_s.map_or(1e-3, |p| m.time_s - p).max(1e-6);

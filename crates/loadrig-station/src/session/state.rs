@@ -80,6 +80,12 @@ pub struct Counters {
     pub truth_samples: u64,
     /// Publications skipped because a reader held the snapshot.
     pub snapshots_skipped: u64,
+    /// Set points the device refused (each one while armed disarms).
+    pub setpoint_rejects: u64,
+    /// `EStop` sent again because the device did not show it yet.
+    pub estop_resends: u64,
+    /// Times the device started holding on its own while armed.
+    pub device_holds: u64,
 }
 
 /// The recording's progress.
@@ -141,6 +147,15 @@ pub struct Snapshot {
     pub latest: Option<Latest>,
     /// The session's e-stop latch.
     pub estop_latched: bool,
+    /// The device's telemetry shows the e-stop (state `EStop`) since the
+    /// latch; until then the session sends it again every 20 ms.
+    pub estop_confirmed: bool,
+    /// Armed, but the device holds the drive on its own: the set points are
+    /// late (`SETPOINT_STALE`).
+    pub device_holding: bool,
+    /// Armed, and the device clamps the set points into its own limits
+    /// (`LIMIT_CLAMPED`).
+    pub device_clamping: bool,
     pub clutch: ClutchStatus,
     /// The transducer was tared since the last connect.
     pub tared: bool,

@@ -43,19 +43,31 @@ pub fn top_bar(ui: &mut Ui, app: &mut StationApp) {
             {
                 app.estop();
             }
-            let (latched, faulted) = app.snapshot.as_ref().map_or((false, false), |s| {
-                (s.estop_latched, s.state == SessionState::Faulted)
-            });
+            let (latched, confirmed, faulted) =
+                app.snapshot.as_ref().map_or((false, false, false), |s| {
+                    (
+                        s.estop_latched,
+                        s.estop_confirmed,
+                        s.state == SessionState::Faulted,
+                    )
+                });
             if latched || faulted {
-                ui.label(
-                    RichText::new(if latched {
-                        "E-STOP LATCHED"
-                    } else {
-                        "FAULT LATCHED"
-                    })
-                    .color(Color32::RED)
-                    .strong(),
-                );
+                let (text, hover) = match (latched, confirmed) {
+                    (true, true) => (
+                        "E-STOP LATCHED",
+                        "The device confirms the e-stop: the drive is off.",
+                    ),
+                    (true, false) => (
+                        "E-STOP SENT, NOT CONFIRMED",
+                        "The device has not shown the e-stop yet: the station sends it again every 20 ms. If this stays, cut the motor's power.",
+                    ),
+                    _ => (
+                        "FAULT LATCHED",
+                        "The device reports a latched fault: clear it when it is safe.",
+                    ),
+                };
+                ui.label(RichText::new(text).color(Color32::RED).strong())
+                    .on_hover_text(hover);
                 if ui.button("Clear fault / e-stop").clicked() {
                     app.send(Command::ClearFault);
                 }
@@ -135,6 +147,9 @@ pub fn status_bar(ui: &mut Ui, app: &mut StationApp) {
                 ui.separator();
             }
             let arm = match s.state {
+                SessionState::Connected { armed: true } if s.device_holding => {
+                    "ARMED, DEVICE HOLDING (set points late)"
+                }
                 SessionState::Connected { armed: true } => "ARMED",
                 SessionState::Faulted => "FAULT",
                 _ => "disarmed",

@@ -1,0 +1,495 @@
+//! The station's safety rules against the real device core behind an
+//! in-process pipe, with a filter between them that drops or holds chosen
+//! host frames (what a bad cable, a lost frame or a late ack does).
+//!
+//! Real threads and real time (the session runtime has no injected clock
+//! yet): the tests are short and run one at a time.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use loadrig_device::mit::Limits;
+use loadrig_device::{Device, DeviceConfig, Inputs, LowerLoop, MotorConfig, MotorFeedback};
+use loadrig_link::{InProcessTransport, Transport};
+use loadrig_proto::{
+    Decoder, DriveState, FirmwareVersion, HostFrame, HostMsg, MAX_FRAME_LEN, PROTOCOL_VERSION,
+    ServoGains, SetPoint, capability, encode_frame, encode_frame_vec, fault,
+};
+use loadrig_station::experiments::gains::GainSets;
+use loadrig_station::session::{
+    Command, ControlMode, EventKind, Opener, Port, Session, SessionConfig, SessionEvent,
+    SessionState,
+};
+
+/// One test at a time: they run in real time.
+static REALTIME: Mutex<()> = Mutex::new(());
+
+fn realtime() -> MutexGuard<'static, ()> {
+    REALTIME.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn device_config() -> DeviceConfig {
+    DeviceConfig {
+        device_id: 0x5AFE,
+        firmware: FirmwareVersion {
+            major: 0,
+            minor: 1,
+            patch: 0,
+        },
+        protocol_version: PROTOCOL_VERSION,
+        servo_rate_hz: 2000,
+        telemetry_rate_hz: 500,
+        max_telemetry_rate_hz: 2000,
+        watchdog_ms: 50,
+        setpoint_timeout_us: 5_000,
+        torque_limit_nm: 18.0,
+        torque_trip_nm: 19.5,
+        tare_max_nm: 1.0,
+        angle_min_rad: -12.0,
+        angle_max_rad: 12.0,
+        angle_trip_margin_rad: 0.2,
+        velocity_limit_rad_s: 25.0,
+        clutch_max_nm: 25.0,
+        torque_constant_nm_per_a: 0.45,
+        velocity_observer_hz: 150.0,
+        lower_loop: LowerLoop::MotorPd,
+        default_gains: ServoGains {
+            pos_kp_per_s: 60.0,
+            vel_kp_nm_s_per_rad: 1.0,
+            vel_ki_nm_per_rad: 40.0,
+            inertia_ff_kg_m2: 0.0,
+        },
+        flags: capability::TORQUE_SENSOR | capability::CLUTCH | capability::SERVO_LOOPS,
+    }
+}
+
+/// What the filter does to host frames on their way to the device.
+#[derive(Debug, Default)]
+struct Policy {
+    /// Drop this many more `EStop` frames.
+    drop_estops: u32,
+    /// Hold each `ClearFault` this long before passing it on.
+    hold_clear_fault: Option<Duration>,
+    /// Drop every set point.
+    drop_setpoints: bool,
+    /// Pass set points on in another drive mode (what a host and a device
+    /// that disagree would exchange).
+    wrong_mode_setpoints: bool,
+}
+
+/// The device core in real time on its own thread behind a pipe.
+struct FakeRig {
+    policy: Arc<Mutex<Policy>>,
+    state: Arc<Mutex<(DriveState, u16)>>,
+    /// Host frames that reached the device core, by kind.
+    delivered: Arc<Mutex<Vec<&'static str>>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+fn kind(msg: &HostMsg) -> &'static str {
+    match msg {
+        HostMsg::EStop => "estop",
+        HostMsg::ClearFault => "clear_fault",
+        HostMsg::SetPoint(_) => "setpoint",
+        HostMsg::Enable => "enable",
+        HostMsg::Disable => "disable",
+        HostMsg::Hello { .. } => "hello",
+        HostMsg::Heartbeat { .. } => "heartbeat",
+        _ => "other",
+    }
+}
+
+impl FakeRig {
+    /// A rig whose device has been left with `preset` applied (e.g. a
+    /// watchdog trip) and an opener for the station's end of the pipe.
+    fn start(preset: impl FnOnce(&mut Device, &mut u64) + Send + 'static) -> (FakeRig, Opener) {
+        let (host_end, mut dev_end) = InProcessTransport::pair();
+        dev_end.set_read_timeout(Duration::from_millis(1));
+        let policy = Arc::new(Mutex::new(Policy::default()));
+        let state = Arc::new(Mutex::new((DriveState::Disabled, 0u16)));
+        let delivered = Arc::new(Mutex::new(Vec::new()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (p, st, dl, sp) = (
+            policy.clone(),
+            state.clone(),
+            delivered.clone(),
+            stop.clone(),
+        );
+        let motor = MotorConfig {
+            motor_id: 1,
+            limits: Limits::ht04(18.0),
+            gear: 1.0,
+            reply_timeout_ticks: 3,
+        };
+        let thread = std::thread::spawn(move || {
+            let Ok(mut dev) = Device::new(device_config(), motor) else {
+                return;
+            };
+            let inputs = Inputs {
+                motor: Some(MotorFeedback::default()),
+                ..Inputs::default()
+            };
+            let mut now_us = 0u64;
+            preset(&mut dev, &mut now_us);
+            let start = Instant::now();
+            let offset_us = now_us;
+            let mut decoder = Decoder::<HostFrame>::new();
+            let mut held: VecDeque<(Instant, HostFrame)> = VecDeque::new();
+            let mut buf = [0u8; 512];
+            let mut out = [0u8; MAX_FRAME_LEN];
+            while !sp.load(Ordering::SeqCst) {
+                let n = match dev_end.read(&mut buf) {
+                    Ok(n) => n,
+                    Err(e) if e.kind() == std::io::ErrorKind::TimedOut => 0,
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => 0,
+                    Err(_) => return,
+                };
+                let now_real_us = offset_us + start.elapsed().as_micros() as u64;
+                let mut frames = Vec::new();
+                decoder.feed(&buf[..n], |r| {
+                    if let Ok(f) = r {
+                        frames.push(f);
+                    }
+                });
+                let mut pass = Vec::new();
+                {
+                    let mut pol = p.lock().unwrap_or_else(|e| e.into_inner());
+                    for f in frames {
+                        match f.msg {
+                            HostMsg::EStop if pol.drop_estops > 0 => pol.drop_estops -= 1,
+                            HostMsg::SetPoint(_) if pol.drop_setpoints => {}
+                            HostMsg::SetPoint(sp) if pol.wrong_mode_setpoints => {
+                                let other = match sp {
+                                    SetPoint::Torque { .. } => SetPoint::Velocity {
+                                        velocity_rad_s: 0.0,
+                                    },
+                                    _ => SetPoint::Torque { torque_nm: 0.0 },
+                                };
+                                pass.push(HostFrame {
+                                    seq: f.seq,
+                                    msg: HostMsg::SetPoint(other),
+                                });
+                            }
+                            HostMsg::ClearFault if pol.hold_clear_fault.is_some() => {
+                                let hold = pol.hold_clear_fault.unwrap_or_default();
+                                held.push_back((Instant::now() + hold, f));
+                            }
+                            _ => pass.push(f),
+                        }
+                    }
+                }
+                while held.front().is_some_and(|(at, _)| *at <= Instant::now()) {
+                    if let Some((_, f)) = held.pop_front() {
+                        pass.push(f);
+                    }
+                }
+                for f in pass {
+                    dl.lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .push(kind(&f.msg));
+                    if let Ok(bytes) = encode_frame(&f, &mut out) {
+                        dev.receive(now_real_us, bytes);
+                    }
+                }
+                while now_us + 500 <= now_real_us {
+                    now_us += 500;
+                    dev.tick(now_us, &inputs);
+                }
+                let mut wire = Vec::new();
+                while let Some(frame) = dev.poll_transmit(&mut out) {
+                    wire.extend_from_slice(frame);
+                }
+                if !wire.is_empty() && dev_end.write_all(&wire).is_err() {
+                    return;
+                }
+                *st.lock().unwrap_or_else(|e| e.into_inner()) = (dev.state(), dev.faults());
+            }
+        });
+        let slot = Mutex::new(Some(host_end));
+        let open: Opener = Box::new(move || {
+            let t = slot
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .take()
+                .ok_or_else(|| loadrig_link::LinkError::PortNotFound {
+                    port: "the fake rig's pipe".into(),
+                    detail: "already taken: a fake rig serves one connection".into(),
+                })?;
+            Ok(Box::new(t) as Box<dyn Transport>)
+        });
+        (
+            FakeRig {
+                policy,
+                state,
+                delivered,
+                stop,
+                thread: Some(thread),
+            },
+            open,
+        )
+    }
+
+    fn policy(&self) -> MutexGuard<'_, Policy> {
+        self.policy.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn device(&self) -> (DriveState, u16) {
+        *self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn delivered(&self, what: &str) -> usize {
+        self.delivered
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter()
+            .filter(|k| **k == what)
+            .count()
+    }
+}
+
+impl Drop for FakeRig {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn session(mode: ControlMode, dir: &std::path::Path) -> Session {
+    let gains = GainSets::shipped().expect("shipped gains parse");
+    let mut config = SessionConfig::new(mode, gains);
+    config.recording.log_dir = dir.to_path_buf();
+    config.recording.options.sync_to_disk = false;
+    Session::start(config).expect("session starts")
+}
+
+const WAIT: Duration = Duration::from_secs(5);
+
+fn connect(s: &Session, open: Opener) {
+    s.request(
+        Command::Connect(Port::Opener {
+            name: "fake rig".into(),
+            open,
+        }),
+        WAIT,
+    )
+    .expect("connects to the fake rig");
+}
+
+/// Poll `f` until it is true or `within` passes.
+fn eventually(within: Duration, mut f: impl FnMut() -> bool) -> bool {
+    let until = Instant::now() + within;
+    while Instant::now() < until {
+        if f() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    f()
+}
+
+fn events_of(rx: &std::sync::mpsc::Receiver<SessionEvent>) -> Vec<SessionEvent> {
+    rx.try_iter().collect()
+}
+
+#[test]
+fn an_estop_that_is_lost_is_sent_again_until_the_device_shows_it() {
+    let _rt = realtime();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (rig, open) = FakeRig::start(|_, _| {});
+    let s = session(ControlMode::PositionPd, dir.path());
+    connect(&s, open);
+    rig.policy().drop_estops = 3;
+    s.estop();
+    assert!(
+        eventually(Duration::from_secs(1), || rig.device().0
+            == DriveState::EStop),
+        "the device never got the e-stop: {:?}",
+        rig.device()
+    );
+    assert!(eventually(Duration::from_millis(200), || s
+        .snapshot()
+        .estop_confirmed));
+    let snap = s.snapshot();
+    assert!(snap.estop_latched);
+    assert!(
+        snap.counters.estop_resends >= 3,
+        "{} resends",
+        snap.counters.estop_resends
+    );
+    assert_eq!(snap.state, SessionState::Faulted);
+    s.shutdown().expect("shutdown");
+}
+
+#[test]
+fn a_late_clear_fault_ack_does_not_undo_an_estop() {
+    let _rt = realtime();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (rig, open) = FakeRig::start(|_, _| {});
+    let mut s = session(ControlMode::PositionPd, dir.path());
+    let events = s.take_events().expect("events");
+    connect(&s, open);
+    // A first e-stop, confirmed.
+    s.estop();
+    assert!(eventually(Duration::from_secs(1), || s
+        .snapshot()
+        .estop_confirmed));
+    // The operator clears it; the ClearFault is slow to reach the device,
+    // and the operator e-stops again meanwhile; that e-stop is lost.
+    rig.policy().hold_clear_fault = Some(Duration::from_millis(60));
+    s.send(Command::ClearFault).expect("queued");
+    std::thread::sleep(Duration::from_millis(10));
+    rig.policy().drop_estops = 1;
+    s.estop();
+    // The ClearFault reaches the device and is acked after the e-stop.
+    assert!(eventually(Duration::from_secs(1), || rig
+        .delivered("clear_fault")
+        == 1));
+    std::thread::sleep(Duration::from_millis(200));
+    let snap = s.snapshot();
+    assert!(snap.estop_latched, "the late ack undid the e-stop latch");
+    assert_eq!(
+        rig.device().0,
+        DriveState::EStop,
+        "the device must end e-stopped"
+    );
+    assert!(snap.estop_confirmed);
+    let cleared = events_of(&events)
+        .iter()
+        .filter(|e| e.kind == EventKind::FaultCleared)
+        .count();
+    assert_eq!(cleared, 0, "no 'cleared' event for a void ClearFault");
+    s.shutdown().expect("shutdown");
+}
+
+#[test]
+fn a_watchdog_trip_found_at_connect_waits_for_the_operator() {
+    let _rt = realtime();
+    let dir = tempfile::tempdir().expect("temp dir");
+    // Before the station connects, a previous host enabled the drive and
+    // went silent: the device's watchdog tripped.
+    let (rig, open) = FakeRig::start(|dev, now_us| {
+        let mut seq = 0;
+        let mut send = |dev: &mut Device, now_us: u64, msg: HostMsg| {
+            seq += 1;
+            if let Ok(b) = encode_frame_vec(&HostFrame { seq, msg }) {
+                dev.receive(now_us, &b);
+            }
+        };
+        let inputs = Inputs {
+            motor: Some(MotorFeedback::default()),
+            ..Inputs::default()
+        };
+        dev.tick(500, &inputs);
+        send(
+            dev,
+            500,
+            HostMsg::Hello {
+                protocol_version: PROTOCOL_VERSION,
+            },
+        );
+        send(dev, 500, HostMsg::Enable);
+        for k in 2..200 {
+            dev.tick(k * 500, &inputs);
+            while dev.poll_transmit(&mut [0u8; MAX_FRAME_LEN]).is_some() {}
+        }
+        *now_us = 200 * 500;
+    });
+    assert!(
+        eventually(Duration::from_millis(200), || rig.device().1
+            & fault::WATCHDOG
+            != 0),
+        "preset: the watchdog tripped"
+    );
+    let s = session(ControlMode::PositionPd, dir.path());
+    connect(&s, open);
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(
+        rig.delivered("clear_fault"),
+        0,
+        "cleared without the operator"
+    );
+    assert_ne!(rig.device().1 & fault::WATCHDOG, 0);
+    assert_eq!(s.snapshot().state, SessionState::Faulted);
+    s.request(Command::ClearFault, WAIT)
+        .expect("the operator clears it");
+    assert!(eventually(Duration::from_millis(300), || s
+        .snapshot()
+        .state
+        == SessionState::Connected { armed: false }));
+    s.shutdown().expect("shutdown");
+}
+
+#[test]
+fn set_points_that_do_not_arrive_show_as_the_device_holding() {
+    let _rt = realtime();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (rig, open) = FakeRig::start(|_, _| {});
+    let mut s = session(ControlMode::PositionPd, dir.path());
+    let events = s.take_events().expect("events");
+    connect(&s, open);
+    std::thread::sleep(Duration::from_millis(100));
+    s.request(Command::Arm, WAIT).expect("arms");
+    std::thread::sleep(Duration::from_millis(50));
+    assert!(!s.snapshot().device_holding);
+    rig.policy().drop_setpoints = true;
+    assert!(
+        eventually(Duration::from_millis(500), || s.snapshot().device_holding),
+        "the window would show ARMED while the device holds on its own"
+    );
+    assert!(
+        events_of(&events)
+            .iter()
+            .any(|e| e.detail.contains("SETPOINT_STALE"))
+    );
+    rig.policy().drop_setpoints = false;
+    assert!(eventually(Duration::from_millis(500), || !s
+        .snapshot()
+        .device_holding));
+    assert!(s.snapshot().state.is_armed());
+    s.shutdown().expect("shutdown");
+}
+
+#[test]
+fn a_refused_set_point_disarms() {
+    let _rt = realtime();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (rig, open) = FakeRig::start(|_, _| {});
+    let mut s = session(ControlMode::PositionPd, dir.path());
+    let events = s.take_events().expect("events");
+    connect(&s, open);
+    std::thread::sleep(Duration::from_millis(100));
+    s.request(Command::Arm, WAIT).expect("arms");
+    std::thread::sleep(Duration::from_millis(50));
+    assert!(s.snapshot().state.is_armed());
+    rig.policy().wrong_mode_setpoints = true;
+    assert!(
+        eventually(Duration::from_millis(500), || !s
+            .snapshot()
+            .state
+            .is_armed()),
+        "still armed while the device refuses every set point"
+    );
+    let snap = s.snapshot();
+    assert!(snap.counters.setpoint_rejects >= 1);
+    assert!(
+        snap.last_error
+            .as_deref()
+            .is_some_and(|e| e.contains("WrongMode")),
+        "{:?}",
+        snap.last_error
+    );
+    assert!(
+        events_of(&events)
+            .iter()
+            .any(|e| e.kind == EventKind::Disarm)
+    );
+    assert!(eventually(Duration::from_millis(300), || rig.device().0
+        == DriveState::Disabled));
+    s.shutdown().expect("shutdown");
+}
