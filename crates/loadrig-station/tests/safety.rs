@@ -425,17 +425,25 @@ fn a_watchdog_trip_found_at_connect_waits_for_the_operator() {
     s.shutdown().expect("shutdown");
 }
 
-#[test]
-fn set_points_that_do_not_arrive_show_as_the_device_holding() {
-    let _rt = realtime();
-    let dir = tempfile::tempdir().expect("temp dir");
+/// A PD position session connected to a fresh fake rig and armed.
+fn armed_on_a_fake_rig(
+    dir: &std::path::Path,
+) -> (FakeRig, Session, std::sync::mpsc::Receiver<SessionEvent>) {
     let (rig, open) = FakeRig::start(|_, _| {});
-    let mut s = session(ControlMode::PositionPd, dir.path());
+    let mut s = session(ControlMode::PositionPd, dir);
     let events = s.take_events().expect("events");
     connect(&s, open);
     std::thread::sleep(Duration::from_millis(100));
     s.request(Command::Arm, WAIT).expect("arms");
     std::thread::sleep(Duration::from_millis(50));
+    (rig, s, events)
+}
+
+#[test]
+fn set_points_that_do_not_arrive_show_as_the_device_holding() {
+    let _rt = realtime();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (rig, s, events) = armed_on_a_fake_rig(dir.path());
     assert!(!s.snapshot().device_holding);
     rig.policy().drop_setpoints = true;
     assert!(
@@ -459,13 +467,7 @@ fn set_points_that_do_not_arrive_show_as_the_device_holding() {
 fn a_refused_set_point_disarms() {
     let _rt = realtime();
     let dir = tempfile::tempdir().expect("temp dir");
-    let (rig, open) = FakeRig::start(|_, _| {});
-    let mut s = session(ControlMode::PositionPd, dir.path());
-    let events = s.take_events().expect("events");
-    connect(&s, open);
-    std::thread::sleep(Duration::from_millis(100));
-    s.request(Command::Arm, WAIT).expect("arms");
-    std::thread::sleep(Duration::from_millis(50));
+    let (rig, s, events) = armed_on_a_fake_rig(dir.path());
     assert!(s.snapshot().state.is_armed());
     rig.policy().wrong_mode_setpoints = true;
     assert!(
