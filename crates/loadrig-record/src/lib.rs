@@ -51,4 +51,6 @@ pub use records::{
     TelemetrySample,
 };
 pub use schema::{MESSAGE_ENCODING, SCHEMA_ENCODING};
-pub use writer::{Compression, Recorder, RecorderHandle, RecorderOptions, RecordingSummary};
+pub use writer::{
+    Compression, Recorder, RecorderHandle, RecorderOptions, RecordingSummary, normal_scheduling,
+};

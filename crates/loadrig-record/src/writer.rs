@@ -165,7 +165,10 @@ impl Recorder {
         let interval = options.flush_interval;
         let thread = std::thread::Builder::new()
             .name("loadrig-recorder".into())
-            .spawn(move || sink.run(rx, interval))
+            .spawn(move || {
+                normal_scheduling();
+                sink.run(rx, interval)
+            })
             .map_err(|source| RecordError::Thread { source })?;
 
         Ok(RecorderHandle {
@@ -680,3 +683,22 @@ impl Sink {
 
 /// The writer thread's internal error type: formatted into `RecordError` at the edge.
 type WriteError = Box<dyn std::error::Error + Send + Sync>;
+
+/// Put the calling thread on normal scheduling at nice 0. A thread inherits
+/// its creator's policy: a recorder created from the station's real-time
+/// control thread (a new file at a mode change) would otherwise compress
+/// and fsync at `SCHED_FIFO`, ahead of everything else on a two-core
+/// machine. Lowering a thread's priority needs no privilege.
+pub fn normal_scheduling() {
+    #[cfg(target_os = "linux")]
+    {
+        let param = libc::sched_param { sched_priority: 0 };
+        // SAFETY: plain system calls on the calling thread (id 0 / gettid)
+        // with a valid pointer to a local parameter block.
+        unsafe {
+            libc::sched_setscheduler(0, libc::SCHED_OTHER, &param);
+            let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+            libc::setpriority(libc::PRIO_PROCESS, tid, 0);
+        }
+    }
+}

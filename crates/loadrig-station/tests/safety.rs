@@ -495,3 +495,85 @@ fn a_refused_set_point_disarms() {
         == DriveState::Disabled));
     s.shutdown().expect("shutdown");
 }
+
+/// The file-size limit the child process below runs under, bytes.
+const FSIZE_LIMIT_BYTES: u64 = 48 * 1024;
+
+/// A recording that fails while armed (here: the process's file-size limit,
+/// as a full disk would) is reported at once and disarms; arming is refused
+/// until a recording works again. Runs in a child process of this test
+/// binary, because the limit applies to the whole process.
+#[cfg(target_os = "linux")]
+#[test]
+fn a_recording_that_fails_while_armed_disarms() {
+    use std::os::unix::process::CommandExt;
+    if std::env::var_os("LOADRIG_FSIZE_CHILD").is_some() {
+        recording_fails_while_armed();
+        return;
+    }
+    let _rt = realtime();
+    let exe = std::env::current_exe().expect("the test binary's path");
+    let mut child = std::process::Command::new(exe);
+    child
+        .args([
+            "--exact",
+            "a_recording_that_fails_while_armed_disarms",
+            "--nocapture",
+        ])
+        .env("LOADRIG_FSIZE_CHILD", "1");
+    // SAFETY: between fork and exec only async-signal-safe calls (setrlimit,
+    // signal) on the child's own process.
+    unsafe {
+        child.pre_exec(|| {
+            let limit = libc::rlimit {
+                rlim_cur: FSIZE_LIMIT_BYTES,
+                rlim_max: FSIZE_LIMIT_BYTES,
+            };
+            if libc::setrlimit(libc::RLIMIT_FSIZE, &limit) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // A write past the limit then fails with EFBIG instead of
+            // killing the process with SIGXFSZ.
+            libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+            Ok(())
+        });
+    }
+    let out = child.output().expect("the child test runs");
+    let text =
+        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "child failed:\n{text}");
+    assert!(
+        text.contains("1 passed"),
+        "the child did not run the scenario:\n{text}"
+    );
+}
+
+#[cfg(target_os = "linux")]
+fn recording_fails_while_armed() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (_rig, s, events) = armed_on_a_fake_rig(dir.path());
+    assert!(s.snapshot().state.is_armed());
+    assert!(
+        eventually(Duration::from_secs(10), || !s.snapshot().state.is_armed()),
+        "still armed with a recording that cannot be written: {:?}",
+        s.snapshot().recording
+    );
+    let snap = s.snapshot();
+    let e = snap
+        .recording
+        .error
+        .expect("the recording's error is shown");
+    assert!(e.contains("recording stopped"), "{e}");
+    assert!(
+        events_of(&events)
+            .iter()
+            .any(|e| e.kind == EventKind::Disarm && e.detail.contains("unrecorded"))
+    );
+    match s.request(Command::Arm, WAIT) {
+        Err(loadrig_station::session::CommandError::NotReady { reason }) => {
+            assert!(reason.contains("not being recorded"), "{reason}")
+        }
+        other => panic!("arming without a recording: {other:?}"),
+    }
+    let _ = s.shutdown();
+}

@@ -1027,6 +1027,11 @@ impl Runtime {
         if self.estop_latched {
             return Err(CommandError::EStopLatched);
         }
+        if let Some(e) = &self.recording_error {
+            return Err(CommandError::NotReady {
+                reason: format!("the session is not being recorded ({e})"),
+            });
+        }
         self.require_link("arm")?;
         let age = self
             .latest_at
@@ -1355,6 +1360,7 @@ impl Runtime {
             let finishing = std::thread::Builder::new()
                 .name("loadrig-finish-recording".into())
                 .spawn(move || {
+                    loadrig_record::normal_scheduling();
                     old.finish()
                         .map(|s| s.file_size_bytes)
                         .map_err(|e| e.to_string())
@@ -2004,13 +2010,29 @@ impl Runtime {
             if let Ok(m) = std::fs::metadata(&self.recording_path) {
                 self.recording_size_bytes = m.len();
             }
-            if self.recording_error.is_none()
-                && let Some(e) = self.recorder.as_ref().and_then(|r| r.error())
-            {
-                let message = format!("recording stopped: {e}");
-                self.recording_error = Some(message.as_str().into());
-                self.error(message);
-            }
+        }
+        self.check_recording();
+    }
+
+    /// A recording that failed (disk full, folder gone, file too large) is
+    /// reported at once, and the drive is not left armed without one: the
+    /// session disarms, and refuses to arm until a new recording works.
+    fn check_recording(&mut self) {
+        if self.recording_error.is_some() {
+            return;
+        }
+        let Some(e) = self.recorder.as_ref().and_then(|r| r.error()) else {
+            return;
+        };
+        let message = format!(
+            "recording stopped: {e}; nothing more is recorded: free space or fix the folder, then start a new recording (New recording) before arming"
+        );
+        self.recording_error = Some(message.as_str().into());
+        self.error(message.clone());
+        if self.armed || self.arming() {
+            self.disarm(&format!(
+                "disarmed: the drive may not run unrecorded ({message})"
+            ));
         }
     }
 
