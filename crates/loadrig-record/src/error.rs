@@ -81,9 +81,77 @@ pub enum RecordError {
     #[error("{} is not an MCAP recording ({reason}); pick a .mcap file written by loadrig", path.display())]
     NotMcap { path: PathBuf, reason: String },
 
+    /// The file is damaged before anything of the recording could be read
+    /// (a damaged file with readable records before the damage opens, and
+    /// [`ReadStatus::damage`](crate::ReadStatus::damage) says what stopped the reading).
+    #[error("{} holds nothing readable: {damage}", path.display())]
+    Damaged { path: PathBuf, damage: Damage },
+
     /// The metadata records do not have the layout `SessionMetadata` expects.
     #[error(
         "the recording's session metadata is unusable: {reason}; the file was not written by loadrig-record, or by an incompatible version"
     )]
     BadMetadata { reason: String },
+}
+
+/// What stopped the reading of a recording before its end, and where.
+///
+/// Byte offsets count from the start of the file; for a record inside a
+/// chunk they name the chunk.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum Damage {
+    /// The file ends inside a record: it was cut short (a crash, or a copy
+    /// taken while the recorder was writing).
+    #[error(
+        "the file ends {left_bytes} bytes into the {declared_bytes}-byte {what} at byte {at_byte}: it was cut short there (a crash, or a copy taken while recording)"
+    )]
+    Truncated {
+        what: String,
+        at_byte: u64,
+        declared_bytes: u64,
+        left_bytes: u64,
+    },
+
+    /// A record or chunk declares a length no loadrig recording holds in
+    /// one piece (see [`MAX_RECORD_BYTES`](crate::MAX_RECORD_BYTES)); it was
+    /// neither allocated nor read.
+    #[error(
+        "the file declares {what} of {declared_bytes} bytes at byte {at_byte}, more than the {limit_bytes} bytes a loadrig recording holds in one record or chunk: the file is corrupt or not a loadrig recording"
+    )]
+    TooLarge {
+        what: String,
+        at_byte: u64,
+        declared_bytes: u64,
+        limit_bytes: u64,
+    },
+
+    /// A chunk's contents do not match the CRC stored with it; none of its
+    /// records were used.
+    #[error(
+        "the chunk at byte {at_byte} fails its CRC check (stored {stored:#010x}, computed {computed:#010x}): the file is damaged from there on"
+    )]
+    BadCrc {
+        at_byte: u64,
+        stored: u32,
+        computed: u32,
+    },
+
+    /// A record does not parse: the file is corrupt there.
+    #[error(
+        "the {what} at byte {at_byte} is malformed ({reason}): the file is corrupt from there on or not a loadrig recording"
+    )]
+    Malformed {
+        what: String,
+        at_byte: u64,
+        reason: String,
+    },
+}
+
+impl Damage {
+    /// True when the file was merely cut short (what a crash leaves), not
+    /// corrupt.
+    pub fn is_truncation(&self) -> bool {
+        matches!(self, Damage::Truncated { .. })
+    }
 }

@@ -9,7 +9,9 @@
 //!   [`RecorderOptions::flush_interval`] (1 s): a crash loses at most about
 //!   that much.
 //! - [`Recording::open`] reads a file back into typed vectors, also a file
-//!   cut short by a crash.
+//!   cut short by a crash. Every length the file declares is checked against
+//!   the bytes it holds and [`MAX_RECORD_BYTES`] before it is used: a corrupt
+//!   or hostile file is an error ([`Damage`]), never a huge allocation.
 //!
 //! One channel per record type (see [`ChannelKind`]); payloads are JSON
 //! (message encoding "json") with a JSON Schema per channel (schema encoding
@@ -39,12 +41,12 @@ mod records;
 mod schema;
 mod writer;
 
-pub use error::RecordError;
+pub use error::{Damage, RecordError};
 pub use metadata::{
     SessionMetadata, compact_utc, default_path, default_path_at, names as metadata_names,
     rfc3339_utc,
 };
-pub use reader::{ChannelInfo, ReadStatus, Stamped};
+pub use reader::{ChannelInfo, MAX_RECORD_BYTES, ReadStatus, Stamped};
 pub use records::{
     ArcInternals, ChannelKind, Event, GainChange, LinkStats, LowerLoop, ObserverState,
     OperatorCommand, Record, RecorderStats, Recording, SetPointSample, SimCan, SimTruth,

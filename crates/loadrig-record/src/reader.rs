@@ -3,12 +3,31 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
-use mcap::read::{ChunkFlattener, Options};
-use mcap::records::Record as McapRecord;
+use mcap::McapError;
+use mcap::records::{Record as McapRecord, op};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
 use crate::metadata::names;
 use crate::schema::MESSAGE_ENCODING;
-use crate::{ChannelKind, RecordError, Recording, SessionMetadata};
+use crate::writer::MAX_CHUNK_SIZE;
+use crate::{ChannelKind, Damage, RecordError, Recording, SessionMetadata};
+
+/// The most bytes one record, or one chunk (compressed or uncompressed), may
+/// declare: 320 MiB.
+///
+/// Recordings are reviewed inside the live station's process, so a corrupt
+/// or hostile length must not make the reader allocate without bound. The
+/// writer ends a chunk once it holds [`RecorderOptions::chunk_size`]
+/// (at most 256 MiB) uncompressed, after the message that crossed it, and
+/// loadrig's messages and metadata records are far below 64 MiB: nothing
+/// loadrig writes declares more. A larger length is refused before anything
+/// is allocated for it ([`Damage::TooLarge`]).
+///
+/// [`RecorderOptions::chunk_size`]: crate::RecorderOptions::chunk_size
+pub const MAX_RECORD_BYTES: u64 = MAX_CHUNK_SIZE + 64 * 1024 * 1024;
+
+/// An MCAP record's opcode (1 byte) and length (u64).
+const OPCODE_AND_LENGTH_BYTES: usize = 9;
 
 /// One message's value with its MCAP log time.
 #[derive(Debug, Clone, PartialEq)]
@@ -54,6 +73,9 @@ pub struct ReadStatus {
     pub first_decode_error: Option<String>,
     /// Messages on channels this crate does not know (skipped).
     pub unknown_messages: u64,
+    /// What stopped the reading before the end of the data, when it was
+    /// damage (a file cut short included): `stopped_early`, typed.
+    pub damage: Option<Damage>,
 }
 
 impl Recording {
@@ -61,7 +83,9 @@ impl Recording {
     ///
     /// A file cut short by a crash opens: what was flushed before the cut
     /// is there, and [`status`](Recording::status) says the summary was
-    /// missing. Fails only when the file cannot be read or is not MCAP.
+    /// missing. Fails only when the file cannot be read, is not MCAP, or is
+    /// damaged before anything after its header record
+    /// ([`RecordError::Damaged`]; see [`from_bytes`](Recording::from_bytes)).
     pub fn open(path: impl AsRef<Path>) -> Result<Recording, RecordError> {
         let path = path.as_ref();
         let bytes = std::fs::read(path).map_err(|source| RecordError::Open {
@@ -72,6 +96,14 @@ impl Recording {
     }
 
     /// [`open`](Recording::open) for a file already in memory (`path` only names it).
+    ///
+    /// Reading stops at the first damage (see [`Damage`]): what was read
+    /// before it is kept, and [`ReadStatus::damage`] says what and where.
+    /// A chunk counts whole or not at all. When the damage comes before any
+    /// record after the file's header, this fails with
+    /// [`RecordError::Damaged`]. No declared length is allocated before it
+    /// has been checked against the bytes the file holds and against
+    /// [`MAX_RECORD_BYTES`].
     pub fn from_bytes(path: impl AsRef<Path>, bytes: &[u8]) -> Result<Recording, RecordError> {
         let path = path.as_ref();
         if !bytes.starts_with(mcap::MAGIC) {
@@ -84,102 +116,38 @@ impl Recording {
                 },
             });
         }
-        let mut recording = Recording {
-            path: path.to_path_buf(),
-            ..Recording::default()
-        };
-        recording.status.summary_present = matches!(mcap::Summary::read(bytes), Ok(Some(_)));
-
-        let records = ChunkFlattener::new_with_options(bytes, Options::ValidateChunkCrcs.into())
-            .map_err(|e| RecordError::NotMcap {
+        let mut reading = Reading {
+            recording: Recording {
                 path: path.to_path_buf(),
-                reason: e.to_string(),
-            })?;
+                ..Recording::default()
+            },
+            channels: HashMap::new(),
+            schemas: HashMap::new(),
+            records_after_header: 0,
+        };
+        reading.recording.status.summary_present = summary_present(bytes);
 
-        // Channel id -> (index into recording.channels, known loadrig channel).
-        let mut channels: HashMap<u16, (usize, Option<ChannelKind>)> = HashMap::new();
-        let mut schemas: HashMap<u16, (String, String, String)> = HashMap::new();
-        let mut data_end = false;
-        for record in records {
-            let record = match record {
-                Ok(record) => record,
-                Err(e) => {
-                    recording.status.stopped_early = Some(format!(
-                        "the file is cut short or damaged after the last complete chunk ({e})"
-                    ));
-                    break;
-                }
-            };
-            match record {
-                McapRecord::Schema { header, data } => {
-                    schemas.insert(
-                        header.id,
-                        (
-                            header.name,
-                            header.encoding,
-                            String::from_utf8_lossy(&data).into_owned(),
-                        ),
-                    );
-                }
-                McapRecord::Channel(channel) => {
-                    if channels.contains_key(&channel.id) {
-                        continue;
-                    }
-                    let (schema_name, schema_encoding, schema) =
-                        schemas.get(&channel.schema_id).cloned().unwrap_or_default();
-                    let kind = ChannelKind::from_topic(&channel.topic).filter(|kind| {
-                        schema_name == kind.schema_name()
-                            && channel.message_encoding == MESSAGE_ENCODING
-                    });
-                    channels.insert(channel.id, (recording.channels.len(), kind));
-                    recording.channels.push(crate::ChannelInfo {
-                        id: channel.id,
-                        topic: channel.topic,
-                        schema_name,
-                        schema_encoding,
-                        schema,
-                        message_encoding: channel.message_encoding,
-                        message_count: 0,
-                    });
-                }
-                McapRecord::Message { header, data } => {
-                    let Some(&(index, kind)) = channels.get(&header.channel_id) else {
-                        recording.status.unknown_messages += 1;
-                        continue;
-                    };
-                    recording.channels[index].message_count += 1;
-                    let Some(kind) = kind else {
-                        recording.status.unknown_messages += 1;
-                        continue;
-                    };
-                    if let Err(e) = recording.push_json(kind, header.log_time, &data) {
-                        recording.status.undecodable_messages += 1;
-                        if recording.status.first_decode_error.is_none() {
-                            recording.status.first_decode_error = Some(format!(
-                                "{} message at log time {} ns: {e}",
-                                kind.topic(),
-                                header.log_time
-                            ));
-                        }
-                    }
-                }
-                McapRecord::Metadata(metadata) => {
-                    recording.metadata.insert(metadata.name, metadata.metadata);
-                }
-                McapRecord::DataEnd(_) => {
-                    // The summary section follows: it repeats what was read.
-                    data_end = true;
-                    break;
-                }
-                _ => {}
+        match read_data_section(bytes, &mut reading) {
+            Ok(DataSection::Ended) => {}
+            Ok(DataSection::Unfinished) => {
+                reading.recording.status.stopped_early = Some(
+                    "the file ends before its data-end record: the recording was not finished"
+                        .into(),
+                );
+            }
+            Err(damage) if reading.records_after_header == 0 => {
+                return Err(RecordError::Damaged {
+                    path: path.to_path_buf(),
+                    damage,
+                });
+            }
+            Err(damage) => {
+                let status = &mut reading.recording.status;
+                status.stopped_early = Some(format!("{damage}; the records before it were read"));
+                status.damage = Some(damage);
             }
         }
-        if !data_end && recording.status.stopped_early.is_none() {
-            recording.status.stopped_early = Some(
-                "the file ends before its data-end record: the recording was not finished".into(),
-            );
-        }
-        Ok(recording)
+        Ok(reading.recording)
     }
 
     /// True when the file was finished cleanly and everything in it decoded.
@@ -211,5 +179,331 @@ impl Recording {
             .iter()
             .map(|c| (c.topic.clone(), c.message_count))
             .collect()
+    }
+}
+
+/// The state of one read: the recording so far and the channels seen.
+struct Reading {
+    recording: Recording,
+    /// Channel id -> (index into recording.channels, known loadrig channel).
+    channels: HashMap<u16, (usize, Option<ChannelKind>)>,
+    schemas: HashMap<u16, (String, String, String)>,
+    /// Records read after the file's header record.
+    records_after_header: u64,
+}
+
+impl Reading {
+    fn apply(&mut self, record: McapRecord<'_>) {
+        let recording = &mut self.recording;
+        match record {
+            McapRecord::Schema { header, data } => {
+                self.schemas.insert(
+                    header.id,
+                    (
+                        header.name,
+                        header.encoding,
+                        String::from_utf8_lossy(&data).into_owned(),
+                    ),
+                );
+            }
+            McapRecord::Channel(channel) => {
+                if self.channels.contains_key(&channel.id) {
+                    return;
+                }
+                let (schema_name, schema_encoding, schema) = self
+                    .schemas
+                    .get(&channel.schema_id)
+                    .cloned()
+                    .unwrap_or_default();
+                let kind = ChannelKind::from_topic(&channel.topic).filter(|kind| {
+                    schema_name == kind.schema_name()
+                        && channel.message_encoding == MESSAGE_ENCODING
+                });
+                self.channels
+                    .insert(channel.id, (recording.channels.len(), kind));
+                recording.channels.push(crate::ChannelInfo {
+                    id: channel.id,
+                    topic: channel.topic,
+                    schema_name,
+                    schema_encoding,
+                    schema,
+                    message_encoding: channel.message_encoding,
+                    message_count: 0,
+                });
+            }
+            McapRecord::Message { header, data } => {
+                let Some(&(index, kind)) = self.channels.get(&header.channel_id) else {
+                    recording.status.unknown_messages += 1;
+                    return;
+                };
+                recording.channels[index].message_count += 1;
+                let Some(kind) = kind else {
+                    recording.status.unknown_messages += 1;
+                    return;
+                };
+                if let Err(e) = recording.push_json(kind, header.log_time, &data) {
+                    recording.status.undecodable_messages += 1;
+                    if recording.status.first_decode_error.is_none() {
+                        recording.status.first_decode_error = Some(format!(
+                            "{} message at log time {} ns: {e}",
+                            kind.topic(),
+                            header.log_time
+                        ));
+                    }
+                }
+            }
+            McapRecord::Metadata(metadata) => {
+                recording.metadata.insert(metadata.name, metadata.metadata);
+            }
+            _ => {}
+        }
+    }
+}
+
+/// How the data section ended.
+enum DataSection {
+    /// At its data-end record (the summary section follows: it repeats what
+    /// was read).
+    Ended,
+    /// At the end of the file or at a footer, without a data-end record.
+    Unfinished,
+}
+
+/// The record types a recording is read from; the others are skipped
+/// unparsed (mcap's parser can panic on a malformed attachment record).
+const USED: [u8; 4] = [op::SCHEMA, op::CHANNEL, op::MESSAGE, op::METADATA];
+
+/// Reads the records after the magic bytes up to the data-end record, each
+/// length checked before it is used.
+fn read_data_section(bytes: &[u8], reading: &mut Reading) -> Result<DataSection, Damage> {
+    let mut at = mcap::MAGIC.len();
+    while at < bytes.len() {
+        let (opcode, body) = frame(bytes, at)?;
+        let next = at + OPCODE_AND_LENGTH_BYTES + body.len();
+        match opcode {
+            op::DATA_END => return Ok(DataSection::Ended),
+            op::FOOTER => return Ok(DataSection::Unfinished),
+            op::CHUNK => {
+                for record in read_chunk(&bytes[at..next], at as u64, body)? {
+                    reading.apply(record);
+                }
+            }
+            _ if USED.contains(&opcode) => {
+                let record = mcap::parse_record(opcode, body).map_err(|e| Damage::Malformed {
+                    what: format!("{} record", record_name(opcode)),
+                    at_byte: at as u64,
+                    reason: e.to_string(),
+                })?;
+                reading.apply(record);
+            }
+            _ => {}
+        }
+        if opcode != op::HEADER {
+            reading.records_after_header += 1;
+        }
+        at = next;
+    }
+    Ok(DataSection::Unfinished)
+}
+
+/// True when the file ends with a summary section, a footer record pointing
+/// at it and the magic bytes: the recorder finished it. Walks the summary's
+/// records without parsing them (mcap's summary reader parses every one).
+fn summary_present(bytes: &[u8]) -> bool {
+    /// A footer record: opcode, length, summary start, summary offset start, CRC.
+    const FOOTER_RECORD_BYTES: usize = OPCODE_AND_LENGTH_BYTES + 8 + 8 + 4;
+    let Some(footer_at) = bytes
+        .len()
+        .checked_sub(mcap::MAGIC.len() + FOOTER_RECORD_BYTES)
+        .filter(|&at| at >= mcap::MAGIC.len() && bytes.ends_with(mcap::MAGIC))
+    else {
+        return false;
+    };
+    let Ok((op::FOOTER, footer)) = frame(bytes, footer_at) else {
+        return false;
+    };
+    let Some(summary_start) = footer
+        .first_chunk::<8>()
+        .map(|start| u64::from_le_bytes(*start))
+        .and_then(|start| usize::try_from(start).ok())
+        .filter(|&start| start >= mcap::MAGIC.len() && start < footer_at)
+    else {
+        return false;
+    };
+    let mut at = summary_start;
+    while at < footer_at {
+        match frame(bytes, at) {
+            Ok((_, body)) => at += OPCODE_AND_LENGTH_BYTES + body.len(),
+            Err(_) => return false,
+        }
+    }
+    at == footer_at
+}
+
+/// The opcode and body of the record at `at`, its declared length checked
+/// against the bytes left in the file and against [`MAX_RECORD_BYTES`].
+fn frame(bytes: &[u8], at: usize) -> Result<(u8, &[u8]), Damage> {
+    let rest = bytes.get(at..).unwrap_or_default();
+    let Some((&[opcode, l0, l1, l2, l3, l4, l5, l6, l7], body_and_more)) =
+        rest.split_first_chunk::<OPCODE_AND_LENGTH_BYTES>()
+    else {
+        return Err(Damage::Truncated {
+            what: "record header".into(),
+            at_byte: at as u64,
+            declared_bytes: OPCODE_AND_LENGTH_BYTES as u64,
+            left_bytes: rest.len() as u64,
+        });
+    };
+    let declared_bytes = u64::from_le_bytes([l0, l1, l2, l3, l4, l5, l6, l7]);
+    let what = format!("{} record", record_name(opcode));
+    if declared_bytes > MAX_RECORD_BYTES {
+        return Err(Damage::TooLarge {
+            what: format!("a {what}"),
+            at_byte: at as u64,
+            declared_bytes,
+            limit_bytes: MAX_RECORD_BYTES,
+        });
+    }
+    match usize::try_from(declared_bytes)
+        .ok()
+        .and_then(|n| body_and_more.get(..n))
+    {
+        Some(body) => Ok((opcode, body)),
+        None => Err(Damage::Truncated {
+            what,
+            at_byte: at as u64,
+            declared_bytes,
+            left_bytes: body_and_more.len() as u64,
+        }),
+    }
+}
+
+/// The records of the chunk record `chunk` (opcode and length included) at
+/// byte `at`, `body` its body. Its sizes are checked before anything is
+/// decompressed; every record inside is bounded by the chunk's sizes.
+fn read_chunk(chunk: &[u8], at: u64, body: &[u8]) -> Result<Vec<McapRecord<'static>>, Damage> {
+    let malformed = |reason: String| Damage::Malformed {
+        what: "chunk".into(),
+        at_byte: at,
+        reason,
+    };
+    let header = match mcap::parse_record(op::CHUNK, body) {
+        Ok(McapRecord::Chunk { header, .. }) => header,
+        Ok(_) => return Err(malformed("it does not parse as a chunk".into())),
+        Err(McapError::BadChunkLength { header, available }) => {
+            return Err(malformed(format!(
+                "it declares {header} bytes of compressed data but holds only {available}"
+            )));
+        }
+        Err(e) => return Err(malformed(e.to_string())),
+    };
+    let compression = match header.compression.as_str() {
+        "" => "uncompressed",
+        "zstd" => "zstd",
+        "lz4" => "lz4",
+        other => {
+            return Err(malformed(format!(
+                "unknown compression `{other}` (loadrig writes zstd, lz4 or none)"
+            )));
+        }
+    };
+    if header.uncompressed_size > MAX_RECORD_BYTES {
+        return Err(Damage::TooLarge {
+            what: format!("a {compression} chunk (uncompressed)"),
+            at_byte: at,
+            declared_bytes: header.uncompressed_size,
+            limit_bytes: MAX_RECORD_BYTES,
+        });
+    }
+    // No record inside is longer than the chunk's uncompressed data, and the
+    // chunk's header and compressed data are no longer than its record body
+    // (the limit applies to them too, and caps the compressed bytes the
+    // reader buffers for the decompressor).
+    let limit_bytes = MAX_RECORD_BYTES.min(header.uncompressed_size.max(body.len() as u64));
+    let limit = usize::try_from(limit_bytes).map_err(|_| {
+        malformed(format!(
+            "{limit_bytes} bytes do not fit this machine's memory"
+        ))
+    })?;
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_skip_end_magic(true)
+            .with_validate_chunk_crcs(true)
+            .with_record_length_limit(limit),
+    );
+    let mut rest = chunk;
+    let mut records = Vec::new();
+    while let Some(event) = reader.next_event() {
+        match event.map_err(|e| chunk_damage(e, at, compression, limit_bytes))? {
+            LinearReadEvent::ReadRequest(wanted) => {
+                let (now, later) = rest.split_at(wanted.min(rest.len()));
+                reader.insert(now.len()).copy_from_slice(now);
+                reader.notify_read(now.len());
+                rest = later;
+            }
+            LinearReadEvent::Record { opcode, .. } if !USED.contains(&opcode) => {}
+            LinearReadEvent::Record { opcode, data } => {
+                let record = mcap::parse_record(opcode, data)
+                    .map_err(|e| malformed(format!("its {} record: {e}", record_name(opcode))))?;
+                records.push(record.into_owned());
+            }
+        }
+    }
+    Ok(records)
+}
+
+/// What an error of mcap's reader inside the chunk at `at` means.
+fn chunk_damage(e: McapError, at: u64, compression: &str, limit_bytes: u64) -> Damage {
+    let malformed = |reason: String| Damage::Malformed {
+        what: format!("{compression} chunk"),
+        at_byte: at,
+        reason,
+    };
+    match e {
+        McapError::BadChunkCrc { saved, calculated } => Damage::BadCrc {
+            at_byte: at,
+            stored: saved,
+            computed: calculated,
+        },
+        McapError::RecordTooLarge { opcode, len } if len > MAX_RECORD_BYTES => Damage::TooLarge {
+            what: format!("a {} record inside a chunk", record_name(opcode)),
+            at_byte: at,
+            declared_bytes: len,
+            limit_bytes: MAX_RECORD_BYTES,
+        },
+        McapError::RecordTooLarge { opcode, len } => malformed(format!(
+            "a {} record inside it declares {len} bytes, more than the chunk's {limit_bytes}",
+            record_name(opcode)
+        )),
+        McapError::ChunkTooLarge(len) => malformed(format!(
+            "it needs {len} bytes at once, more than its declared {limit_bytes}"
+        )),
+        McapError::UnexpectedEof | McapError::UnexpectedEoc => {
+            malformed("a record inside it runs past the chunk's end".into())
+        }
+        e => malformed(e.to_string()),
+    }
+}
+
+/// The record type of an opcode, for people.
+fn record_name(opcode: u8) -> &'static str {
+    match opcode {
+        op::HEADER => "header",
+        op::FOOTER => "footer",
+        op::SCHEMA => "schema",
+        op::CHANNEL => "channel",
+        op::MESSAGE => "message",
+        op::CHUNK => "chunk",
+        op::MESSAGE_INDEX => "message index",
+        op::CHUNK_INDEX => "chunk index",
+        op::ATTACHMENT => "attachment",
+        op::ATTACHMENT_INDEX => "attachment index",
+        op::STATISTICS => "statistics",
+        op::METADATA => "metadata",
+        op::METADATA_INDEX => "metadata index",
+        op::SUMMARY_OFFSET => "summary offset",
+        op::DATA_END => "data end",
+        _ => "unknown",
     }
 }

@@ -21,7 +21,7 @@ use crate::{ChannelKind, Record, RecordError, RecorderStats, SessionMetadata};
 /// How often the writer adds a `/recorder` stats message (at most).
 const STATS_PERIOD: Duration = Duration::from_secs(1);
 /// Largest chunk size accepted (a chunk is held in memory until complete).
-const MAX_CHUNK_SIZE: u64 = 256 * 1024 * 1024;
+pub(crate) const MAX_CHUNK_SIZE: u64 = 256 * 1024 * 1024;
 /// Buffer between the MCAP writer and the file.
 const FILE_BUFFER: usize = 256 * 1024;
 
