@@ -51,7 +51,7 @@
 //! exactly what `loadrig reproduce` uses. Angles are reported in degrees.
 
 use std::collections::{BTreeMap, HashMap};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// What the run controlled (re-exported for the report's users).
 pub use loadrig_control::Quantity;
@@ -128,6 +128,12 @@ pub enum ReportError {
     /// The options make no sense.
     #[error("invalid report options: `{field}` must be a positive finite number, got {value}")]
     InvalidOptions { field: &'static str, value: f64 },
+    /// The recording opened but holds no telemetry sample: nothing to report on.
+    #[error(
+        "{} holds no telemetry, so there is nothing to report on: {reason}",
+        path.display()
+    )]
+    NoTelemetry { path: PathBuf, reason: String },
 }
 
 /// The hold window of one segment.
@@ -339,8 +345,20 @@ pub struct Report {
 
 impl Report {
     /// Reads `path` (also a file cut short by a crash) and reports on it.
+    ///
+    /// Fails when the file cannot be read, is not a recording, is damaged
+    /// before anything in it, or holds no telemetry at all
+    /// ([`ReportError::NoTelemetry`]); a file cut short that still holds
+    /// telemetry reports, with a warning.
     pub fn open(path: impl AsRef<Path>, options: &ReportOptions) -> Result<Report, ReportError> {
         let recording = Recording::open(path)?;
+        check_options(options)?;
+        if recording.telemetry.is_empty() {
+            return Err(ReportError::NoTelemetry {
+                path: recording.path.clone(),
+                reason: why_no_telemetry(&recording),
+            });
+        }
         Report::from_recording_with(&recording, options)
     }
 
@@ -356,15 +374,7 @@ impl Report {
         recording: &Recording,
         options: &ReportOptions,
     ) -> Result<Report, ReportError> {
-        for (field, value) in [
-            ("hold_s", options.hold_s),
-            ("min_segment_s", options.min_segment_s),
-            ("settling_band", options.settling_band),
-        ] {
-            if !value.is_finite() || value <= 0.0 {
-                return Err(ReportError::InvalidOptions { field, value });
-            }
-        }
+        check_options(options)?;
         let mut warnings = Vec::new();
         file_warnings(recording, &mut warnings);
 
@@ -461,7 +471,47 @@ impl Report {
     }
 }
 
+fn check_options(options: &ReportOptions) -> Result<(), ReportError> {
+    for (field, value) in [
+        ("hold_s", options.hold_s),
+        ("min_segment_s", options.min_segment_s),
+        ("settling_band", options.settling_band),
+    ] {
+        if !value.is_finite() || value <= 0.0 {
+            return Err(ReportError::InvalidOptions { field, value });
+        }
+    }
+    Ok(())
+}
+
 // ---------------------------------------------------------------- the file
+
+/// Why a recording that opened holds no telemetry, for [`ReportError::NoTelemetry`].
+fn why_no_telemetry(recording: &Recording) -> String {
+    let st = &recording.status;
+    let telemetry = loadrig_record::ChannelKind::Telemetry.topic();
+    let on_channel = recording
+        .channels
+        .iter()
+        .filter(|c| c.topic == telemetry)
+        .map(|c| c.message_count)
+        .sum::<u64>();
+    if on_channel > 0 {
+        let detail = match &st.first_decode_error {
+            Some(e) => format!("first decoding error: {e}"),
+            None => "their channel's schema or encoding is not loadrig's".into(),
+        };
+        format!(
+            "none of its {on_channel} {telemetry} messages could be used ({detail}); the file was not written by this version of loadrig"
+        )
+    } else if let Some(why) = &st.stopped_early {
+        format!("reading stopped before any telemetry: {why}")
+    } else {
+        format!(
+            "the file has no {telemetry} messages: the session recorded no samples (was the device connected and streaming?)"
+        )
+    }
+}
 
 fn file_warnings(recording: &Recording, warnings: &mut Vec<String>) {
     let st = &recording.status;
@@ -475,9 +525,15 @@ fn file_warnings(recording: &Recording, warnings: &mut Vec<String>) {
         let covered = last_t.map_or("no telemetry at all".to_string(), |t| {
             format!("the figures cover the first {t:.3} s")
         });
-        warnings.push(format!(
-            "the recording is truncated (the station stopped without finishing it): {reason}; {covered}"
-        ));
+        if st.damage.as_ref().is_none_or(|d| d.is_truncation()) {
+            warnings.push(format!(
+                "the recording is truncated (the station stopped without finishing it): {reason}; {covered}"
+            ));
+        } else {
+            warnings.push(format!(
+                "the recording is damaged, reading stopped there: {reason}; {covered}"
+            ));
+        }
     } else if !st.summary_present {
         warnings.push(
             "the recording is truncated in its summary section: all its data is there, but the recorder did not finish it"

@@ -428,8 +428,22 @@ fn truncated_recordings_still_report_with_a_warning() {
     for percent in [1, 5, 10, 20, 35, 50, 65, 80, 90, 95, 99] {
         let cut = tmp(&format!("cut{percent}.mcap"));
         std::fs::write(&cut, &bytes[..bytes.len() * percent / 100]).expect("write the cut file");
-        let r = Report::open(&cut, &ReportOptions::default())
-            .unwrap_or_else(|e| panic!("cut at {percent}%: {e}"));
+        let r = match Report::open(&cut, &ReportOptions::default()) {
+            Ok(r) => r,
+            // Cut before the first telemetry: nothing to report on.
+            Err(e @ ReportError::NoTelemetry { .. }) => {
+                let rec =
+                    Recording::open(&cut).unwrap_or_else(|e| panic!("cut at {percent}%: {e}"));
+                assert!(rec.telemetry.is_empty(), "cut at {percent}%: {e}");
+                assert!(
+                    e.to_string().contains("cut short"),
+                    "cut at {percent}%: {e}"
+                );
+                let _ = std::fs::remove_file(&cut);
+                continue;
+            }
+            Err(e) => panic!("cut at {percent}%: {e}"),
+        };
         assert!(
             r.warnings.iter().any(|w| w.contains("truncated")),
             "cut at {percent}%: {:#?}",
@@ -553,4 +567,121 @@ fn odd_recordings_report_with_warnings_instead_of_failing() {
         );
     }
     let _ = std::fs::remove_file(&path);
+}
+
+/// The records of an MCAP file after its magic: (opcode, offset, length
+/// including opcode and length field), up to the first one cut short.
+fn top_level_records(bytes: &[u8]) -> Vec<(u8, usize, usize)> {
+    let mut out = Vec::new();
+    let mut at = 8;
+    while let Some(head) = bytes.get(at..at + 9) {
+        let mut len = [0u8; 8];
+        len.copy_from_slice(&head[1..]);
+        let total = 9 + usize::try_from(u64::from_le_bytes(len)).expect("small");
+        out.push((head[0], at, total));
+        at += total;
+    }
+    out
+}
+
+/// A chunk record declaring 2^62 bytes, with a few bytes of body.
+fn hostile_chunk() -> Vec<u8> {
+    let mut out = vec![0x06];
+    out.extend_from_slice(&(1u64 << 62).to_le_bytes());
+    out.extend_from_slice(&[0; 40]);
+    out
+}
+
+#[test]
+fn recordings_without_telemetry_are_an_error_naming_the_file_and_the_reason() {
+    // Finished cleanly, but only an event in it.
+    let path = tmp("no-telemetry.mcap");
+    let rec = Recorder::create(
+        &path,
+        RecorderOptions::default(),
+        SessionMetadata::new("sim"),
+    )
+    .expect("create");
+    rec.record_blocking(Event {
+        t_s: 0.5,
+        kind: "note".into(),
+        detail: "no device".into(),
+    })
+    .expect("record");
+    rec.finish().expect("finish");
+    let e = Report::open(&path, &ReportOptions::default()).expect_err("no telemetry");
+    assert!(matches!(e, ReportError::NoTelemetry { .. }), "{e}");
+    let msg = e.to_string();
+    assert!(msg.contains(&path.display().to_string()), "{msg}");
+    assert!(msg.contains("no /telemetry messages"), "{msg}");
+    // The library's report of the recording itself still works (the UI's review).
+    let recording = Recording::open(&path).expect("opens");
+    let r = Report::from_recording(&recording).expect("a report");
+    assert!(r.warnings.iter().any(|w| w.contains("no telemetry")));
+    let _ = std::fs::remove_file(&path);
+
+    // The start of a real recording (its metadata), then a chunk declaring
+    // 2^62 bytes instead of the telemetry: the file opens, holds nothing.
+    let full = tmp("with-telemetry.mcap");
+    let rec = Recorder::create(
+        &full,
+        RecorderOptions::default(),
+        SessionMetadata::new("sim"),
+    )
+    .expect("create");
+    for i in 0..100u32 {
+        rec.record_blocking(TelemetrySample {
+            t_s: f64::from(i) * 1e-3,
+            seq: i,
+            ..TelemetrySample::default()
+        })
+        .expect("record");
+    }
+    rec.finish().expect("finish");
+    let bytes = std::fs::read(&full).expect("read back");
+    let records = top_level_records(&bytes);
+    // The first chunk with messages: the one message index records follow
+    // (the chunk before it holds the schemas and channels).
+    let first_messages = records
+        .windows(2)
+        .find(|w| w[0].0 == 0x06 && w[1].0 == 0x07)
+        .map(|w| w[0].1)
+        .expect("a chunk of messages");
+    let before: Vec<u8> = records
+        .iter()
+        .take_while(|r| r.1 < first_messages)
+        .map(|r| r.0)
+        .collect();
+    assert!(
+        before.contains(&0x06) && before.contains(&0x0C),
+        "a chunk of schemas and channels and the metadata come first: {before:?}"
+    );
+    let path = tmp("hostile-after-metadata.mcap");
+    std::fs::write(&path, [&bytes[..first_messages], &hostile_chunk()].concat()).expect("write");
+    let e = Report::open(&path, &ReportOptions::default()).expect_err("no telemetry");
+    assert!(matches!(e, ReportError::NoTelemetry { .. }), "{e}");
+    let msg = e.to_string();
+    assert!(msg.contains(&path.display().to_string()), "{msg}");
+    assert!(
+        msg.contains("declares a chunk record of 4611686018427387904 bytes"),
+        "{msg}"
+    );
+    assert!(msg.contains("not a loadrig recording"), "{msg}");
+    let _ = std::fs::remove_file(&path);
+
+    // Nothing but the header before the hostile chunk: the reader refuses it.
+    let &(_, header_at, header_len) = records.first().expect("a header");
+    let path = tmp("hostile.mcap");
+    std::fs::write(
+        &path,
+        [&bytes[..header_at + header_len], &hostile_chunk()].concat(),
+    )
+    .expect("write");
+    let e = Report::open(&path, &ReportOptions::default()).expect_err("hostile");
+    assert!(matches!(e, ReportError::Read(_)), "{e}");
+    let msg = e.to_string();
+    assert!(msg.contains(&path.display().to_string()), "{msg}");
+    assert!(msg.contains("corrupt or not a loadrig recording"), "{msg}");
+    let _ = std::fs::remove_file(&path);
+    let _ = std::fs::remove_file(&full);
 }
