@@ -577,3 +577,35 @@ fn recording_fails_while_armed() {
     }
     let _ = s.shutdown();
 }
+
+#[test]
+fn a_panic_of_the_control_thread_estops_the_drive_and_says_so() {
+    let _rt = realtime();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (rig, s, _events) = armed_on_a_fake_rig(dir.path());
+    assert!(s.snapshot().state.is_armed());
+    assert!(s.is_running());
+    s.send(Command::InjectPanic).expect("queued");
+    assert!(
+        eventually(Duration::from_millis(500), || rig.device().0
+            == DriveState::EStop),
+        "the drive was left to the watchdog: {:?}",
+        rig.device()
+    );
+    assert!(eventually(Duration::from_millis(500), || !s.is_running()));
+    let snap = s.snapshot();
+    assert!(snap.control_failed);
+    assert!(!snap.state.is_armed());
+    let e = snap.last_error.expect("the window is told");
+    assert!(
+        e.contains("control thread failed") && e.contains("e-stop"),
+        "{e}"
+    );
+    assert!(
+        !s.estop(),
+        "an e-stop after the failure must not claim it was sent"
+    );
+    // The recording was finished as at a shutdown.
+    let report = s.shutdown();
+    assert!(report.is_ok(), "{report:?}");
+}

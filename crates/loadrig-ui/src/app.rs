@@ -287,9 +287,13 @@ impl StationApp {
     pub fn estop(&mut self) {
         match &self.session {
             Some(s) => {
-                s.estop();
+                let running = s.estop();
                 let _ = s.send(Command::EStop);
-                self.error("E-STOP pressed: the drive is disabled and latched until you clear it");
+                if running {
+                    self.error("E-STOP pressed: sent to the device, latched until you clear it (the top bar says when the device confirms it)");
+                } else {
+                    self.error("E-STOP could NOT be sent: the control thread has stopped. The device's watchdog disables the drive within its period; cut the motor's power if unsure, then restart the station");
+                }
             }
             None => self.error("E-STOP: no session is running, nothing is driven"),
         }

@@ -67,6 +67,9 @@ pub enum Command {
     NewRecording,
     /// Stop the session (sent by `Session::shutdown` and its drop).
     Shutdown,
+    /// Fault injection: the control thread panics at this command, as a
+    /// bug would (to test that it then e-stops the drive and says so).
+    InjectPanic,
 }
 
 impl Command {
@@ -92,6 +95,7 @@ impl Command {
             Command::AbandonLink => "abandon_link",
             Command::NewRecording => "new_recording",
             Command::Shutdown => "shutdown",
+            Command::InjectPanic => "inject_panic",
         }
     }
 }

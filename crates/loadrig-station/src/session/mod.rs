@@ -157,6 +157,7 @@ impl Session {
                     error: None,
                 },
                 last_error: None,
+                control_failed: false,
                 counters: Counters::default(),
                 version: 0,
             }),
@@ -219,8 +220,17 @@ impl Session {
     /// Emergency stop from any thread: the control thread acts on it at its
     /// next turn (within about a millisecond while connected), ahead of any
     /// queued command.
-    pub fn estop(&self) {
+    /// False when the control thread no longer runs (it failed, or the
+    /// session ended): then nothing could be sent, and the caller must say
+    /// so rather than report the drive stopped.
+    pub fn estop(&self) -> bool {
         self.shared.estop.store(true, Ordering::SeqCst);
+        self.is_running()
+    }
+
+    /// The control thread still runs.
+    pub fn is_running(&self) -> bool {
+        self.thread.as_ref().is_some_and(|t| !t.is_finished())
     }
 
     /// The latest published state (blocks only the caller, and only while

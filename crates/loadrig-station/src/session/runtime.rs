@@ -222,6 +222,8 @@ pub(crate) struct Runtime {
     /// The control thread's scheduling (recorded at each connect).
     priority: loadrig_link::priority::Priority,
     stop: bool,
+    /// The loop panicked (see [`Runtime::after_panic`]).
+    control_failed: bool,
 }
 
 /// What [`Runtime::new`] is given by `Session::start`.
@@ -312,6 +314,7 @@ impl Runtime {
             stale: Vec::with_capacity(64),
             priority: loadrig_link::priority::Priority::Unchanged,
             stop: false,
+            control_failed: false,
         }
     }
 
@@ -321,6 +324,56 @@ impl Runtime {
         tracing::info!("control thread: {}", self.priority);
         self.publish();
         loop {
+            let turn = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.turn()));
+            match turn {
+                Ok(true) => break,
+                Ok(false) => {}
+                Err(payload) => {
+                    self.after_panic(payload.as_ref());
+                    break;
+                }
+            }
+        }
+        self.finish()
+    }
+
+    /// A panic in a turn of the loop (a bug): the drive is e-stopped over
+    /// the link if there is one, the window is told, and the loop ends (the
+    /// recording is finished as at a shutdown). Nothing after a panic is
+    /// trusted to control the rig.
+    fn after_panic(&mut self, payload: &(dyn std::any::Any + Send)) {
+        let what = payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "a panic without a message".into());
+        let stopped = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            self.estop_latched = true;
+            self.armed = false;
+            self.target = None;
+            self.link.is_some() && self.send(HostMsg::EStop).is_some()
+        }))
+        .unwrap_or(false);
+        let message = format!(
+            "the control thread failed ({what}) and stopped; {}; restart the station (the recording is finished)",
+            if stopped {
+                "it sent the device an e-stop"
+            } else {
+                "it could not send an e-stop: the device's watchdog disables the drive within its period; cut the motor's power if unsure"
+            }
+        );
+        tracing::error!("{message}");
+        self.control_failed = true;
+        self.last_error = Some(message.as_str().into());
+        let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            self.event(EventKind::Error, message);
+            self.publish();
+        }));
+    }
+
+    /// One turn of the loop; true when the session is to stop.
+    fn turn(&mut self) -> bool {
+        {
             if self.link.is_some() {
                 self.drain_commands();
             } else {
@@ -331,7 +384,7 @@ impl Runtime {
                 self.do_estop("e-stop requested by the operator");
             }
             if self.stop {
-                break;
+                return true;
             }
             if self.link.is_some() {
                 self.service_link();
@@ -345,7 +398,7 @@ impl Runtime {
             self.housekeeping();
             self.publish();
         }
-        self.finish()
+        false
     }
 
     // ------------------------------------------------------------ time, output
@@ -474,6 +527,7 @@ impl Runtime {
                 error: self.recording_error.clone(),
             },
             last_error: self.last_error.clone(),
+            control_failed: self.control_failed,
             counters: self.counters,
             version: self.version,
         }
@@ -604,6 +658,7 @@ impl Runtime {
                 self.stop = true;
                 Ok(())
             }
+            Command::InjectPanic => panic!("fault injection: InjectPanic"),
         }
     }
 

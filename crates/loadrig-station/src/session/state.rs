@@ -163,6 +163,9 @@ pub struct Snapshot {
     pub recording: RecordingStatus,
     /// The last error or refusal, for people.
     pub last_error: Option<Arc<str>>,
+    /// The control thread failed (a bug): it e-stopped the drive if it
+    /// could and no longer runs; nothing the window sends is acted on.
+    pub control_failed: bool,
     pub counters: Counters,
     /// +1 per publication.
     pub version: u64,

@@ -51,7 +51,18 @@ pub fn top_bar(ui: &mut Ui, app: &mut StationApp) {
                         s.state == SessionState::Faulted,
                     )
                 });
-            if latched || faulted {
+            let control_failed = app.snapshot.as_ref().is_some_and(|s| s.control_failed)
+                || app.session().is_some_and(|s| !s.is_running());
+            if control_failed {
+                ui.label(
+                    RichText::new("CONTROL STOPPED: restart the station")
+                        .color(Color32::RED)
+                        .strong(),
+                )
+                .on_hover_text(
+                    "The control thread failed and no longer runs: nothing you send is acted on. It e-stopped the drive if it could; see the messages.",
+                );
+            } else if latched || faulted {
                 let (text, hover) = match (latched, confirmed) {
                     (true, true) => (
                         "E-STOP LATCHED",
