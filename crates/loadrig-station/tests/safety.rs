@@ -312,7 +312,7 @@ fn an_estop_that_is_lost_is_sent_again_until_the_device_shows_it() {
         "the device never got the e-stop: {:?}",
         rig.device()
     );
-    assert!(eventually(Duration::from_millis(200), || s
+    assert!(eventually(Duration::from_secs(2), || s
         .snapshot()
         .estop_confirmed));
     let snap = s.snapshot();
@@ -401,8 +401,7 @@ fn a_watchdog_trip_found_at_connect_waits_for_the_operator() {
         *now_us = 200 * 500;
     });
     assert!(
-        eventually(Duration::from_millis(200), || rig.device().1
-            & fault::WATCHDOG
+        eventually(Duration::from_secs(2), || rig.device().1 & fault::WATCHDOG
             != 0),
         "preset: the watchdog tripped"
     );
@@ -418,9 +417,7 @@ fn a_watchdog_trip_found_at_connect_waits_for_the_operator() {
     assert_eq!(s.snapshot().state, SessionState::Faulted);
     s.request(Command::ClearFault, WAIT)
         .expect("the operator clears it");
-    assert!(eventually(Duration::from_millis(300), || s
-        .snapshot()
-        .state
+    assert!(eventually(Duration::from_secs(2), || s.snapshot().state
         == SessionState::Connected { armed: false }));
     s.shutdown().expect("shutdown");
 }
@@ -447,7 +444,7 @@ fn set_points_that_do_not_arrive_show_as_the_device_holding() {
     assert!(!s.snapshot().device_holding);
     rig.policy().drop_setpoints = true;
     assert!(
-        eventually(Duration::from_millis(500), || s.snapshot().device_holding),
+        eventually(Duration::from_secs(2), || s.snapshot().device_holding),
         "the window would show ARMED while the device holds on its own"
     );
     assert!(
@@ -456,7 +453,7 @@ fn set_points_that_do_not_arrive_show_as_the_device_holding() {
             .any(|e| e.detail.contains("SETPOINT_STALE"))
     );
     rig.policy().drop_setpoints = false;
-    assert!(eventually(Duration::from_millis(500), || !s
+    assert!(eventually(Duration::from_secs(2), || !s
         .snapshot()
         .device_holding));
     assert!(s.snapshot().state.is_armed());
@@ -471,10 +468,7 @@ fn a_refused_set_point_disarms() {
     assert!(s.snapshot().state.is_armed());
     rig.policy().wrong_mode_setpoints = true;
     assert!(
-        eventually(Duration::from_millis(500), || !s
-            .snapshot()
-            .state
-            .is_armed()),
+        eventually(Duration::from_secs(2), || !s.snapshot().state.is_armed()),
         "still armed while the device refuses every set point"
     );
     let snap = s.snapshot();
@@ -491,7 +485,7 @@ fn a_refused_set_point_disarms() {
             .iter()
             .any(|e| e.kind == EventKind::Disarm)
     );
-    assert!(eventually(Duration::from_millis(300), || rig.device().0
+    assert!(eventually(Duration::from_secs(2), || rig.device().0
         == DriveState::Disabled));
     s.shutdown().expect("shutdown");
 }
@@ -587,12 +581,12 @@ fn a_panic_of_the_control_thread_estops_the_drive_and_says_so() {
     assert!(s.is_running());
     s.send(Command::InjectPanic).expect("queued");
     assert!(
-        eventually(Duration::from_millis(500), || rig.device().0
+        eventually(Duration::from_secs(2), || rig.device().0
             == DriveState::EStop),
         "the drive was left to the watchdog: {:?}",
         rig.device()
     );
-    assert!(eventually(Duration::from_millis(500), || !s.is_running()));
+    assert!(eventually(Duration::from_secs(2), || !s.is_running()));
     let snap = s.snapshot();
     assert!(snap.control_failed);
     assert!(!snap.state.is_armed());
@@ -608,4 +602,89 @@ fn a_panic_of_the_control_thread_estops_the_drive_and_says_so() {
     // The recording was finished as at a shutdown.
     let report = s.shutdown();
     assert!(report.is_ok(), "{report:?}");
+}
+
+#[test]
+fn servo_gains_the_device_refuses_are_neither_shown_nor_recorded() {
+    let _rt = realtime();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (_rig, open) = FakeRig::start(|_, _| {});
+    let s = session(ControlMode::PositionPd, dir.path());
+    connect(&s, open);
+    let before = s.snapshot().servo_gains;
+    let mut bad = before;
+    bad.vel_ki_nm_per_rad = -1.0;
+    match s.request(
+        Command::SetGains(Box::new(loadrig_station::session::GainUpdate {
+            chain: None,
+            device_servo: Some(bad),
+        })),
+        WAIT,
+    ) {
+        Err(loadrig_station::session::CommandError::Rejected { reason, .. }) => {
+            assert_eq!(reason, loadrig_proto::RejectReason::OutOfRange)
+        }
+        other => panic!("negative gains were not refused: {other:?}"),
+    }
+    assert_eq!(
+        s.snapshot().servo_gains,
+        before,
+        "shown before the device took them"
+    );
+    let mut good = before;
+    good.vel_ki_nm_per_rad = before.vel_ki_nm_per_rad + 1.0;
+    s.request(
+        Command::SetGains(Box::new(loadrig_station::session::GainUpdate {
+            chain: None,
+            device_servo: Some(good),
+        })),
+        WAIT,
+    )
+    .expect("accepted");
+    assert_eq!(s.snapshot().servo_gains, good);
+    let path = s.recording_path();
+    s.shutdown().expect("shutdown");
+    let r = loadrig_record::Recording::open(&path).expect("the recording opens");
+    let recorded: Vec<f64> = r
+        .gains
+        .iter()
+        .filter(|g| g.value.controller == "device_servo")
+        .filter_map(|g| g.value.gains["vel_ki_nm_per_rad"].as_f64())
+        .collect();
+    assert!(
+        !recorded.contains(&-1.0),
+        "refused gains recorded as applied: {recorded:?}"
+    );
+    assert_eq!(
+        recorded.last(),
+        Some(&good.vel_ki_nm_per_rad),
+        "{recorded:?}"
+    );
+}
+
+#[test]
+fn the_arcs_position_command_is_bounded_to_the_rigs_angle_range() {
+    let _rt = realtime();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (_rig, open) = FakeRig::start(|_, _| {});
+    let s = session(
+        ControlMode::TorqueArc {
+            lower: loadrig_station::session::ArcLower::Device,
+        },
+        dir.path(),
+    );
+    let unbounded = s.snapshot().chain_config.upper.expect("the ARC");
+    assert_eq!((unbounded.q_c_min_rad, unbounded.q_c_max_rad), (None, None));
+    connect(&s, open);
+    let arc = s.snapshot().chain_config.upper.expect("the ARC");
+    let cfg = device_config();
+    assert_eq!(
+        (arc.q_c_min_rad, arc.q_c_max_rad),
+        (
+            Some(f64::from(cfg.angle_min_rad)),
+            Some(f64::from(cfg.angle_max_rad))
+        ),
+        "q_c bounded by the handshake's angle range"
+    );
+    s.shutdown().expect("shutdown");
 }

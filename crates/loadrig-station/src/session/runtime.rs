@@ -106,8 +106,13 @@ struct ReconnectPlan {
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum PendingKind {
     DriveMode,
-    ServoGains,
-    Clutch { engaged: bool, torque_nm: f64 },
+    /// The device servo gains sent: the session takes them when the device
+    /// accepts them.
+    ServoGains(ServoGainsToml),
+    Clutch {
+        engaged: bool,
+        torque_nm: f64,
+    },
     Tare,
     ZeroMotor,
     Arm,
@@ -841,6 +846,7 @@ impl Runtime {
         self.link = Some(link);
         self.handshake = Some(reply);
         self.limits = Some(RigLimits::from_capabilities(&reply.capabilities));
+        self.bound_arc_to_rig();
         self.reconnect = None;
         self.drive_mode_ok = false;
         self.tared = false;
@@ -902,7 +908,7 @@ impl Runtime {
         if uses_device_servo(&self.chain_config) && self.has_capability(capability::SERVO_LOOPS) {
             let _ = self.send_pending(
                 HostMsg::SetServoGains(self.servo_gains.to_wire()),
-                PendingKind::ServoGains,
+                PendingKind::ServoGains(self.servo_gains),
                 "set_gains",
                 None,
             );
@@ -1621,6 +1627,7 @@ impl Runtime {
                 .map_err(|e| CommandError::Gains(e.to_string()))?;
             self.chain_config = config;
             self.mode.store_chain_config(&mut self.gains, config);
+            self.bound_arc_to_rig();
             if let Some(r) = &self.recorder {
                 r.record(GainChange {
                     t_s: self.now_s(),
@@ -1641,25 +1648,66 @@ impl Runtime {
             }
         }
         if let Some(servo) = update.device_servo {
-            self.servo_gains = servo;
-            if let Some(r) = &self.recorder {
-                r.record(GainChange {
-                    t_s: self.now_s(),
-                    controller: "device_servo".into(),
-                    gains: serde_json::to_value(servo).unwrap_or_default(),
-                });
-            }
-            self.event(EventKind::Gains, "device servo gains changed".into());
             if self.link.is_some() {
+                // Taken (shown, recorded) when the device accepts them.
                 return self.send_pending(
                     HostMsg::SetServoGains(servo.to_wire()),
-                    PendingKind::ServoGains,
+                    PendingKind::ServoGains(servo),
                     "set_gains",
                     reply.take(),
                 );
             }
+            self.take_servo_gains(
+                servo,
+                "device servo gains changed (sent at the next connect)",
+            );
         }
         Ok(())
+    }
+
+    /// The ARC's position command `q_c` may not leave the rig's angle range
+    /// (from the handshake): where the set point would be clamped anyway,
+    /// the ARC's own clamp stops its integration and adaptation
+    /// (anti-windup) instead of letting them run on against a clamp it
+    /// does not see. Narrower bounds in the gains are kept.
+    fn bound_arc_to_rig(&mut self) {
+        let (Some(limits), Some(mut arc)) = (self.limits, self.chain_config.upper) else {
+            return;
+        };
+        let lo = arc
+            .q_c_min_rad
+            .map_or(limits.angle_min_rad, |q| q.max(limits.angle_min_rad));
+        let hi = arc
+            .q_c_max_rad
+            .map_or(limits.angle_max_rad, |q| q.min(limits.angle_max_rad));
+        if arc.q_c_min_rad == Some(lo) && arc.q_c_max_rad == Some(hi) {
+            return;
+        }
+        arc.q_c_min_rad = Some(lo);
+        arc.q_c_max_rad = Some(hi);
+        let config = ChainConfig {
+            upper: Some(arc),
+            ..self.chain_config
+        };
+        match self.chain.retune(&config) {
+            Ok(()) => self.chain_config = config,
+            Err(e) => self.error(format!(
+                "cannot bound the ARC's q_c to the rig's angle range [{lo}, {hi}] rad: {e}"
+            )),
+        }
+    }
+
+    /// The device servo gains the session now runs with: shown, recorded.
+    fn take_servo_gains(&mut self, servo: ServoGainsToml, what: &str) {
+        self.servo_gains = servo;
+        if let Some(r) = &self.recorder {
+            r.record(GainChange {
+                t_s: self.now_s(),
+                controller: "device_servo".into(),
+                gains: serde_json::to_value(servo).unwrap_or_default(),
+            });
+        }
+        self.event(EventKind::Gains, what.to_string());
     }
 
     fn tare(&mut self, reply: &mut Option<Reply>) -> Result<(), CommandError> {
@@ -1801,7 +1849,11 @@ impl Runtime {
         match (&result, p.kind) {
             (Ok(()), PendingKind::Arm) => self.armed_now(),
             (Ok(()), PendingKind::DriveMode) => self.drive_mode_ok = true,
-            (Ok(()), PendingKind::ServoGains) => {}
+            (Ok(()), PendingKind::ServoGains(g)) => {
+                if g != self.servo_gains {
+                    self.take_servo_gains(g, "device servo gains changed (accepted by the device)");
+                }
+            }
             (Ok(()), PendingKind::Clutch { engaged, torque_nm }) => {
                 self.clutch.engaged = engaged;
                 self.clutch.torque_nm = if engaged { torque_nm } else { 0.0 };
