@@ -431,13 +431,16 @@ impl Kind {
     }
 }
 
-/// True when the frame `good` (delimiter included) still stands whole
-/// between delimiters in `bytes`: such a "corruption" did not damage it.
+/// True when the frame `good` still stands whole in `bytes`: its block
+/// between delimiters (or the start), its own delimiter kept or lost at the
+/// very end (where a later 0x00 would complete it). Such a "corruption" did
+/// not damage it.
 fn holds_intact(bytes: &[u8], good: &[u8]) -> bool {
-    bytes
-        .windows(good.len())
-        .enumerate()
-        .any(|(i, w)| w == good && (i == 0 || bytes[i - 1] == 0))
+    let body = &good[..good.len() - 1];
+    bytes.windows(body.len()).enumerate().any(|(i, w)| {
+        let end = i + body.len();
+        w == body && (i == 0 || bytes[i - 1] == 0) && (end == bytes.len() || bytes[end] == 0)
+    })
 }
 
 /// One generated case.
