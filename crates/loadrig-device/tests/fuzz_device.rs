@@ -286,7 +286,7 @@ fn corrupted_frames_alone_never_enable_the_drive() {
     let mut g = Gen::new(seed_from_env(0x10AD_0005));
     let mut dev = device();
     let mut now_us = 0;
-    let mut tick = |dev: &mut Device, now_us: &mut u64| {
+    let tick = |dev: &mut Device, now_us: &mut u64| {
         *now_us += 500;
         dev.tick(*now_us, &quiet_inputs());
         let mut buf = [0u8; MAX_FRAME_LEN];

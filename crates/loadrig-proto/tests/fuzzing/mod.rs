@@ -767,14 +767,12 @@ impl<M: FuzzMessage> Fuzzer<M> {
                 }
             }
             _ => {
-                for r in &self.results_buf {
-                    if let Ok(m) = r {
-                        if kind.derived() && same_message(m, &original) {
-                            counts.accepted_original += 1;
-                        } else {
-                            counts.accepted_corrupted += 1;
-                            eprintln!("accepted corrupted {kind:?} frame as {m:?}: {bytes:02x?}");
-                        }
+                for m in self.results_buf.iter().flatten() {
+                    if kind.derived() && same_message(m, &original) {
+                        counts.accepted_original += 1;
+                    } else {
+                        counts.accepted_corrupted += 1;
+                        eprintln!("accepted corrupted {kind:?} frame as {m:?}: {bytes:02x?}");
                     }
                 }
             }
