@@ -13,7 +13,8 @@ mod fuzzing;
 use std::time::Instant;
 
 use fuzzing::{
-    FuzzMessage, Fuzzer, Gen, Kind, Observer, frames_from_env, make_case, seed_from_env,
+    FuzzMessage, Fuzzer, Gen, Kind, Observer, frames_from_env, holds_intact, make_case, push_frame,
+    seed_from_env,
 };
 use loadrig_device::mit::Limits;
 use loadrig_device::{
@@ -305,6 +306,7 @@ fn corrupted_frames_alone_never_enable_the_drive() {
     tick(&mut dev, &mut now_us);
     let mut bytes = Vec::new();
     let mut kinds = [0u64; fuzzing::KINDS.len()];
+    let (mut tail, mut prev_frame, mut redrawn) = (Vec::new(), None::<Vec<u8>>, 0u64);
     for i in 0..n {
         let kind = Kind::random_corrupted(&mut g);
         kinds[kind.index()] += 1;
@@ -316,7 +318,32 @@ fn corrupted_frames_alone_never_enable_the_drive() {
         } else {
             HostFrame::random(&mut g)
         };
-        make_case(&mut g, kind, original, &mut bytes);
+        // The stream must not hold a whole frame across cases either: an
+        // unterminated tail ending in the one byte a deletion took off the
+        // front of the next frame would give that frame back intact.
+        let mut frame = Vec::new();
+        push_frame(&original, &mut frame);
+        loop {
+            make_case(&mut g, kind, original, &mut bytes);
+            let joined = [&tail[..], &bytes[..]].concat();
+            if !holds_intact(&joined, &frame)
+                && !prev_frame
+                    .as_ref()
+                    .is_some_and(|p| holds_intact(&joined, p))
+            {
+                break;
+            }
+            redrawn += 1;
+        }
+        prev_frame = Some(frame);
+        match bytes.iter().rposition(|&b| b == 0) {
+            Some(i) => tail = bytes[i + 1..].to_vec(),
+            None => tail.extend_from_slice(&bytes),
+        }
+        if tail.len() > 2 * MAX_FRAME_LEN {
+            // Past the longest frame: the decoder drops it (Oversize).
+            tail.drain(..tail.len() - 2 * MAX_FRAME_LEN);
+        }
         let mut rest = &bytes[..];
         while !rest.is_empty() {
             let (chunk, after) = rest.split_at(1 + g.below(rest.len()));
@@ -335,7 +362,7 @@ fn corrupted_frames_alone_never_enable_the_drive() {
     }
     let rx = dev.stats().rx;
     eprintln!(
-        "corrupted only: {n} frames in {:.1} s, by kind {:?}: {:?}; state at the end {:?}",
+        "corrupted only: {n} frames ({redrawn} redrawn: whole across cases) in {:.1} s, by kind {:?}: {:?}; state at the end {:?}",
         start.elapsed().as_secs_f64(),
         fuzzing::KINDS.map(|k| k.name()),
         kinds,

@@ -435,7 +435,7 @@ impl Kind {
 /// between delimiters (or the start), its own delimiter kept or lost at the
 /// very end (where a later 0x00 would complete it). Such a "corruption" did
 /// not damage it.
-fn holds_intact(bytes: &[u8], good: &[u8]) -> bool {
+pub fn holds_intact(bytes: &[u8], good: &[u8]) -> bool {
     let body = &good[..good.len() - 1];
     bytes.windows(body.len()).enumerate().any(|(i, w)| {
         let end = i + body.len();
