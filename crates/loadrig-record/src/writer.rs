@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex, OnceLock, PoisonError};
 use std::thread::JoinHandle;
@@ -204,16 +204,36 @@ impl RecorderHandle {
 
     /// Like [`record`](Self::record), but says whether the record was queued.
     /// A refused record is counted as dropped either way.
+    ///
+    /// The last quarter of the queue is kept for the records a review
+    /// cannot do without (events, operator commands, gain changes): a burst
+    /// of telemetry fills at most three quarters, so that an e-stop or a
+    /// fault event is not lost behind it.
     pub fn try_record(&self, record: impl Into<Record>) -> Result<(), RecordError> {
-        match self.inner.tx.try_send(Cmd::Record(record.into())) {
+        let record = record.into();
+        let essential = matches!(
+            record.channel(),
+            ChannelKind::Event | ChannelKind::Command | ChannelKind::Gains
+        );
+        let routine_room = self.inner.capacity - self.inner.capacity / 4;
+        if !essential && self.inner.shared.queued.load(Ordering::Relaxed) >= routine_room.max(1) {
+            self.inner.shared.count_drop();
+            return Err(RecordError::QueueFull {
+                capacity: self.inner.capacity,
+            });
+        }
+        self.inner.shared.queued.fetch_add(1, Ordering::Relaxed);
+        match self.inner.tx.try_send(Cmd::Record(record)) {
             Ok(()) => Ok(()),
             Err(TrySendError::Full(_)) => {
+                self.inner.shared.queued.fetch_sub(1, Ordering::Relaxed);
                 self.inner.shared.count_drop();
                 Err(RecordError::QueueFull {
                     capacity: self.inner.capacity,
                 })
             }
             Err(TrySendError::Disconnected(_)) => {
+                self.inner.shared.queued.fetch_sub(1, Ordering::Relaxed);
                 self.inner.shared.count_drop();
                 Err(RecordError::Closed)
             }
@@ -224,7 +244,9 @@ impl RecorderHandle {
     /// run faster than real time and must lose nothing (lockstep simulation,
     /// conversions). Never call it from the control path.
     pub fn record_blocking(&self, record: impl Into<Record>) -> Result<(), RecordError> {
+        self.inner.shared.queued.fetch_add(1, Ordering::Relaxed);
         self.inner.tx.send(Cmd::Record(record.into())).map_err(|_| {
+            self.inner.shared.queued.fetch_sub(1, Ordering::Relaxed);
             self.inner.shared.count_drop();
             RecordError::Closed
         })
@@ -342,6 +364,8 @@ impl Drop for Inner {
 struct Shared {
     dropped: AtomicU64,
     failure: OnceLock<String>,
+    /// Records in the queue (sent, not yet taken by the writer).
+    queued: AtomicUsize,
 }
 
 impl Shared {
@@ -482,6 +506,7 @@ impl Sink {
             };
             match cmd {
                 Cmd::Record(record) => {
+                    self.shared.queued.fetch_sub(1, Ordering::Relaxed);
                     if self.failed.is_some() {
                         self.shared.count_drop();
                     } else {
@@ -700,5 +725,54 @@ pub fn normal_scheduling() {
             let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
             libc::setpriority(libc::PRIO_PROCESS, tid, 0);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Event, OperatorCommand, TelemetrySample};
+
+    /// A handle whose queue nobody drains (the writer stalled, as behind a
+    /// slow disk), holding `capacity` records.
+    fn stalled(capacity: usize) -> (RecorderHandle, Receiver<Cmd>) {
+        let (tx, rx) = mpsc::sync_channel(capacity);
+        let handle = RecorderHandle {
+            inner: Arc::new(Inner {
+                tx,
+                shared: Arc::new(Shared::default()),
+                thread: Mutex::new(None),
+                path: PathBuf::from("stalled.mcap"),
+                capacity,
+                start_time: SystemTime::UNIX_EPOCH,
+            }),
+        };
+        (handle, rx)
+    }
+
+    #[test]
+    fn telemetry_cannot_crowd_events_and_commands_out_of_the_queue() {
+        let (h, _rx) = stalled(8);
+        let mut taken = 0;
+        for _ in 0..100 {
+            if h.try_record(TelemetrySample::default()).is_ok() {
+                taken += 1;
+            }
+        }
+        assert_eq!(taken, 6, "telemetry fills three quarters of the queue");
+        assert_eq!(h.dropped(), 94);
+        assert!(
+            h.try_record(Event::default()).is_ok(),
+            "an event still fits"
+        );
+        assert!(h.try_record(OperatorCommand::default()).is_ok());
+        assert!(
+            matches!(
+                h.try_record(Event::default()),
+                Err(RecordError::QueueFull { capacity: 8 })
+            ),
+            "and when the whole queue is full, even an event is refused (counted)"
+        );
+        assert_eq!(h.dropped(), 95);
     }
 }
