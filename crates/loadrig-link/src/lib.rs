@@ -9,6 +9,9 @@
 //! - [`Link`]: handshake and version check, sequence numbers, heartbeats
 //!   for the device's watchdog, link-loss detection and [`LinkStats`].
 //! - [`Reconnector`]: retries an opener with exponential backoff.
+//! - [`Corruptor`] and [`CorruptingTransport`]: seeded fault injection
+//!   (bit flips, dropped and duplicated bytes, delays, stalls) for tests
+//!   and `loadrig relay`.
 //! - [`priority`]: real-time scheduling for the threads that keep time.
 //!
 //! Everything is synchronous and meant for one dedicated thread: the
@@ -34,6 +37,7 @@
 // Unsafe only in `priority` (two scheduling system calls).
 #![deny(unsafe_code)]
 
+mod corrupt;
 mod error;
 mod inprocess;
 mod link;
@@ -44,6 +48,10 @@ mod reconnect;
 mod stats;
 mod transport;
 
+pub use corrupt::{
+    CorruptingTransport, Corruption, CorruptionCounters, CorruptionHandle, Corruptor, Direction,
+    InvalidCorruption, MAX_HELD_BYTES, RelayCounters, Stall, StallBytes,
+};
 pub use error::LinkError;
 pub use inprocess::{InProcessTransport, Injector, PIPE_CAPACITY, SimControl, SimCounters};
 pub use link::{ConnectOptions, Link};
