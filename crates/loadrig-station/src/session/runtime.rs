@@ -4,6 +4,7 @@
 //! are taken between frames; state, live samples and events are published
 //! without ever waiting for a reader.
 
+use std::collections::VecDeque;
 use std::path::Path;
 use std::sync::atomic::Ordering;
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};
@@ -39,6 +40,14 @@ type Reply = SyncSender<Result<(), CommandError>>;
 
 /// Telemetry older than this makes the link unhealthy for arming.
 const HEALTHY_TELEMETRY_AGE: Duration = Duration::from_millis(100);
+/// Arming is refused when more than this fraction of the frames from the
+/// device failed to decode over the last second (or since the connect, if
+/// that is shorter): a link that spoils frames fails its checks. A loaded
+/// machine delays frames but spoils none; one flipped byte in a thousand
+/// spoils about 4 % of the telemetry frames.
+const HEALTHY_SPOILT_FRACTION: f64 = 0.1;
+/// The window of that check.
+const LINK_QUALITY_WINDOW: Duration = Duration::from_secs(1);
 /// Link statistics for the snapshot are refreshed this often.
 const LINK_REFRESH: Duration = Duration::from_millis(100);
 /// `/link` records and the recording's size are updated this often.
@@ -203,6 +212,9 @@ pub(crate) struct Runtime {
     last_link_refresh: Instant,
     last_link_record: Instant,
     link_stats: Option<LinkStats>,
+    /// (when, valid frames, decode errors) of the present link at each
+    /// refresh, over the last [`LINK_QUALITY_WINDOW`] and one before.
+    link_quality: VecDeque<(Instant, u64, u64)>,
     last_error: Option<Arc<str>>,
     recording_size_bytes: u64,
     recording_error: Option<Arc<str>>,
@@ -290,6 +302,7 @@ impl Runtime {
             last_link_refresh: now,
             last_link_record: now,
             link_stats: None,
+            link_quality: VecDeque::new(),
             last_error: None,
             recording_size_bytes: 0,
             recording_error: None,
@@ -766,6 +779,7 @@ impl Runtime {
         let described = link.describe().to_string();
         self.port_name = Some(described.as_str().into());
         self.link = Some(link);
+        self.link_quality.clear();
         self.handshake = Some(reply);
         self.limits = Some(RigLimits::from_capabilities(&reply.capabilities));
         self.reconnect = None;
@@ -1024,6 +1038,7 @@ impl Runtime {
                 ),
             });
         }
+        self.check_link_quality()?;
         let Some(t) = self.latest else {
             return Err(CommandError::NotConnected { command: "arm" });
         };
@@ -1058,6 +1073,32 @@ impl Runtime {
             }
         }
         self.send_pending(HostMsg::Enable, PendingKind::Arm, "arm", reply.take())
+    }
+
+    /// Refuse to arm on a link that spoilt more than
+    /// [`HEALTHY_SPOILT_FRACTION`] of its frames over the last second.
+    fn check_link_quality(&self) -> Result<(), CommandError> {
+        let Some(link) = &self.link else {
+            return Err(CommandError::NotConnected { command: "arm" });
+        };
+        let now = link.stats();
+        let (ok_then, bad_then) = self
+            .link_quality
+            .front()
+            .map(|&(_, ok, bad)| (ok, bad))
+            .unwrap_or((0, 0));
+        let ok = now.rx_frames.saturating_sub(ok_then);
+        let bad = spoilt_frames(&now).saturating_sub(bad_then);
+        let total = ok + bad;
+        if total > 0 && bad as f64 > HEALTHY_SPOILT_FRACTION * total as f64 {
+            return Err(CommandError::NotReady {
+                reason: format!(
+                    "{bad} of the last {total} frames from the device were spoilt (CRC {}, COBS {}, other {} since connecting): the link is not healthy; check the cable, its shielding and the baud rate",
+                    now.crc_errors, now.cobs_errors, now.other_decode_errors
+                ),
+            });
+        }
+        Ok(())
     }
 
     /// The device acknowledged Enable: start controlling.
@@ -1907,7 +1948,15 @@ impl Runtime {
         if now.saturating_duration_since(self.last_link_refresh) >= LINK_REFRESH {
             self.last_link_refresh = now;
             if let Some(link) = &self.link {
-                self.link_stats = Some(link.stats());
+                let stats = link.stats();
+                self.link_stats = Some(stats);
+                self.link_quality
+                    .push_back((now, stats.rx_frames, spoilt_frames(&stats)));
+                while self.link_quality.len() > 1
+                    && self.link_quality[1].0 + LINK_QUALITY_WINDOW <= now
+                {
+                    self.link_quality.pop_front();
+                }
             }
         }
         if now.saturating_duration_since(self.last_link_record) >= LINK_RECORD {
@@ -1981,4 +2030,9 @@ fn command_args(c: &Command) -> serde_json::Value {
         }
         _ => json!({}),
     }
+}
+
+/// Frames from the device that failed to decode.
+fn spoilt_frames(stats: &LinkStats) -> u64 {
+    stats.crc_errors + stats.cobs_errors + stats.other_decode_errors
 }
