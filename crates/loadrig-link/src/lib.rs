@@ -63,7 +63,9 @@ pub use reconnect::{Attempt, Backoff, Reconnector, Retry};
 pub use stats::{
     LinkStats, RateMeter, SAMPLE_RING_LEN, SampleRing, SampleSummary, percentile_sorted,
 };
-pub use transport::{DEFAULT_READ_TIMEOUT, DEFAULT_WRITE_TIMEOUT, SerialTransport, Transport};
+pub use transport::{
+    DEFAULT_READ_TIMEOUT, DEFAULT_WRITE_TIMEOUT, PtyTransport, SerialTransport, Transport,
+};
 
 /// Re-exported so that users need not depend on `loadrig-sim` for these.
 pub use loadrig_sim::{BusFrame, ServeStats, SimConfig, Truth};

@@ -177,3 +177,91 @@ impl Transport for SerialTransport {
         format!("serial port {} at {} baud", self.path, self.baud)
     }
 }
+
+/// The master side of a new pseudo-terminal: the program that opens
+/// [`PtyTransport::path`] as a serial port (a station) talks to whoever
+/// holds this transport (for example `loadrig relay`, which stands in for
+/// the device). The pty keeps its own handle on the slave side, so that a
+/// station closing and opening it again is no hang-up here.
+pub struct PtyTransport {
+    pty: loadrig_sim::Pty,
+    read_timeout: Duration,
+    write_timeout: Duration,
+}
+
+impl PtyTransport {
+    /// Create the pty (raw mode) with the default timeouts.
+    pub fn open() -> Result<Self, LinkError> {
+        let pty = loadrig_sim::Pty::open().map_err(|e| {
+            LinkError::io(
+                "creating a pseudo-terminal (is /dev/ptmx available and /dev/pts mounted?)",
+                e,
+            )
+        })?;
+        Ok(Self {
+            pty,
+            read_timeout: DEFAULT_READ_TIMEOUT,
+            write_timeout: DEFAULT_WRITE_TIMEOUT,
+        })
+    }
+
+    /// The slave side's path, for example `/dev/pts/4`: what the station opens.
+    pub fn path(&self) -> &std::path::Path {
+        self.pty.path()
+    }
+
+    /// Change how long a write may wait for the station to read before it
+    /// fails with `TimedOut` (default 50 ms; bytes not taken are not written).
+    pub fn set_write_timeout(&mut self, timeout: Duration) {
+        self.write_timeout = timeout;
+    }
+}
+
+impl Transport for PtyTransport {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        if !self.pty.wait_readable(self.read_timeout)? {
+            return Ok(0);
+        }
+        match self.pty.read(buf) {
+            Ok(n) => Ok(n),
+            Err(e) if is_timeout(&e) => Ok(0),
+            // No station has the slave open: nothing to read.
+            Err(e) if e.raw_os_error() == Some(libc::EIO) => Ok(0),
+            Err(e) => Err(e),
+        }
+    }
+
+    fn write_all(&mut self, bytes: &[u8]) -> io::Result<()> {
+        let deadline = Instant::now() + self.write_timeout;
+        let mut rest = bytes;
+        while !rest.is_empty() {
+            match self.pty.write(rest) {
+                Ok(0) => {
+                    return Err(io::Error::new(
+                        io::ErrorKind::WriteZero,
+                        "the pseudo-terminal accepted no bytes",
+                    ));
+                }
+                Ok(n) => rest = &rest[n..],
+                Err(e) if is_timeout(&e) => {
+                    if Instant::now() >= deadline {
+                        return Err(io::Error::new(
+                            io::ErrorKind::TimedOut,
+                            format!(
+                                "the pseudo-terminal stayed full for {} ms: the station is not reading",
+                                self.write_timeout.as_millis()
+                            ),
+                        ));
+                    }
+                    std::thread::sleep(Duration::from_micros(200));
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        Ok(())
+    }
+
+    fn describe(&self) -> String {
+        format!("pseudo-terminal {} (serving)", self.pty.path().display())
+    }
+}

@@ -70,7 +70,7 @@ impl Pty {
     }
 
     /// Wait up to `timeout` for bytes from the client.
-    fn wait_readable(&self, timeout: Duration) -> io::Result<bool> {
+    pub fn wait_readable(&self, timeout: Duration) -> io::Result<bool> {
         let mut pfd = libc::pollfd {
             fd: self.master.as_raw_fd(),
             events: libc::POLLIN,
@@ -90,6 +90,25 @@ impl Pty {
             return Err(e);
         }
         Ok(n > 0 && pfd.revents & libc::POLLIN != 0)
+    }
+}
+
+/// The master side, non-blocking: a read with nothing to read and a write
+/// to a full pty fail with `WouldBlock` (a read with no client fails with
+/// `EIO` on some systems; this pty keeps its own handle on the slave).
+impl Read for Pty {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        self.master.read(buf)
+    }
+}
+
+impl Write for Pty {
+    fn write(&mut self, bytes: &[u8]) -> io::Result<usize> {
+        self.master.write(bytes)
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        self.master.flush()
     }
 }
 

@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 
 mod ports;
+mod relay;
 mod report;
 mod reproduce;
 mod run;
@@ -42,6 +43,11 @@ pub enum Command {
     /// recording to logs/, then print the error figures. Ctrl-C stops it
     /// cleanly.
     Run(run::RunArgs),
+    /// Relay between a station and a device through a seeded corruptor (bit
+    /// flips, dropped and duplicated bytes, delays, stalls): prints the
+    /// station side's pty path as the first line of stdout, then the
+    /// counters every second and at Ctrl-C.
+    Relay(relay::RelayArgs),
 }
 
 /// Parse the command line and run the subcommand.
@@ -54,6 +60,7 @@ pub fn main() -> anyhow::Result<()> {
         Some(Command::Report(args)) => report::run(args),
         Some(Command::Ports(args)) => ports::run(args),
         Some(Command::Run(args)) => run::run(args),
+        Some(Command::Relay(args)) => relay::run(args),
         None => {
             eprintln!(
                 "no subcommand given: starting the simulated rig (`loadrig --help` lists the rest)"
