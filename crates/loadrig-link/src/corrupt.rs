@@ -692,7 +692,7 @@ mod tests {
             let mut t_s = 1.0;
             let mut during = 0;
             while t_s < 1.2 - 1e-9 {
-                during += c.process(&[b'x'], t_s, &mut out);
+                during += c.process(b"x", t_s, &mut out);
                 t_s += 1e-3;
             }
             assert_eq!(during, 0, "{mode:?}: nothing passes during the stall");
