@@ -73,6 +73,8 @@ struct Policy {
     drop_estops: u32,
     /// Hold each `ClearFault` this long before passing it on.
     hold_clear_fault: Option<Duration>,
+    /// Drop every host frame until then (a stall of the host).
+    drop_all_until: Option<Instant>,
     /// Drop every set point.
     drop_setpoints: bool,
     /// Pass set points on in another drive mode (what a host and a device
@@ -158,7 +160,8 @@ impl FakeRig {
                 let mut pass = Vec::new();
                 {
                     let mut pol = p.lock().unwrap_or_else(|e| e.into_inner());
-                    for f in frames {
+                    let stalled = pol.drop_all_until.is_some_and(|t| Instant::now() < t);
+                    for f in frames.into_iter().filter(|_| !stalled) {
                         match f.msg {
                             HostMsg::EStop if pol.drop_estops > 0 => pol.drop_estops -= 1,
                             HostMsg::SetPoint(_) if pol.drop_setpoints => {}
@@ -686,5 +689,31 @@ fn the_arcs_position_command_is_bounded_to_the_rigs_angle_range() {
         ),
         "q_c bounded by the handshake's angle range"
     );
+    s.shutdown().expect("shutdown");
+}
+
+#[test]
+fn after_a_watchdog_trip_on_a_live_link_the_operator_can_clear_it() {
+    let _rt = realtime();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (rig, s, _events) = armed_on_a_fake_rig(dir.path());
+    // The host's frames stop reaching the device for 120 ms (the link
+    // stays up: telemetry flows the other way).
+    rig.policy().drop_all_until = Some(Instant::now() + Duration::from_millis(120));
+    assert!(
+        eventually(Duration::from_secs(2), || rig.device().1 & fault::WATCHDOG
+            != 0),
+        "the device's watchdog never tripped"
+    );
+    assert!(eventually(Duration::from_secs(2), || s.snapshot().state
+        == SessionState::Faulted));
+    std::thread::sleep(Duration::from_millis(150));
+    // The device dropped the handshake; ClearFault still works.
+    s.request(Command::ClearFault, WAIT)
+        .expect("the operator clears the trip");
+    assert!(eventually(Duration::from_secs(2), || s.snapshot().state
+        == SessionState::Connected { armed: false }));
+    assert_eq!(rig.device(), (DriveState::Disabled, 0));
+    s.request(Command::Arm, WAIT).expect("and arms again");
     s.shutdown().expect("shutdown");
 }

@@ -1340,6 +1340,17 @@ impl Runtime {
     fn clear_fault(&mut self, reply: &mut Option<Reply>) -> Result<(), CommandError> {
         self.require_disarmed("clear faults")?;
         self.require_link("clear faults")?;
+        if self
+            .latest
+            .is_some_and(|t| t.status & status::HANDSHAKE_DONE == 0)
+        {
+            // The device dropped the handshake (its watchdog tripped while
+            // the link stayed up): shake hands again first, or it refuses
+            // the ClearFault with NoHandshake. Frames are taken in order.
+            self.send(HostMsg::Hello {
+                protocol_version: loadrig_proto::PROTOCOL_VERSION,
+            });
+        }
         self.send_pending(
             HostMsg::ClearFault,
             PendingKind::ClearFault,
