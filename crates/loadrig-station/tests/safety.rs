@@ -202,6 +202,9 @@ impl FakeRig {
                     now_us += 500;
                     dev.tick(now_us, &inputs);
                 }
+                // The state first: a write fails once the station has
+                // closed its end, and the test still looks at the device.
+                *st.lock().unwrap_or_else(|e| e.into_inner()) = (dev.state(), dev.faults());
                 let mut wire = Vec::new();
                 while let Some(frame) = dev.poll_transmit(&mut out) {
                     wire.extend_from_slice(frame);
@@ -209,7 +212,6 @@ impl FakeRig {
                 if !wire.is_empty() && dev_end.write_all(&wire).is_err() {
                     return;
                 }
-                *st.lock().unwrap_or_else(|e| e.into_inner()) = (dev.state(), dev.faults());
             }
         });
         let slot = Mutex::new(Some(host_end));
@@ -586,8 +588,10 @@ fn a_panic_of_the_control_thread_estops_the_drive_and_says_so() {
     assert!(
         eventually(Duration::from_secs(2), || rig.device().0
             == DriveState::EStop),
-        "the drive was left to the watchdog: {:?}",
-        rig.device()
+        "the drive was left to the watchdog: {:?}; the session says {:?}; delivered e-stops {}",
+        rig.device(),
+        s.snapshot().last_error,
+        rig.delivered("estop")
     );
     assert!(eventually(Duration::from_secs(2), || !s.is_running()));
     let snap = s.snapshot();
