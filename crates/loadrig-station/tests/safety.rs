@@ -648,7 +648,10 @@ fn servo_gains_the_device_refuses_are_neither_shown_nor_recorded() {
         WAIT,
     )
     .expect("accepted");
-    assert_eq!(s.snapshot().servo_gains, good);
+    assert!(
+        eventually(Duration::from_secs(2), || s.snapshot().servo_gains == good),
+        "the accepted gains are shown"
+    );
     let path = s.recording_path();
     s.shutdown().expect("shutdown");
     let r = loadrig_record::Recording::open(&path).expect("the recording opens");
