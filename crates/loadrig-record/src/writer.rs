@@ -271,6 +271,31 @@ impl RecorderHandle {
             .map_err(|_| RecordError::Closed)
     }
 
+    /// Like [`write_metadata`](Self::write_metadata), but never waits: for
+    /// the control path. It may use the whole queue (as events do); when
+    /// even that is full it is refused with [`RecordError::QueueFull`].
+    pub fn try_write_metadata(
+        &self,
+        name: impl Into<String>,
+        metadata: BTreeMap<String, String>,
+    ) -> Result<(), RecordError> {
+        let name = name.into();
+        if name == names::RECORDER {
+            return Err(RecordError::ReservedMetadataName { name });
+        }
+        match self
+            .inner
+            .tx
+            .try_send(Cmd::Metadata(Metadata { name, metadata }))
+        {
+            Ok(()) => Ok(()),
+            Err(TrySendError::Full(_)) => Err(RecordError::QueueFull {
+                capacity: self.inner.capacity,
+            }),
+            Err(TrySendError::Disconnected(_)) => Err(RecordError::Closed),
+        }
+    }
+
     /// Writes everything queued so far to the file now and waits until it
     /// is there (e.g. after an e-stop). Not for the control path.
     pub fn flush(&self) -> Result<(), RecordError> {
@@ -774,5 +799,10 @@ mod tests {
             "and when the whole queue is full, even an event is refused (counted)"
         );
         assert_eq!(h.dropped(), 95);
+        // Metadata from the control path never waits for room.
+        assert!(matches!(
+            h.try_write_metadata("device", BTreeMap::new()),
+            Err(RecordError::QueueFull { capacity: 8 })
+        ));
     }
 }

@@ -779,7 +779,7 @@ impl Runtime {
                         ("text".to_string(), rig_toml),
                     ]
                     .into();
-                    let _ = r.write_metadata(loadrig_record::metadata_names::RIG_CONFIG, meta);
+                    let _ = r.try_write_metadata(loadrig_record::metadata_names::RIG_CONFIG, meta);
                     self.rig_config_known = true;
                 }
                 PortSlot::Simulated { pty }
@@ -900,7 +900,7 @@ impl Runtime {
         ]
         .into();
         if let Some(r) = &self.recorder {
-            let _ = r.write_metadata(loadrig_record::metadata_names::DEVICE, meta.clone());
+            let _ = r.try_write_metadata(loadrig_record::metadata_names::DEVICE, meta.clone());
         }
         self.device_metadata = Some(meta);
         if self.estop_latched && self.send(HostMsg::EStop).is_some() {
@@ -1043,7 +1043,7 @@ impl Runtime {
                             ("truth_dropped".to_string(), truth_dropped.to_string()),
                         ]
                         .into();
-                        let _ = r.write_metadata(SIMULATOR_METADATA, meta);
+                        let _ = r.try_write_metadata(SIMULATOR_METADATA, meta);
                     }
                 }
                 Err(e) => tracing::warn!("the simulated rig on {path} stopped badly: {e}"),
@@ -1498,7 +1498,7 @@ impl Runtime {
         );
         self.record_gains();
         if let (Some(r), Some(meta)) = (&self.recorder, &self.device_metadata) {
-            let _ = r.write_metadata(loadrig_record::metadata_names::DEVICE, meta.clone());
+            let _ = r.try_write_metadata(loadrig_record::metadata_names::DEVICE, meta.clone());
         }
         // Published before the command is answered: whoever asked sees the
         // new file's name at once.
