@@ -261,14 +261,8 @@ impl RecorderHandle {
         name: impl Into<String>,
         metadata: BTreeMap<String, String>,
     ) -> Result<(), RecordError> {
-        let name = name.into();
-        if name == names::RECORDER {
-            return Err(RecordError::ReservedMetadataName { name });
-        }
-        self.inner
-            .tx
-            .send(Cmd::Metadata(Metadata { name, metadata }))
-            .map_err(|_| RecordError::Closed)
+        let cmd = metadata_cmd(name.into(), metadata)?;
+        self.inner.tx.send(cmd).map_err(|_| RecordError::Closed)
     }
 
     /// Like [`write_metadata`](Self::write_metadata), but never waits: for
@@ -279,15 +273,8 @@ impl RecorderHandle {
         name: impl Into<String>,
         metadata: BTreeMap<String, String>,
     ) -> Result<(), RecordError> {
-        let name = name.into();
-        if name == names::RECORDER {
-            return Err(RecordError::ReservedMetadataName { name });
-        }
-        match self
-            .inner
-            .tx
-            .try_send(Cmd::Metadata(Metadata { name, metadata }))
-        {
+        let cmd = metadata_cmd(name.into(), metadata)?;
+        match self.inner.tx.try_send(cmd) {
             Ok(()) => Ok(()),
             Err(TrySendError::Full(_)) => Err(RecordError::QueueFull {
                 capacity: self.inner.capacity,
@@ -733,6 +720,14 @@ impl Sink {
 
 /// The writer thread's internal error type: formatted into `RecordError` at the edge.
 type WriteError = Box<dyn std::error::Error + Send + Sync>;
+
+/// A metadata record for the writer; the recorder's own name is reserved.
+fn metadata_cmd(name: String, metadata: BTreeMap<String, String>) -> Result<Cmd, RecordError> {
+    if name == names::RECORDER {
+        return Err(RecordError::ReservedMetadataName { name });
+    }
+    Ok(Cmd::Metadata(Metadata { name, metadata }))
+}
 
 /// Put the calling thread on normal scheduling at nice 0. A thread inherits
 /// its creator's policy: a recorder created from the station's real-time
