@@ -158,10 +158,15 @@ pub fn show(ui: &mut Ui, app: &mut StationApp) {
                 secondary: true,
             });
         }
-        let h = ui.available_height();
+        // At least a quarter of the window: when the panel first showed
+        // while a recording was still loading it kept the small size of
+        // that moment (a snapshot test showed it in 1 run of 6). Larger by
+        // hand, not smaller.
+        let h = (ui.ctx().content_rect().height() * 0.25).max(160.0);
         egui::Panel::bottom("review_tables")
             .resizable(true)
-            .default_size((h * 0.35).max(160.0))
+            .default_size(h)
+            .min_size(h)
             .show(ui, |ui| {
                 egui::ScrollArea::both().show(ui, |ui| {
                     if let Some(a) = &r.a {
