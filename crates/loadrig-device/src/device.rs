@@ -698,6 +698,20 @@ impl Device {
         self.now_us = self.now_us.max(now_us);
     }
 
+    /// A frame from a host that has completed the handshake (only such a
+    /// host feeds the watchdog).
+    fn feed_watchdog(&mut self) {
+        self.last_host_frame_us = self.now_us;
+        self.ticks_since_host_frame = 0;
+    }
+
+    /// A set point arrived (or the drive was enabled): the set-point
+    /// timeout starts again.
+    fn restart_setpoint_timer(&mut self) {
+        self.last_setpoint_us = self.now_us;
+        self.ticks_since_setpoint = 0;
+    }
+
     /// Time since `since_us`, or the servo ticks since then, whichever is
     /// longer.
     fn elapsed_us(&self, since_us: u64, ticks: u32) -> u64 {
@@ -938,9 +952,7 @@ impl Device {
     fn handle(&mut self, frame: HostFrame) {
         let seq = frame.seq;
         if self.handshake_done {
-            // Only a host that has completed the handshake feeds the watchdog.
-            self.last_host_frame_us = self.now_us;
-            self.ticks_since_host_frame = 0;
+            self.feed_watchdog();
         }
         if let Some(prev) = self.last_host_seq
             && seq != prev.wrapping_add(1)
@@ -960,8 +972,7 @@ impl Device {
                 self.handshake_done = same;
                 if same {
                     self.status |= status::HANDSHAKE_DONE;
-                    self.last_host_frame_us = self.now_us;
-                    self.ticks_since_host_frame = 0;
+                    self.feed_watchdog();
                     if !self.streaming {
                         self.streaming = true;
                         self.telemetry_restart = true;
@@ -1016,8 +1027,7 @@ impl Device {
                     self.state = DriveState::Enabled;
                     self.servo.reset();
                     self.setpoint = self.holding_setpoint();
-                    self.last_setpoint_us = self.now_us;
-                    self.ticks_since_setpoint = 0;
+                    self.restart_setpoint_timer();
                     self.status &= !status::SETPOINT_STALE;
                     self.ack(seq);
                 }
@@ -1061,8 +1071,7 @@ impl Device {
                     }
                     self.setpoint = sp;
                     self.last_setpoint_seq = seq;
-                    self.last_setpoint_us = self.now_us;
-                    self.ticks_since_setpoint = 0;
+                    self.restart_setpoint_timer();
                 }
             }
             HostMsg::SetServoGains(g) => {

@@ -1,61 +1,14 @@
 //! The device core driven through real frames with a clock advanced by hand.
 
-use loadrig_device::mit::{self, Limits};
-use loadrig_device::{
-    Device, DeviceConfig, Inputs, LowerLoop, MotorConfig, MotorFeedback, MotorRequest,
-};
+mod common;
+
+use common::{config, motor_config};
+use loadrig_device::mit;
+use loadrig_device::{Device, DeviceConfig, Inputs, LowerLoop, MotorFeedback, MotorRequest};
 use loadrig_proto::{
-    Decoder, DeviceMsg, DriveMode, DriveState, FirmwareVersion, HostFrame, HostMsg, MAX_FRAME_LEN,
-    PROTOCOL_VERSION, RejectReason, ServoGains, SetPoint, capability, encode_frame_vec, fault,
-    status,
+    Decoder, DeviceMsg, DriveMode, DriveState, HostFrame, HostMsg, MAX_FRAME_LEN, PROTOCOL_VERSION,
+    RejectReason, SetPoint, capability, encode_frame_vec, fault, status,
 };
-
-fn config() -> DeviceConfig {
-    DeviceConfig {
-        device_id: 7,
-        firmware: FirmwareVersion {
-            major: 0,
-            minor: 1,
-            patch: 0,
-        },
-        protocol_version: PROTOCOL_VERSION,
-        servo_rate_hz: 2000,
-        telemetry_rate_hz: 1000,
-        max_telemetry_rate_hz: 2000,
-        watchdog_ms: 50,
-        setpoint_timeout_us: 5_000,
-        torque_limit_nm: 12.0,
-        torque_trip_nm: 22.0,
-        tare_max_nm: 1.0,
-        angle_min_rad: -7.0,
-        angle_max_rad: 14.0,
-        angle_trip_margin_rad: 0.5,
-        velocity_limit_rad_s: 20.0,
-        clutch_max_nm: 25.0,
-        torque_constant_nm_per_a: 0.6,
-        velocity_observer_hz: 100.0,
-        lower_loop: LowerLoop::Cascade,
-        default_gains: ServoGains {
-            pos_kp_per_s: 30.0,
-            vel_kp_nm_s_per_rad: 0.5,
-            vel_ki_nm_per_rad: 5.0,
-            inertia_ff_kg_m2: 0.0,
-        },
-        flags: capability::SIMULATED
-            | capability::CLUTCH
-            | capability::TORQUE_SENSOR
-            | capability::SERVO_LOOPS,
-    }
-}
-
-fn motor_config() -> MotorConfig {
-    MotorConfig {
-        motor_id: 1,
-        limits: Limits::ht04(18.0),
-        gear: 1.0,
-        reply_timeout_ticks: 3,
-    }
-}
 
 /// One LSB of the feed-forward torque field, as a current (A).
 const T_LSB_A: f32 = 36.0 / 4095.0 / 0.6;

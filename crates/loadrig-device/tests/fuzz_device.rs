@@ -7,8 +7,11 @@
 //! 10^5 frames by default; the long run:
 //! `LOADRIG_FUZZ_FRAMES=10000000 cargo test --release -p loadrig-device --test fuzz_device -- --nocapture`
 
+mod common;
 #[path = "../../loadrig-proto/tests/fuzzing/mod.rs"]
 mod fuzzing;
+
+use common::{config, motor_config};
 
 use std::time::Instant;
 
@@ -16,63 +19,10 @@ use fuzzing::{
     FuzzMessage, Fuzzer, Gen, Kind, Observer, frames_from_env, holds_intact, make_case, push_frame,
     seed_from_env,
 };
-use loadrig_device::mit::Limits;
-use loadrig_device::{
-    Device, DeviceConfig, DeviceStats, Inputs, LowerLoop, MotorConfig, MotorFeedback, Outputs,
-};
+use loadrig_device::{Device, DeviceStats, Inputs, MotorFeedback, Outputs};
 use loadrig_proto::{
-    DecodeStats, DriveState, FirmwareVersion, HostFrame, HostMsg, MAX_FRAME_LEN, PROTOCOL_VERSION,
-    ServoGains, capability, encode_frame_vec,
+    DecodeStats, DriveState, HostFrame, HostMsg, MAX_FRAME_LEN, PROTOCOL_VERSION, encode_frame_vec,
 };
-
-/// As in `tests/device.rs`.
-fn config() -> DeviceConfig {
-    DeviceConfig {
-        device_id: 7,
-        firmware: FirmwareVersion {
-            major: 0,
-            minor: 1,
-            patch: 0,
-        },
-        protocol_version: PROTOCOL_VERSION,
-        servo_rate_hz: 2000,
-        telemetry_rate_hz: 1000,
-        max_telemetry_rate_hz: 2000,
-        watchdog_ms: 50,
-        setpoint_timeout_us: 5_000,
-        torque_limit_nm: 12.0,
-        torque_trip_nm: 22.0,
-        tare_max_nm: 1.0,
-        angle_min_rad: -7.0,
-        angle_max_rad: 14.0,
-        angle_trip_margin_rad: 0.5,
-        velocity_limit_rad_s: 20.0,
-        clutch_max_nm: 25.0,
-        torque_constant_nm_per_a: 0.6,
-        velocity_observer_hz: 100.0,
-        lower_loop: LowerLoop::Cascade,
-        default_gains: ServoGains {
-            pos_kp_per_s: 30.0,
-            vel_kp_nm_s_per_rad: 0.5,
-            vel_ki_nm_per_rad: 5.0,
-            inertia_ff_kg_m2: 0.0,
-        },
-        flags: capability::SIMULATED
-            | capability::CLUTCH
-            | capability::TORQUE_SENSOR
-            | capability::SERVO_LOOPS,
-    }
-}
-
-/// As in `tests/device.rs`.
-fn motor_config() -> MotorConfig {
-    MotorConfig {
-        motor_id: 1,
-        limits: Limits::ht04(18.0),
-        gear: 1.0,
-        reply_timeout_ticks: 3,
-    }
-}
 
 fn device() -> Device {
     Device::new(config(), motor_config()).expect("a valid configuration")

@@ -11,13 +11,13 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use loadrig_device::mit::Limits;
-use loadrig_device::{Device, DeviceConfig, Inputs, LowerLoop, MotorConfig, MotorFeedback};
+use loadrig_device::{Device, DeviceConfig, Inputs, MotorFeedback};
 use loadrig_link::{InProcessTransport, Transport};
 use loadrig_proto::{
-    Decoder, DriveState, FirmwareVersion, HostFrame, HostMsg, MAX_FRAME_LEN, PROTOCOL_VERSION,
-    ServoGains, SetPoint, capability, encode_frame, encode_frame_vec, fault,
+    Decoder, DriveState, HostFrame, HostMsg, MAX_FRAME_LEN, PROTOCOL_VERSION, SetPoint, capability,
+    encode_frame, encode_frame_vec, fault,
 };
+use loadrig_sim::{Physics, SimConfig};
 use loadrig_station::experiments::gains::GainSets;
 use loadrig_station::session::{
     Command, ControlMode, EventKind, Opener, Port, Session, SessionConfig, SessionEvent,
@@ -31,39 +31,14 @@ fn realtime() -> MutexGuard<'static, ()> {
     REALTIME.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// The simulated HT04 rig's firmware settings (configs/rig/ht04.toml), but
+/// reporting itself as hardware, so that the station treats it as a bench.
 fn device_config() -> DeviceConfig {
-    DeviceConfig {
-        device_id: 0x5AFE,
-        firmware: FirmwareVersion {
-            major: 0,
-            minor: 1,
-            patch: 0,
-        },
-        protocol_version: PROTOCOL_VERSION,
-        servo_rate_hz: 2000,
-        telemetry_rate_hz: 500,
-        max_telemetry_rate_hz: 2000,
-        watchdog_ms: 50,
-        setpoint_timeout_us: 5_000,
-        torque_limit_nm: 18.0,
-        torque_trip_nm: 19.5,
-        tare_max_nm: 1.0,
-        angle_min_rad: -12.0,
-        angle_max_rad: 12.0,
-        angle_trip_margin_rad: 0.2,
-        velocity_limit_rad_s: 25.0,
-        clutch_max_nm: 25.0,
-        torque_constant_nm_per_a: 0.45,
-        velocity_observer_hz: 150.0,
-        lower_loop: LowerLoop::MotorPd,
-        default_gains: ServoGains {
-            pos_kp_per_s: 60.0,
-            vel_kp_nm_s_per_rad: 1.0,
-            vel_ki_nm_per_rad: 40.0,
-            inertia_ff_kg_m2: 0.0,
-        },
-        flags: capability::TORQUE_SENSOR | capability::CLUTCH | capability::SERVO_LOOPS,
-    }
+    let sim = SimConfig::ht04();
+    let kt_nm_per_a = Physics::new(&sim.rig, 0).torque_constant_nm_per_a();
+    let mut c = sim.device_config(kt_nm_per_a);
+    c.flags &= !capability::SIMULATED;
+    c
 }
 
 /// What the filter does to host frames on their way to the device.
@@ -121,12 +96,7 @@ impl FakeRig {
             delivered.clone(),
             stop.clone(),
         );
-        let motor = MotorConfig {
-            motor_id: 1,
-            limits: Limits::ht04(18.0),
-            gear: 1.0,
-            reply_timeout_ticks: 3,
-        };
+        let motor = SimConfig::ht04().board_config().motor;
         let thread = std::thread::spawn(move || {
             let Ok(mut dev) = Device::new(device_config(), motor) else {
                 return;

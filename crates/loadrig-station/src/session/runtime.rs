@@ -1172,7 +1172,7 @@ impl Runtime {
             .map(|&(_, ok, bad)| (ok, bad))
             .unwrap_or((0, 0));
         let ok = now.rx_frames.saturating_sub(ok_then);
-        let bad = spoilt_frames(&now).saturating_sub(bad_then);
+        let bad = now.decode_errors().saturating_sub(bad_then);
         let total = ok + bad;
         if total > 0 && bad as f64 > HEALTHY_SPOILT_FRACTION * total as f64 {
             return Err(CommandError::NotReady {
@@ -2161,7 +2161,7 @@ impl Runtime {
                 let stats = link.stats();
                 self.link_stats = Some(stats);
                 self.link_quality
-                    .push_back((now, stats.rx_frames, spoilt_frames(&stats)));
+                    .push_back((now, stats.rx_frames, stats.decode_errors()));
                 while self.link_quality.len() > 1
                     && self.link_quality[1].0 + LINK_QUALITY_WINDOW <= now
                 {
@@ -2256,9 +2256,4 @@ fn command_args(c: &Command) -> serde_json::Value {
         }
         _ => json!({}),
     }
-}
-
-/// Frames from the device that failed to decode.
-fn spoilt_frames(stats: &LinkStats) -> u64 {
-    stats.crc_errors + stats.cobs_errors + stats.other_decode_errors
 }
