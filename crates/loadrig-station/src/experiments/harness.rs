@@ -162,6 +162,7 @@ pub struct LockstepHost {
     last_seq: Option<u32>,
     gaps: u64,
     handshake: Option<u16>,
+    handshake_reply: Option<loadrig_proto::HandshakeReply>,
     /// The device's bytes since the last telemetry (kept, so that the loop
     /// does not allocate per frame).
     rx_bytes: Vec<u8>,
@@ -178,8 +179,14 @@ impl LockstepHost {
             last_seq: None,
             gaps: 0,
             handshake: None,
+            handshake_reply: None,
             rx_bytes: Vec::with_capacity(4096),
         })
+    }
+
+    /// The device's last handshake reply.
+    pub fn handshake_reply(&self) -> Option<&loadrig_proto::HandshakeReply> {
+        self.handshake_reply.as_ref()
     }
 
     pub fn rig(&self) -> &SimRig {
@@ -209,11 +216,12 @@ impl LockstepHost {
         self.rx.feed(&self.rx_bytes, |m| match m {
             Ok(DeviceMsg::Telemetry(t)) => fresh = Some(t),
             Ok(DeviceMsg::Reject { reason, .. }) => rejects.push(reason),
-            Ok(DeviceMsg::HelloReply(r)) => hello = Some(r.protocol_version),
+            Ok(DeviceMsg::HelloReply(r)) => hello = Some(r),
             _ => {}
         });
-        if hello.is_some() {
-            self.handshake = hello;
+        if let Some(r) = hello {
+            self.handshake = Some(r.protocol_version);
+            self.handshake_reply = Some(r);
         }
         let t = fresh.ok_or(RunError::NoTelemetry)?;
         if let Some(prev) = self.last_seq {
