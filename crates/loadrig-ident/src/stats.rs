@@ -83,7 +83,10 @@ pub fn mean_std(x: &[f64]) -> (f64, f64) {
     if x.len() < 2 {
         return (m, 0.0);
     }
-    (m, (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt())
+    (
+        m,
+        (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0)).sqrt(),
+    )
 }
 
 /// A linear least-squares fit `y ≈ A·p`.

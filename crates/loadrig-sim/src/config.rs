@@ -145,6 +145,18 @@ fn take_table<T: serde::de::DeserializeOwned>(
         .map_err(|e: toml::de::Error| SimConfigError::Device(format!("[{name}]: {e}")))
 }
 
+/// Lay `top` over `base`: tables merge key by key, anything else replaces.
+fn overlay(base: &mut toml::Table, top: toml::Table) {
+    for (k, v) in top {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(t)) => overlay(b, t),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
 impl SimConfig {
     /// The HT04 bench as described in `configs/rig/ht04.toml`.
     pub fn ht04() -> Self {
@@ -176,12 +188,50 @@ impl SimConfig {
         Ok(cfg)
     }
 
+    /// Load a rig file. A file with a top-level `extends = "…"` is a
+    /// fragment (what `loadrig characterize` writes): its tables are laid
+    /// over the base it names (`"ht04"` for the built-in
+    /// `configs/rig/ht04.toml`, or a path relative to the fragment), key by
+    /// key, and the result is checked like any rig file.
     pub fn load(path: &Path) -> Result<Self, SimConfigError> {
+        Self::from_toml_str(&Self::resolve(path, 0)?)
+    }
+
+    /// The text of `path` with any `extends` chain resolved.
+    fn resolve(path: &Path, depth: usize) -> Result<String, SimConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| SimConfigError::Read {
             path: path.display().to_string(),
             source,
         })?;
-        Self::from_toml_str(&text)
+        let mut table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+            SimConfigError::Device(format!("{}: {e}", path.display()))
+        })?;
+        let Some(base) = table.remove("extends") else {
+            return Ok(text);
+        };
+        let Some(base) = base.as_str() else {
+            return Err(SimConfigError::Device(format!(
+                "{}: `extends` must be a string: \"ht04\" or the path of a rig file",
+                path.display()
+            )));
+        };
+        if depth >= 4 {
+            return Err(SimConfigError::Device(format!(
+                "{}: more than 4 levels of `extends`; is a fragment extending itself?",
+                path.display()
+            )));
+        }
+        let base_text = if base == "ht04" {
+            RigParams::ht04_toml().to_string()
+        } else {
+            let p = path.parent().unwrap_or(Path::new(".")).join(base);
+            Self::resolve(&p, depth + 1)?
+        };
+        let mut merged: toml::Table = base_text
+            .parse()
+            .map_err(|e: toml::de::Error| SimConfigError::Device(format!("{base}: {e}")))?;
+        overlay(&mut merged, table);
+        toml::to_string(&merged).map_err(|e| SimConfigError::Device(e.to_string()))
     }
 
     /// The firmware configuration of the simulated device.
@@ -234,5 +284,73 @@ impl SimConfig {
             encoder_counts_per_rev: self.rig.shaft.encoder_counts_per_rev,
             encoder_inverted: false,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(dir: &Path, name: &str, text: &str) -> std::path::PathBuf {
+        let p = dir.join(name);
+        std::fs::write(&p, text).expect("write");
+        p
+    }
+
+    #[test]
+    fn a_fragment_overlays_its_base_key_by_key() {
+        let dir = std::env::temp_dir().join(format!("loadrig-extends-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        write(&dir, "base.toml", RigParams::ht04_toml());
+        write(
+            &dir,
+            "mid.toml",
+            "extends = \"base.toml\"\n[reducer]\nbacklash_rad = 0.004\n",
+        );
+        let top = write(
+            &dir,
+            "top.toml",
+            "extends = \"mid.toml\"\n[device]\nwatchdog_ms = 40\n",
+        );
+        let cfg = SimConfig::load(&top).expect("chain loads");
+        let ht04 = SimConfig::ht04();
+        assert_eq!(cfg.rig.reducer.backlash_rad, 0.004);
+        assert_eq!(cfg.rig.reducer.ratio, ht04.rig.reducer.ratio);
+        assert_eq!(cfg.device.watchdog_ms, 40);
+        assert_eq!(cfg.device.servo_rate_hz, ht04.device.servo_rate_hz);
+        let builtin = write(
+            &dir,
+            "b.toml",
+            "extends = \"ht04\"\n[shaft]\ninertia_kg_m2 = 2e-4\n",
+        );
+        assert_eq!(
+            SimConfig::load(&builtin)
+                .expect("loads")
+                .rig
+                .shaft
+                .inertia_kg_m2,
+            2e-4
+        );
+
+        let bad = write(&dir, "bad.toml", "extends = 5\n");
+        assert!(
+            SimConfig::load(&bad)
+                .unwrap_err()
+                .to_string()
+                .contains("must be a string")
+        );
+        let missing = write(&dir, "missing.toml", "extends = \"nope.toml\"\n");
+        assert!(matches!(
+            SimConfig::load(&missing),
+            Err(SimConfigError::Read { .. })
+        ));
+        let looped = write(&dir, "loop.toml", "extends = \"loop.toml\"\n");
+        assert!(
+            SimConfig::load(&looped)
+                .unwrap_err()
+                .to_string()
+                .contains("levels")
+        );
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -2,6 +2,7 @@
 
 use clap::{Parser, Subcommand};
 
+mod characterize;
 mod ports;
 mod relay;
 mod report;
@@ -48,6 +49,12 @@ pub enum Command {
     /// station side's pty path as the first line of stdout, then the
     /// counters every second and at Ctrl-C.
     Relay(relay::RelayArgs),
+    /// Identify the rig: transducer zero and noise, stiffness and backlash,
+    /// friction, the torsional mode and the loops' frequency responses, in
+    /// a fixed safe sequence (~90 s of rig time); prints the values with
+    /// their uncertainties, records the run, optionally writes a report and
+    /// a rig fragment for `--rig`.
+    Characterize(characterize::CharacterizeArgs),
 }
 
 /// Parse the command line and run the subcommand.
@@ -61,6 +68,7 @@ pub fn main() -> anyhow::Result<()> {
         Some(Command::Ports(args)) => ports::run(args),
         Some(Command::Run(args)) => run::run(args),
         Some(Command::Relay(args)) => relay::run(args),
+        Some(Command::Characterize(args)) => characterize::run(args),
         None => {
             eprintln!(
                 "no subcommand given: starting the simulated rig (`loadrig --help` lists the rest)"

@@ -24,7 +24,10 @@
 //! an abort or an error does at any point; the phases finished by then keep
 //! their results.
 
+pub mod fragment;
 pub mod io;
+pub mod record;
+pub mod report;
 
 use loadrig_control::{Chain, ChainConfig, Controller, DriveCommand, Target};
 use loadrig_ident::{
@@ -32,7 +35,7 @@ use loadrig_ident::{
     frequency_response, friction_fit, loop_figures, margins, noise_fit, resonance, spring_fit,
     stats::mean_with_error,
 };
-use loadrig_proto::{Capabilities, DriveMode, DriveState, HostMsg, SetPoint, Telemetry};
+use loadrig_proto::{Capabilities, DriveMode, DriveState, HostMsg, SetPoint, Telemetry, status};
 use loadrig_sim::Truth;
 use serde::Serialize;
 
@@ -137,6 +140,9 @@ pub struct RawData {
     pub ramp: Vec<RampSample>,
     pub friction_points: Vec<FrictionPoint>,
     pub torsional_frf: Vec<FrfPoint>,
+    pub spring: Option<loadrig_ident::SpringFit>,
+    pub friction: Option<loadrig_ident::FrictionFit>,
+    pub torsional: Option<loadrig_ident::Resonance>,
 }
 
 /// Everything the sequence found; a phase that did not finish is `None`.
@@ -366,8 +372,13 @@ impl Sequencer<'_> {
             engaged: false,
             torque_nm: 0.0,
         });
-        if let Ok(t) = self.io.next() {
+        // Until the device shows both done (a few frames; at most 0.2 s).
+        for _ in 0..200 {
+            let Ok(t) = self.io.next() else { break };
             self.log(t, None, None);
+            if t.state != DriveState::Enabled && t.status & status::CLUTCH_ENGAGED == 0 {
+                break;
+            }
         }
         self.derived();
     }
@@ -404,6 +415,9 @@ impl Sequencer<'_> {
                 host_time_us: (self.last_time_s * 1e6) as u64,
             })?,
             None => {}
+        }
+        if self.io.aborted() {
+            return Err(IoError::Aborted.into());
         }
         let t = self.io.next()?;
         self.log(t, setpoint, target);
@@ -554,7 +568,8 @@ impl Sequencer<'_> {
                     coulomb_nm: f.coulomb_nm,
                     viscous_nm_s_per_rad: f.viscous_nm_s_per_rad,
                     offset_nm: f.offset_nm,
-                })
+                });
+                self.out.raw.friction = Some(f);
             }
             Err(e) => self.fit_failed("friction", e),
         }
@@ -770,6 +785,7 @@ impl Sequencer<'_> {
                 self.out.stiffness_nm_per_rad = Some(f.stiffness_nm_per_rad);
                 self.out.backlash_rad = Some(f.backlash_rad);
                 self.out.hysteresis_nm = f.hysteresis_nm;
+                self.out.raw.spring = Some(f);
             }
             Err(e) => self.fit_failed("stiffness", e),
         }
@@ -818,7 +834,10 @@ impl Sequencer<'_> {
         match frequency_response(&ms, &input, &output, 1) {
             Ok(frf) => {
                 match resonance(&frf, 0.8) {
-                    Some(r) => self.out.torsional_mode_hz = Some(r.frequency_hz),
+                    Some(r) => {
+                        self.out.torsional_mode_hz = Some(r.frequency_hz);
+                        self.out.raw.torsional = Some(r);
+                    }
                     None => self
                         .out
                         .fit_failures

@@ -27,6 +27,14 @@ pub(crate) fn telemetry(t_s: f64, t: &Telemetry) -> rec::TelemetrySample {
 
 /// A set point sent at `t_s` with sequence number `seq`, tracking `target`.
 pub(crate) fn setpoint(t_s: f64, seq: u32, sp: &SetPoint, target: &Target) -> rec::SetPointSample {
+    let mut s = bare_setpoint(t_s, seq, sp);
+    with_target(&mut s, target);
+    s
+}
+
+/// A set point sent at `t_s` with sequence number `seq`, tracking no
+/// controller target (a procedure's own command).
+pub(crate) fn bare_setpoint(t_s: f64, seq: u32, sp: &SetPoint) -> rec::SetPointSample {
     let mut s = rec::SetPointSample {
         t_s,
         seq,
@@ -52,7 +60,6 @@ pub(crate) fn setpoint(t_s: f64, seq: u32, sp: &SetPoint, target: &Target) -> re
             s.accel_rad_s2 = Some(f64::from(accel_rad_s2));
         }
     }
-    with_target(&mut s, target);
     s
 }
 

@@ -1,0 +1,255 @@
+//! `loadrig characterize`: identify the rig (see `crate::characterize` for
+//! the sequence), print or write the results, record the run.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Context, bail};
+use loadrig_link::{SerialTransport, start_simulated_pty};
+use loadrig_sim::SimConfig;
+
+use crate::characterize::io::{LinkIo, LockstepIo, RigIo};
+use crate::characterize::report::{KnownRig, page, rows, write_plots};
+use crate::characterize::{Characterization, Options, characterize, fragment, record};
+use crate::experiments::gains::GainSets;
+
+#[derive(Debug, clap::Args)]
+#[command(group(clap::ArgGroup::new("device").required(true).args(["lockstep", "sim", "port"])))]
+pub struct CharacterizeArgs {
+    /// The simulated rig in virtual time: the same sequence, frames and
+    /// device code as live, done in about a second.
+    #[arg(long)]
+    pub lockstep: bool,
+    /// The simulated rig on a pseudo-terminal, in real time (as `run --sim`).
+    #[arg(long)]
+    pub sim: bool,
+    /// The device's serial port (see `loadrig ports`).
+    #[arg(long, value_name = "PATH")]
+    pub port: Option<String>,
+    /// Baud rate of --port.
+    #[arg(long, default_value_t = crate::session::DEFAULT_BAUD)]
+    pub baud: u32,
+    /// Rig file (or fragment): the simulated rig, and for every rig the
+    /// motor's torque constant and encoder resolution the fits need.
+    /// Default: the built-in configs/rig/ht04.toml.
+    #[arg(long, value_name = "FILE")]
+    pub rig: Option<PathBuf>,
+    /// Noise seed of the simulated rig.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Largest torque the sequence commands, N·m.
+    #[arg(long, default_value_t = 15.0)]
+    pub max_torque_nm: f64,
+    /// Largest velocity of the friction runs, rad/s.
+    #[arg(long, default_value_t = 6.0)]
+    pub max_velocity_rad_s: f64,
+    /// Clutch torque while it holds the shaft, N·m.
+    #[arg(long, default_value_t = 25.0)]
+    pub clutch_nm: f64,
+    /// Gain folder for the closed-loop responses (default: the shipped gains).
+    #[arg(long, value_name = "DIR")]
+    pub gains: Option<PathBuf>,
+    /// Print the results as JSON on stdout (progress stays on stderr).
+    #[arg(long)]
+    pub json: bool,
+    /// Write the report (report.md, PNG plots, characterization.json,
+    /// identified-rig.toml) into this folder.
+    #[arg(long, value_name = "DIR")]
+    pub report: Option<PathBuf>,
+    /// Write the identified rig fragment to this file.
+    #[arg(long, value_name = "FILE")]
+    pub fragment: Option<PathBuf>,
+    /// Folder for the recording (<timestamp>-characterize.mcap).
+    #[arg(long, value_name = "DIR", default_value = "logs")]
+    pub log_dir: PathBuf,
+}
+
+pub fn run(args: CharacterizeArgs) -> anyhow::Result<()> {
+    let (sim, rig_toml) = match &args.rig {
+        Some(p) => (
+            SimConfig::load(p).with_context(|| format!("cannot use rig file {}", p.display()))?,
+            std::fs::read_to_string(p).unwrap_or_default(),
+        ),
+        None => (
+            SimConfig::ht04(),
+            loadrig_sim::RigParams::ht04_toml().to_string(),
+        ),
+    };
+    let gains = match &args.gains {
+        Some(d) => GainSets::load_dir(d)?,
+        None => GainSets::shipped()?,
+    };
+    let rig = &sim.rig;
+    let options = Options {
+        max_torque_nm: args.max_torque_nm,
+        max_velocity_rad_s: args.max_velocity_rad_s,
+        clutch_hold_nm: args.clutch_nm,
+        output_torque_constant_nm_per_a: rig.output_torque_constant_nm_per_a(),
+        motor_encoder_step_rad: std::f64::consts::TAU
+            / (f64::from(rig.motor.encoder_counts_per_rev) * rig.reducer.ratio),
+        gains,
+    };
+    let abort = Arc::new(AtomicBool::new(false));
+    {
+        let abort = abort.clone();
+        if let Err(e) = ctrlc::set_handler(move || {
+            if abort.swap(true, Ordering::SeqCst) {
+                eprintln!(
+                    "\nsecond Ctrl-C: exiting at once (the device's watchdog disables the drive)"
+                );
+                std::process::exit(130);
+            }
+            eprintln!(
+                "\nCtrl-C: stopping (drive off, clutch released), keeping the results so far"
+            );
+        }) {
+            eprintln!("warning: Ctrl-C will not stop the sequence cleanly: {e}");
+        }
+    }
+    let mut progress = |p: crate::characterize::Progress| {
+        if p.index < p.count {
+            eprintln!(
+                "[{}/{}] {} (rig time {:.1} s)",
+                p.index + 1,
+                p.count,
+                p.phase,
+                p.rig_time_s
+            );
+        } else {
+            eprintln!("done (rig time {:.1} s)", p.rig_time_s);
+        }
+    };
+    let wall = std::time::Instant::now();
+    let (c, source, known) = if args.lockstep {
+        let flag = abort.clone();
+        let mut io = LockstepIo::new(&sim, args.seed)
+            .context("cannot build the simulated rig")?
+            .with_abort(move || flag.load(Ordering::SeqCst));
+        let c = run_on(&mut io, &options, &mut progress);
+        (
+            c,
+            format!("the simulated rig in lockstep (seed {})", args.seed),
+            Some(KnownRig::from_rig(rig)),
+        )
+    } else if args.sim {
+        let pty = start_simulated_pty(sim.clone(), args.seed)
+            .context("cannot start the simulated rig on a pseudo-terminal")?;
+        let transport = SerialTransport::open(&pty.path_str(), args.baud)
+            .with_context(|| format!("cannot open the simulated rig's pty {}", pty.path_str()))?;
+        let mut io = LinkIo::new(transport, abort.clone());
+        let c = run_on(&mut io, &options, &mut progress);
+        drop(pty);
+        (
+            c,
+            format!("the simulated rig in real time (seed {})", args.seed),
+            Some(KnownRig::from_rig(rig)),
+        )
+    } else {
+        let port = args.port.clone().unwrap_or_default();
+        let transport = SerialTransport::open(&port, args.baud)
+            .with_context(|| format!("cannot open {port}; `loadrig ports` lists the ports"))?;
+        let mut io = LinkIo::new(transport, abort.clone());
+        (
+            run_on(&mut io, &options, &mut progress),
+            format!("the rig on {port}"),
+            None,
+        )
+    };
+    eprintln!(
+        "{:.1} s of rig time in {:.1} s",
+        c.rig_time_s,
+        wall.elapsed().as_secs_f64()
+    );
+    let extends = match &args.rig {
+        Some(p) => p.display().to_string(),
+        None => "ht04".into(),
+    };
+    let fragment_text = fragment::rig_fragment(&c, rig, &extends);
+    let mut json = serde_json::to_value(&c).context("cannot serialize the results")?;
+    if let Some(o) = json.as_object_mut() {
+        o.insert("source".into(), source.clone().into());
+        o.insert("rig_fragment".into(), fragment_text.clone().into());
+    }
+    let json_text = serde_json::to_string_pretty(&json)?;
+
+    std::fs::create_dir_all(&args.log_dir)
+        .with_context(|| format!("cannot create the log folder {}", args.log_dir.display()))?;
+    let rec_path = loadrig_record::default_path(&args.log_dir, "characterize");
+    match record::record_run(&c, &rec_path, &rig_toml, &json_text) {
+        Ok(s) => eprintln!("recorded to {}", s.path.display()),
+        Err(e) => eprintln!(
+            "error: the run could not be recorded to {}: {e}",
+            rec_path.display()
+        ),
+    }
+    if let Some(p) = &args.fragment {
+        write(p, &fragment_text)?;
+    }
+    if let Some(dir) = &args.report {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("cannot create the report folder {}", dir.display()))?;
+        let plots = write_plots(dir, &c)?;
+        write(
+            &dir.join("report.md"),
+            &page(&c, known.as_ref(), &plots, &source),
+        )?;
+        write(&dir.join("characterization.json"), &json_text)?;
+        write(&dir.join("identified-rig.toml"), &fragment_text)?;
+        eprintln!("report written to {}", dir.join("report.md").display());
+    }
+    if args.json {
+        println!("{json_text}");
+    } else {
+        print_summary(&c, known.as_ref());
+    }
+    if let Some(why) = &c.stopped {
+        bail!("characterization stopped early: {why} (the results above are partial)");
+    }
+    Ok(())
+}
+
+fn run_on(
+    io: &mut dyn RigIo,
+    options: &Options,
+    progress: &mut dyn FnMut(crate::characterize::Progress),
+) -> Characterization {
+    characterize(io, options, progress)
+}
+
+fn write(path: &Path, text: &str) -> anyhow::Result<()> {
+    std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn print_summary(c: &Characterization, known: Option<&KnownRig>) {
+    for r in rows(c, known) {
+        match r.estimate {
+            Some(e) => {
+                let t = r.truth.map_or(String::new(), |t| {
+                    format!(
+                        "   (rig file {:.5}, {:+.1} %)",
+                        t * r.scale,
+                        100.0 * (e.value - t) / t
+                    )
+                });
+                println!(
+                    "{:<30} {:>12.5} ± {:<10.5} {}{t}",
+                    r.name,
+                    e.value * r.scale,
+                    e.std * r.scale,
+                    r.unit
+                );
+            }
+            None => println!("{:<30} {:>12} {}", r.name, "—", r.unit),
+        }
+    }
+    if let Some(b) = c.arc_bounds {
+        println!(
+            "ARC bounds: theta1 {:.0}..{:.0} N·m/rad, theta2 {:.2}..{:.2} N·m",
+            b.theta1_min_nm_per_rad, b.theta1_max_nm_per_rad, b.theta2_min_nm, b.theta2_max_nm
+        );
+    }
+    for f in &c.fit_failures {
+        println!("fit failed: {f}");
+    }
+}
