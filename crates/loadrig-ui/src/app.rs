@@ -16,6 +16,7 @@ use loadrig_station::session::{
 
 use crate::history::History;
 use crate::panels;
+use crate::panels::characterize::CharacterizeState;
 use crate::panels::gains::{Gains, GainsState};
 use crate::panels::plots::PlotView;
 use crate::panels::review::ReviewState;
@@ -77,6 +78,7 @@ impl Default for AppOptions {
 pub enum View {
     Operate,
     Review,
+    Characterize,
 }
 
 /// How serious a message is.
@@ -135,6 +137,7 @@ pub struct StationApp {
     pub profile_pick: Option<crate::dialog::PendingPick>,
     pub gains: GainsState,
     pub review: ReviewState,
+    pub characterize: CharacterizeState,
     /// Messages for people: errors and what happened.
     pub messages: Vec<Message>,
     /// The last session error already shown.
@@ -205,6 +208,7 @@ impl StationApp {
             profile_pick: None,
             gains: GainsState::new(options.mode, &gain_sets),
             review: ReviewState::new(&options.logs_dir),
+            characterize: CharacterizeState::new(&options.logs_dir),
             messages,
             last_error_seen: None,
             frame_stats: FrameStats::default(),
@@ -392,6 +396,7 @@ impl StationApp {
             self.estop();
         }
         self.poll_session();
+        panels::characterize::poll(self);
         panels::status::top_bar(ui, self);
         panels::status::status_bar(ui, self);
         match self.view {
@@ -429,9 +434,10 @@ impl StationApp {
                 });
             }
             View::Review => panels::review::show(ui, self),
+            View::Characterize => panels::characterize::show(ui, self),
         }
         // Live data keeps coming: draw again soon.
-        if self.session.is_some() {
+        if self.session.is_some() || self.characterize.running() {
             let fps = self.options.max_fps.clamp(1.0, 240.0);
             ui.ctx()
                 .request_repaint_after(Duration::from_secs_f64(1.0 / fps));

@@ -26,6 +26,7 @@
 
 pub mod fragment;
 pub mod io;
+pub mod job;
 pub mod record;
 pub mod report;
 

@@ -602,3 +602,30 @@ pub fn page(
     );
     s
 }
+
+/// Write the whole report into `dir`: `report.md`, the plots,
+/// `characterization.json` (`json`, the results as the CLI prints them) and
+/// `identified-rig.toml` (the fragment over `base`, named `extends`).
+/// Returns the page's path.
+pub fn write_report(
+    dir: &Path,
+    c: &Characterization,
+    known: Option<&KnownRig>,
+    source: &str,
+    json: &str,
+    fragment: &str,
+) -> Result<PathBuf, ReportError> {
+    std::fs::create_dir_all(dir)
+        .map_err(|e| err(dir, format!("{e}: choose a folder you can write to")))?;
+    let plots = write_plots(dir, c)?;
+    let md = page(c, known, &plots, source);
+    for (name, text) in [
+        ("report.md", md.as_str()),
+        ("characterization.json", json),
+        ("identified-rig.toml", fragment),
+    ] {
+        let path = dir.join(name);
+        std::fs::write(&path, text).map_err(|e| err(&path, e))?;
+    }
+    Ok(dir.join("report.md"))
+}

@@ -10,7 +10,7 @@ use loadrig_link::{SerialTransport, start_simulated_pty};
 use loadrig_sim::SimConfig;
 
 use crate::characterize::io::{LinkIo, LockstepIo, RigIo};
-use crate::characterize::report::{KnownRig, page, rows, write_plots};
+use crate::characterize::report::{KnownRig, rows, write_report};
 use crate::characterize::{Characterization, Options, characterize, fragment, record};
 use crate::experiments::gains::GainSets;
 
@@ -187,16 +187,8 @@ pub fn run(args: CharacterizeArgs) -> anyhow::Result<()> {
         write(p, &fragment_text)?;
     }
     if let Some(dir) = &args.report {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create the report folder {}", dir.display()))?;
-        let plots = write_plots(dir, &c)?;
-        write(
-            &dir.join("report.md"),
-            &page(&c, known.as_ref(), &plots, &source),
-        )?;
-        write(&dir.join("characterization.json"), &json_text)?;
-        write(&dir.join("identified-rig.toml"), &fragment_text)?;
-        eprintln!("report written to {}", dir.join("report.md").display());
+        let page = write_report(dir, &c, known.as_ref(), &source, &json_text, &fragment_text)?;
+        eprintln!("report written to {}", page.display());
     }
     if args.json {
         println!("{json_text}");

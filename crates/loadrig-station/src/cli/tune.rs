@@ -23,6 +23,10 @@ pub struct TuneArgs {
     /// Coordinate-descent passes.
     #[arg(long, default_value_t = 4)]
     pub passes: usize,
+    /// Write the whole gain set (the swept controller's best gains, the
+    /// rest as started) as gain files into this folder, for `--gains`.
+    #[arg(long, value_name = "DIR")]
+    pub write: Option<PathBuf>,
 }
 
 pub fn run(args: TuneArgs) -> anyhow::Result<()> {
@@ -57,6 +61,22 @@ pub fn run(args: TuneArgs) -> anyhow::Result<()> {
     let shown = best.swap_device(strategy);
     for p in tune::params(args.controller) {
         println!("  {:<30} = {:.6}", p.name, (p.get)(&shown));
+    }
+    if let Some(dir) = &args.write {
+        let rig = args
+            .rig
+            .as_ref()
+            .map_or("the built-in configs/rig/ht04.toml".into(), |p| {
+                p.display().to_string()
+            });
+        best.write_dir(
+            dir,
+            &format!(
+                "Written by `loadrig tune {:?} --passes {}` on {rig}: best cost {cost:.5}.",
+                args.controller, args.passes
+            ),
+        )?;
+        println!("gain files written to {}", dir.display());
     }
     Ok(())
 }

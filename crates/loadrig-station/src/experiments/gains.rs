@@ -158,6 +158,42 @@ impl GainSets {
         Ok(sets)
     }
 
+    /// Write the six gain files into `dir` (created if missing), in the
+    /// form [`GainSets::load_dir`] reads; `header` goes on top of each as
+    /// comment lines (where the gains came from).
+    pub fn write_dir(&self, dir: &Path, header: &str) -> Result<(), GainsError> {
+        let io = |file: &Path, e: std::io::Error| GainsError::File {
+            file: file.display().to_string(),
+            source: ConfigFileError::Io {
+                path: file.display().to_string(),
+                message: e.to_string(),
+            },
+        };
+        std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
+        let comment: String = header.lines().map(|l| format!("# {l}\n")).collect();
+        let device = DeviceGainsFile {
+            servo: self.device,
+            servo_cascade: Some(self.device_cascade),
+        };
+        let files: [(&str, Result<String, toml::ser::Error>); 6] = [
+            ("pd.toml", toml::to_string(&self.pd)),
+            ("vs_pid.toml", toml::to_string(&self.vs_pid)),
+            ("arc.toml", toml::to_string(&self.arc)),
+            ("device.toml", toml::to_string(&device)),
+            ("arc_pd.toml", toml::to_string(&self.arc_pd)),
+            ("arc_vs_pid.toml", toml::to_string(&self.arc_vs_pid)),
+        ];
+        for (name, text) in files {
+            let path = dir.join(name);
+            let text = text.map_err(|e| GainsError::Device {
+                file: path.display().to_string(),
+                message: e.to_string(),
+            })?;
+            std::fs::write(&path, format!("{comment}{text}")).map_err(|e| io(&path, e))?;
+        }
+        Ok(())
+    }
+
     /// The device servo's gains for a lower-loop strategy.
     pub fn device_for(&self, strategy: LowerLoopSetting) -> ServoGainsToml {
         match strategy {
@@ -185,5 +221,23 @@ impl GainSets {
             position_feedback: PositionFeedback::Motor,
             max_dt_s: self.arc.max_dt_s,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn written_gain_files_load_back_as_the_same_sets() {
+        let mut g = GainSets::shipped().expect("shipped gains");
+        g.device_cascade.pos_kp_per_s *= 1.5;
+        let dir = std::env::temp_dir().join(format!("loadrig-gains-{}", std::process::id()));
+        g.write_dir(&dir, "a test\nof two lines").expect("written");
+        let back = GainSets::load_dir(&dir).expect("loads");
+        assert_eq!(back, g);
+        let pd = std::fs::read_to_string(dir.join("pd.toml")).expect("read");
+        assert!(pd.starts_with("# a test\n# of two lines\n"), "{pd}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -1,6 +1,7 @@
 //! One file per panel. Each has a `ui` (or `show`) function drawing it
 //! from and into the [`StationApp`](crate::app::StationApp).
 
+pub mod characterize;
 pub mod connection;
 pub mod gains;
 pub mod operate;

@@ -27,6 +27,7 @@ pub fn top_bar(ui: &mut Ui, app: &mut StationApp) {
             ui.separator();
             ui.selectable_value(&mut app.view, View::Operate, "Operate");
             ui.selectable_value(&mut app.view, View::Review, "Review");
+            ui.selectable_value(&mut app.view, View::Characterize, "Characterize");
             ui.separator();
             let estop = egui::Button::new(
                 RichText::new("E-STOP")
