@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 mod characterize;
 mod ports;
 mod relay;
+mod replay;
 mod report;
 mod reproduce;
 mod run;
@@ -55,6 +56,10 @@ pub enum Command {
     /// their uncertainties, records the run, optionally writes a report and
     /// a rig fragment for `--rig`.
     Characterize(characterize::CharacterizeArgs),
+    /// Run a recorded session's scenario (its mode, targets, clutch, rig)
+    /// again in lockstep on the simulated rig with other gains; prints both
+    /// error tables and records the replay for review's overlay.
+    Replay(replay::ReplayArgs),
 }
 
 /// Parse the command line and run the subcommand.
@@ -69,6 +74,7 @@ pub fn main() -> anyhow::Result<()> {
         Some(Command::Run(args)) => run::run(args),
         Some(Command::Relay(args)) => relay::run(args),
         Some(Command::Characterize(args)) => characterize::run(args),
+        Some(Command::Replay(args)) => replay::run(args),
         None => {
             eprintln!(
                 "no subcommand given: starting the simulated rig (`loadrig --help` lists the rest)"

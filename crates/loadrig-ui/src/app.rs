@@ -207,7 +207,11 @@ impl StationApp {
             },
             profile_pick: None,
             gains: GainsState::new(options.mode, &gain_sets),
-            review: ReviewState::new(&options.logs_dir),
+            review: {
+                let mut r = ReviewState::new(&options.logs_dir);
+                r.whatif_gains = options.gains_dir.display().to_string();
+                r
+            },
             characterize: CharacterizeState::new(&options.logs_dir),
             messages,
             last_error_seen: None,

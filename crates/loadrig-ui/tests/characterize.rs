@@ -1,7 +1,8 @@
 //! The Characterize view driven by label: start the sequence on the
 //! built-in simulated rig (virtual time), watch it finish, read the
 //! identified values in the window, save the report; a bad number is an
-//! error in the window and nothing starts.
+//! error in the window and nothing starts. And review's what-if: a
+//! recording replayed with other gains opens as B.
 
 mod common;
 
@@ -72,4 +73,68 @@ fn characterize_from_the_window_and_save_the_report() {
     for f in ["report.md", "stiffness_backlash.png", "identified-rig.toml"] {
         assert!(report.join(f).exists(), "{f}");
     }
+}
+
+/// Review's what-if: a simulated torque staircase open as A, replayed with
+/// a much softer ARC; the replay opens as B with its own error table and
+/// the notes say what the replay could not take from the recording.
+#[test]
+fn what_if_replays_a_with_other_gains_as_b() {
+    use loadrig_record::{RecorderOptions, SessionMetadata};
+    use loadrig_station::experiments::gains::GainSets;
+    use loadrig_station::experiments::paper::{self, TargetSpec};
+    use loadrig_ui::View;
+    use loadrig_ui::panels::review::Slot;
+
+    let dir = tempfile::tempdir().expect("temp dir");
+    let g = GainSets::shipped().expect("gains");
+    let sim = loadrig_sim::SimConfig::ht04();
+    let job = paper::torque_job(
+        &sim,
+        &g,
+        &g.arc,
+        1,
+        TargetSpec::TorqueLevels {
+            levels_nm: vec![0.0, 4.0],
+            step_s: 1.5,
+        },
+        3.0,
+    );
+    let trace = paper::run_jobs(std::slice::from_ref(&job), 1)
+        .pop()
+        .expect("one")
+        .expect("runs");
+    let rec = dir.path().join("a.mcap");
+    let mut meta = SessionMetadata::new("torque-arc");
+    meta.rig_config_toml = loadrig_sim::RigParams::ht04_toml().to_string();
+    loadrig_station::experiments::record_trace_with(&trace, &rec, meta, RecorderOptions::default())
+        .expect("recorded");
+    let mut soft = g;
+    if let Some(u) = soft.arc.upper.as_mut() {
+        u.k1_per_s *= 0.05;
+    }
+    let soft_dir = dir.path().join("soft");
+    soft.write_dir(&soft_dir, "soft").expect("written");
+
+    let app = StationApp::new(options(dir.path(), ControlMode::PositionPd));
+    let mut h = harness(app);
+    h.state_mut().view = View::Review;
+    h.run();
+    h.state_mut().review.open(rec.clone(), Slot::A);
+    wait_until(&mut h, Duration::from_secs(30), "A to load", |a| {
+        a.review.a.is_some()
+    });
+    h.state_mut().review.whatif_gains = soft_dir.display().to_string();
+    h.get_by_label("Replay A with these gains").click();
+    wait_until(&mut h, Duration::from_secs(60), "the replay as B", |a| {
+        a.review.b.is_some()
+    });
+    h.run();
+    assert!(shows(
+        &h,
+        "replay: replayed on the rig file recorded with the session"
+    ));
+    assert!(dir.path().join("a-replay.mcap").exists());
+    let b = h.state().review.b.as_ref().expect("B");
+    assert!(b.name.contains("a-replay"), "{}", b.name);
 }

@@ -63,6 +63,11 @@ pub fn run(args: TuneArgs) -> anyhow::Result<()> {
         println!("  {:<30} = {:.6}", p.name, (p.get)(&shown));
     }
     if let Some(dir) = &args.write {
+        use clap::ValueEnum as _;
+        let name = args.controller.to_possible_value().map_or_else(
+            || format!("{:?}", args.controller),
+            |v| v.get_name().to_string(),
+        );
         let rig = args
             .rig
             .as_ref()
@@ -72,8 +77,9 @@ pub fn run(args: TuneArgs) -> anyhow::Result<()> {
         best.write_dir(
             dir,
             &format!(
-                "Written by `loadrig tune {:?} --passes {}` on {rig}: best cost {cost:.5}.",
-                args.controller, args.passes
+                "Gain set written by `loadrig tune {name} --passes {}` on {rig}:\n\
+                 {name} swept (best cost {cost:.5}), the other files as it started from.",
+                args.passes
             ),
         )?;
         println!("gain files written to {}", dir.display());

@@ -9,6 +9,7 @@ pub mod harness;
 pub mod paper;
 pub mod plots;
 pub mod record;
+pub mod replay;
 pub mod tune;
 
 pub use harness::{HostStalls, LockstepHost, RunError, RunSetup, Sample, Trace, run};

@@ -7,6 +7,8 @@ use std::path::{Path, PathBuf};
 
 use egui::{Color32, Ui};
 
+use loadrig_station::experiments::replay::{Replayed, replay_to_file};
+
 use crate::app::StationApp;
 use crate::panels::plots::{self, PlotView, Trace};
 use crate::review::{self, LoadedRecording, PendingLoad, RecordingEntry};
@@ -32,6 +34,14 @@ pub struct ReviewState {
     pub message: Option<Result<String, String>>,
     /// An open file dialog.
     pub pick: Option<crate::dialog::PendingPick>,
+    /// What-if: the gain folder to replay A with, and the rig (empty: the
+    /// one recorded with a simulated session).
+    pub whatif_gains: String,
+    pub whatif_rig: String,
+    /// A replay running on its thread.
+    whatif: Option<std::sync::mpsc::Receiver<Result<Replayed, String>>>,
+    /// The last replay's notes (what it could not take from the recording).
+    pub whatif_notes: Vec<String>,
     listed: bool,
 }
 
@@ -48,6 +58,10 @@ impl ReviewState {
             view: PlotView::review(),
             message: None,
             pick: None,
+            whatif_gains: "configs/gains".into(),
+            whatif_rig: String::new(),
+            whatif: None,
+            whatif_notes: Vec::new(),
             listed: false,
         }
     }
@@ -67,8 +81,46 @@ impl ReviewState {
         self.pending.push((slot, PendingLoad::start(path)));
     }
 
+    /// Replay A's scenario in lockstep with the gains in `whatif_gains`
+    /// (on a thread); the replay opens as B when it is done.
+    pub fn start_whatif(&mut self) {
+        let Some(a) = &self.a else {
+            self.message = Some(Err("open a recording as A first".into()));
+            return;
+        };
+        let (path, gains) = (a.path.clone(), PathBuf::from(self.whatif_gains.trim()));
+        let rig = Some(self.whatif_rig.trim())
+            .filter(|s| !s.is_empty())
+            .map(PathBuf::from);
+        let (tx, rx) = std::sync::mpsc::channel();
+        let spawned = std::thread::Builder::new()
+            .name("replay".into())
+            .spawn(move || {
+                let _ = tx.send(replay_to_file(&path, &gains, rig.as_deref(), 1, None));
+            });
+        match spawned {
+            Ok(_) => {
+                self.message = Some(Ok("replaying A in lockstep …".into()));
+                self.whatif = Some(rx);
+            }
+            Err(e) => self.message = Some(Err(format!("the replay could not start: {e}"))),
+        }
+    }
+
     /// Take finished loads; true while any is still loading.
     pub fn poll(&mut self) -> bool {
+        if let Some(rx) = &self.whatif
+            && let Ok(result) = rx.try_recv()
+        {
+            self.whatif = None;
+            match result {
+                Ok(done) => {
+                    self.whatif_notes = done.scenario.notes.clone();
+                    self.open(done.path, Slot::B);
+                }
+                Err(e) => self.message = Some(Err(format!("what-if: {e}"))),
+            }
+        }
         let mut done = Vec::new();
         self.pending.retain(|(slot, p)| match p.poll() {
             Some(r) => {
@@ -92,7 +144,7 @@ impl ReviewState {
                 Err(e) => self.message = Some(Err(e)),
             }
         }
-        !self.pending.is_empty()
+        !self.pending.is_empty() || self.whatif.is_some()
     }
 
     fn b_offset(&self) -> f64 {
@@ -278,6 +330,38 @@ fn files(ui: &mut Ui, r: &mut ReviewState) {
                             }
                         });
                 });
+        }
+    }
+    if r.a.is_some() {
+        ui.separator();
+        ui.strong("What-if: A again with other gains");
+        ui.weak(
+            "A's mode, targets, clutch and rig, run in lockstep on the simulated rig; the replay opens as B with its error table.",
+        );
+        ui.horizontal(|ui| {
+            let l = ui.label("Gain folder");
+            ui.text_edit_singleline(&mut r.whatif_gains)
+                .labelled_by(l.id);
+        });
+        ui.horizontal(|ui| {
+            let l = ui.label("Rig file");
+            ui.add(
+                egui::TextEdit::singleline(&mut r.whatif_rig)
+                    .hint_text("recorded rig (needed for a real bench: the identified one)"),
+            )
+            .labelled_by(l.id);
+        });
+        if ui
+            .add_enabled(
+                r.whatif.is_none(),
+                egui::Button::new("Replay A with these gains"),
+            )
+            .clicked()
+        {
+            r.start_whatif();
+        }
+        for n in &r.whatif_notes {
+            ui.weak(format!("replay: {n}"));
         }
     }
     if r.b.is_some() {
