@@ -140,3 +140,55 @@ fn characterize_refuses_maxima_beyond_the_device_and_says_why() {
         "{stderr}"
     );
 }
+
+/// Ctrl-C during a real-time run over the simulated rig's pty (the serial
+/// link path): the sequence stops with the drive off and the clutch
+/// released, the partial results are printed and recorded, and the exit
+/// code is 130, not a failure's 1.
+#[test]
+fn ctrl_c_stops_a_live_run_cleanly_with_exit_code_130() {
+    let dir = tmp("ctrl-c");
+    let logs = dir.join("logs");
+    let child = Command::new(env!("CARGO_BIN_EXE_loadrig"))
+        .args(["characterize", "--sim", "--json"])
+        .arg("--log-dir")
+        .arg(&logs)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("loadrig starts");
+    // The transducer phase takes 2.5 s of rig time; stop in the friction runs.
+    std::thread::sleep(std::time::Duration::from_secs(5));
+    let status = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .expect("kill -INT");
+    assert!(status.success());
+    let out = child.wait_with_output().expect("loadrig ends");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).expect("partial results");
+    assert!(
+        json["stopped"]
+            .as_str()
+            .is_some_and(|s| s.contains("aborted")),
+        "{}",
+        json["stopped"]
+    );
+    let completed: Vec<&str> = json["completed"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|v| v.as_str()).collect())
+        .unwrap_or_default();
+    assert!(completed.contains(&"transducer"), "{completed:?}");
+    assert!(
+        json["transducer"]["noise_std_nm"]["value"]
+            .as_f64()
+            .is_some()
+    );
+    assert!(stderr.contains("recorded to"), "{stderr}");
+    let recorded = std::fs::read_dir(&logs)
+        .expect("log folder")
+        .filter_map(Result::ok)
+        .count();
+    assert_eq!(recorded, 1);
+}

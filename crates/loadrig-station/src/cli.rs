@@ -62,6 +62,23 @@ pub enum Command {
     Replay(replay::ReplayArgs),
 }
 
+/// A run stopped by the operator (Ctrl-C) after it shut down cleanly: the
+/// binary exits with 130 (128 + SIGINT, the shell's convention) instead of
+/// 1, so that scripts can tell an interruption from a failure.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct Interrupted(pub String);
+
+/// The exit code for the outcome of [`main`]: 0, 130 for [`Interrupted`],
+/// 1 for any other error (clap exits with 2 on bad arguments by itself).
+pub fn exit_code(result: &anyhow::Result<()>) -> u8 {
+    match result {
+        Ok(()) => 0,
+        Err(e) if e.downcast_ref::<Interrupted>().is_some() => 130,
+        Err(_) => 1,
+    }
+}
+
 /// Parse the command line and run the subcommand.
 pub fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();

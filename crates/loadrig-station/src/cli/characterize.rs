@@ -196,7 +196,11 @@ pub fn run(args: CharacterizeArgs) -> anyhow::Result<()> {
         print_summary(&c, known.as_ref());
     }
     if let Some(why) = &c.stopped {
-        bail!("characterization stopped early: {why} (the results above are partial)");
+        let msg = format!("characterization stopped early: {why} (the results above are partial)");
+        if abort.load(Ordering::SeqCst) {
+            return Err(super::Interrupted(msg).into());
+        }
+        bail!(msg);
     }
     Ok(())
 }

@@ -4,11 +4,36 @@
 use loadrig_link::{PortEntry, list_ports};
 
 #[derive(Debug, clap::Args)]
-pub struct PortsArgs {}
+pub struct PortsArgs {
+    /// Print the ports as a JSON array of `{kind, path, description}`
+    /// (`kind`: "simulated" or "serial"; the simulated rig's path is
+    /// "--sim").
+    #[arg(long)]
+    pub json: bool,
+}
 
-pub fn run(_args: PortsArgs) -> anyhow::Result<()> {
+pub fn run(args: PortsArgs) -> anyhow::Result<()> {
     let ports = list_ports();
     let serial = ports.iter().filter(|p| !p.is_simulated()).count();
+    if args.json {
+        let list: Vec<serde_json::Value> = ports
+            .iter()
+            .map(|p| match p {
+                PortEntry::Simulated => serde_json::json!({
+                    "kind": "simulated",
+                    "path": "--sim",
+                    "description": p.to_string(),
+                }),
+                PortEntry::Serial { path, description } => serde_json::json!({
+                    "kind": "serial",
+                    "path": path,
+                    "description": description,
+                }),
+            })
+            .collect();
+        println!("{}", serde_json::to_string_pretty(&list)?);
+        return Ok(());
+    }
     for p in &ports {
         match p {
             PortEntry::Simulated => println!(

@@ -298,12 +298,13 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         print!("{s}");
     }
     if run.interrupted {
-        bail!(
+        return Err(super::Interrupted(format!(
             "stopped by Ctrl-C after {:.3} s of the {:.3} s run: the drive is disabled and the recording is finished ({})",
             run.armed_s,
             args.duration,
             summary.path.display()
-        );
+        ))
+        .into());
     }
     if let Some(first) = out.faults.first() {
         bail!(

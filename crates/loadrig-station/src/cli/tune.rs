@@ -45,18 +45,33 @@ pub fn run(args: TuneArgs) -> anyhow::Result<()> {
     // strategy there, and back after.
     let strategy = sim.device.lower_loop;
     let start = start.swap_device(strategy);
-    let (best, cost, log) = tune::tune(args.controller, &sim, &start, args.passes, threads);
-    let best = best.swap_device(strategy);
     println!("device lower loop: {}", strategy.as_str());
-    for s in &log {
-        println!(
-            "pass {} {:<30} = {:<12.6} cost {:.5}",
+    let started = std::time::Instant::now();
+    // Each step as it is found (a sweep takes seconds to minutes).
+    let mut progress = |p: tune::Progress<'_>| match p {
+        tune::Progress::Start {
+            cost,
+            params,
+            passes,
+        } => println!("start cost {cost:.5}; {passes} pass(es) over {params} parameter(s)"),
+        tune::Progress::Step(s) => println!(
+            "pass {} {:<30} = {:<12.6} cost {:.5}   ({:.1} s)",
             s.pass + 1,
             s.param,
             s.value,
-            s.cost
-        );
-    }
+            s.cost,
+            started.elapsed().as_secs_f64()
+        ),
+    };
+    let (best, cost, _log) = tune::tune(
+        args.controller,
+        &sim,
+        &start,
+        args.passes,
+        threads,
+        &mut progress,
+    );
+    let best = best.swap_device(strategy);
     println!("\nbest cost {cost:.5}; gains:");
     let shown = best.swap_device(strategy);
     for p in tune::params(args.controller) {

@@ -399,10 +399,16 @@ pub fn tune(
     start: &GainSets,
     passes: usize,
     threads: usize,
+    progress: &mut dyn FnMut(Progress<'_>),
 ) -> (GainSets, f64, Vec<Step>) {
     let ps = params(t);
     let mut best = *start;
     let mut best_cost = costs(t, sim, &[best], threads)[0];
+    progress(Progress::Start {
+        cost: best_cost,
+        params: ps.len(),
+        passes,
+    });
     let mut log = Vec::new();
     for pass in 0..passes {
         let factors: &[f64] = if pass < 2 {
@@ -436,13 +442,28 @@ pub fn tune(
                     best = *g;
                 }
             }
-            log.push(Step {
+            let step = Step {
                 pass,
                 param: p.name,
                 value: (p.get)(&best),
                 cost: best_cost,
-            });
+            };
+            progress(Progress::Step(&step));
+            log.push(step);
         }
     }
     (best, best_cost, log)
+}
+
+/// What [`tune`] reports while it runs.
+#[derive(Debug, Clone, Copy)]
+pub enum Progress<'a> {
+    /// The start set's cost, before any candidate.
+    Start {
+        cost: f64,
+        params: usize,
+        passes: usize,
+    },
+    /// One parameter swept: the best value and cost so far.
+    Step(&'a Step),
 }
