@@ -12,7 +12,11 @@ fn ports_json_lists_the_simulated_rig_first() {
         .args(["ports", "--json"])
         .output()
         .expect("loadrig runs");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let list: serde_json::Value = serde_json::from_slice(&out.stdout).expect("a JSON array");
     let first = &list[0];
     assert_eq!(first["kind"], "simulated");
@@ -33,7 +37,11 @@ fn tune_reports_its_start_and_writes_a_gain_set() {
         .output()
         .expect("loadrig runs");
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(stdout.contains("start cost"), "{stdout}");
     assert!(stdout.contains("gain files written to"), "{stdout}");
     let written = GainSets::load_dir(&out_dir).expect("the written set loads");
