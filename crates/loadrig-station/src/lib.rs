@@ -6,5 +6,6 @@ pub mod cli;
 pub mod control_io;
 pub mod cpu;
 pub mod experiments;
+pub mod png_canvas;
 pub mod report;
 pub mod session;

@@ -300,85 +300,89 @@ fn draw_png(
         return Err("the visible range is empty".into());
     }
     let (w, h) = (1200u32, 800u32);
-    let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let areas = root.split_evenly((2, 1));
-    let panels: [PngPanel; 2] = [
-        (
-            "Angle",
-            "angle (°)",
-            [
-                (col::TARGET_ANGLE, Some("TargetAngle")),
-                (col::SHAFT_ANGLE, None),
-            ],
-        ),
-        (
-            "Torque",
-            "torque (N·m)",
-            [
-                (col::TARGET_TORQUE, Some("TargetTorque")),
-                (col::TORQUE, Some("RealTorque")),
-            ],
-        ),
-    ];
-    let palette = [RED, BLUE, GREEN, MAGENTA];
-    for (area, (title, y_desc, lines)) in areas.iter().zip(panels) {
-        let mut series: Vec<PngSeries> = Vec::new();
-        for (k, tr) in traces.iter().enumerate() {
-            for (j, (c, legend)) in lines.iter().enumerate() {
-                let d = tr
-                    .history
-                    .decimate(*c, t0 - tr.x_offset, t1 - tr.x_offset, w as usize);
-                if d.points.is_empty() {
-                    continue;
+    let mut canvas = loadrig_station::png_canvas::PngCanvas::new(path, (w, h));
+    {
+        let root = canvas.root();
+        root.fill(&WHITE)?;
+        let areas = root.split_evenly((2, 1));
+        let panels: [PngPanel; 2] = [
+            (
+                "Angle",
+                "angle (°)",
+                [
+                    (col::TARGET_ANGLE, Some("TargetAngle")),
+                    (col::SHAFT_ANGLE, None),
+                ],
+            ),
+            (
+                "Torque",
+                "torque (N·m)",
+                [
+                    (col::TARGET_TORQUE, Some("TargetTorque")),
+                    (col::TORQUE, Some("RealTorque")),
+                ],
+            ),
+        ];
+        let palette = [RED, BLUE, GREEN, MAGENTA];
+        for (area, (title, y_desc, lines)) in areas.iter().zip(panels) {
+            let mut series: Vec<PngSeries> = Vec::new();
+            for (k, tr) in traces.iter().enumerate() {
+                for (j, (c, legend)) in lines.iter().enumerate() {
+                    let d = tr
+                        .history
+                        .decimate(*c, t0 - tr.x_offset, t1 - tr.x_offset, w as usize);
+                    if d.points.is_empty() {
+                        continue;
+                    }
+                    series.push((
+                        format!("{}{}", legend.unwrap_or(tr.real_angle), tr.label_suffix),
+                        d.points
+                            .iter()
+                            .map(|p| (p[0] + tr.x_offset, p[1]))
+                            .filter(|p| p.0 >= t0 && p.0 <= t1)
+                            .collect(),
+                        palette[(k * 2 + j) % palette.len()],
+                    ));
                 }
-                series.push((
-                    format!("{}{}", legend.unwrap_or(tr.real_angle), tr.label_suffix),
-                    d.points
-                        .iter()
-                        .map(|p| (p[0] + tr.x_offset, p[1]))
-                        .filter(|p| p.0 >= t0 && p.0 <= t1)
-                        .collect(),
-                    palette[(k * 2 + j) % palette.len()],
-                ));
             }
-        }
-        let (mut y0, mut y1) = (f64::MAX, f64::MIN);
-        for (_, pts, _) in &series {
-            for p in pts {
-                y0 = y0.min(p.1);
-                y1 = y1.max(p.1);
+            let (mut y0, mut y1) = (f64::MAX, f64::MIN);
+            for (_, pts, _) in &series {
+                for p in pts {
+                    y0 = y0.min(p.1);
+                    y1 = y1.max(p.1);
+                }
             }
-        }
-        if y0 > y1 {
-            (y0, y1) = (-1.0, 1.0);
-        }
-        let pad = ((y1 - y0) * 0.08).max(1e-3);
-        let mut chart = ChartBuilder::on(area)
-            .caption(title, ("sans-serif", 22))
-            .margin(10)
-            .x_label_area_size(40)
-            .y_label_area_size(70)
-            .build_cartesian_2d(t0..t1, (y0 - pad)..(y1 + pad))?;
-        chart
-            .configure_mesh()
-            .x_desc("time (s)")
-            .y_desc(y_desc)
-            .draw()?;
-        for (label, pts, color) in series {
+            if y0 > y1 {
+                (y0, y1) = (-1.0, 1.0);
+            }
+            let pad = ((y1 - y0) * 0.08).max(1e-3);
+            let mut chart = ChartBuilder::on(area)
+                .caption(title, ("sans-serif", 22))
+                .margin(10)
+                .x_label_area_size(40)
+                .y_label_area_size(70)
+                .build_cartesian_2d(t0..t1, (y0 - pad)..(y1 + pad))?;
             chart
-                .draw_series(LineSeries::new(pts, color.stroke_width(2)))?
-                .label(label)
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-                });
+                .configure_mesh()
+                .x_desc("time (s)")
+                .y_desc(y_desc)
+                .draw()?;
+            for (label, pts, color) in series {
+                chart
+                    .draw_series(LineSeries::new(pts, color.stroke_width(2)))?
+                    .label(label)
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                    });
+            }
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()?;
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()?;
+        root.present()?;
     }
-    root.present()?;
+    canvas.save()?;
     Ok(())
 }

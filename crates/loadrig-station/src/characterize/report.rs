@@ -101,48 +101,52 @@ fn xy(
 ) -> Result<PathBuf, ReportError> {
     let (x0, x1, y0, y1) = bounds(series).ok_or_else(|| err(path, "no data to plot"))?;
     let pad = ((y1 - y0) * 0.08).max(1e-9);
-    let root = BitMapBackend::new(path, (900, 560)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(path, e))?;
-    let mut c = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 22))
-        .margin(12)
-        .x_label_area_size(44)
-        .y_label_area_size(72)
-        .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
-        .map_err(|e| err(path, e))?;
-    c.configure_mesh()
-        .x_desc(x_desc)
-        .y_desc(y_desc)
-        .label_style(("sans-serif", 15))
-        .draw()
-        .map_err(|e| err(path, e))?;
-    for s in series {
-        let color = s.color;
-        let pts = s
-            .points
-            .iter()
-            .copied()
-            .filter(|p| p.0.is_finite() && p.1.is_finite());
-        let anno = match s.style {
-            Style::Line => c
-                .draw_series(LineSeries::new(pts, color.stroke_width(2)))
-                .map_err(|e| err(path, e))?,
-            Style::Dots(r) => c
-                .draw_series(pts.map(|p| Circle::new(p, r, color.filled())))
-                .map_err(|e| err(path, e))?,
-        };
-        anno.label(s.label.clone()).legend(move |(x, y)| {
-            PathElement::new(vec![(x, y), (x + 22, y)], color.stroke_width(3))
-        });
+    let mut canvas = crate::png_canvas::PngCanvas::new(path, (900, 560));
+    {
+        let root = canvas.root();
+        root.fill(&WHITE).map_err(|e| err(path, e))?;
+        let mut c = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(72)
+            .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
+            .map_err(|e| err(path, e))?;
+        c.configure_mesh()
+            .x_desc(x_desc)
+            .y_desc(y_desc)
+            .label_style(("sans-serif", 15))
+            .draw()
+            .map_err(|e| err(path, e))?;
+        for s in series {
+            let color = s.color;
+            let pts = s
+                .points
+                .iter()
+                .copied()
+                .filter(|p| p.0.is_finite() && p.1.is_finite());
+            let anno = match s.style {
+                Style::Line => c
+                    .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+                    .map_err(|e| err(path, e))?,
+                Style::Dots(r) => c
+                    .draw_series(pts.map(|p| Circle::new(p, r, color.filled())))
+                    .map_err(|e| err(path, e))?,
+            };
+            anno.label(s.label.clone()).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 22, y)], color.stroke_width(3))
+            });
+        }
+        c.configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 15))
+            .draw()
+            .map_err(|e| err(path, e))?;
+        root.present().map_err(|e| err(path, e))?;
     }
-    c.configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 15))
-        .draw()
-        .map_err(|e| err(path, e))?;
-    root.present().map_err(|e| err(path, e))?;
+    canvas.save().map_err(|e| err(path, e))?;
     Ok(path.to_path_buf())
 }
 
@@ -182,60 +186,64 @@ fn bode(
         .fold(f64::MIN, f64::max)
         .min(720.0)
         + 10.0;
-    let root = BitMapBackend::new(path, (900, 800)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(path, e))?;
-    let root = root
-        .titled(title, ("sans-serif", 22))
-        .map_err(|e| err(path, e))?;
-    let areas = root.split_evenly((3, 1));
-    let panels: [(&str, f64, f64); 3] = [
-        ("gain (dB)", g0, g1),
-        ("phase (°)", p0, p1),
-        ("coherence", 0.0, 1.05),
-    ];
-    for (k, (area, (desc, lo, hi))) in areas.iter().zip(panels).enumerate() {
-        let mut c = ChartBuilder::on(area)
-            .margin(8)
-            .x_label_area_size(if k == 2 { 40 } else { 20 })
-            .y_label_area_size(72)
-            .build_cartesian_2d((f0..f1).log_scale(), lo..hi)
+    let mut canvas = crate::png_canvas::PngCanvas::new(path, (900, 800));
+    {
+        let root = canvas.root();
+        root.fill(&WHITE).map_err(|e| err(path, e))?;
+        let root = root
+            .titled(title, ("sans-serif", 22))
             .map_err(|e| err(path, e))?;
-        let mut mesh = c.configure_mesh();
-        mesh.y_desc(desc).label_style(("sans-serif", 14));
-        if k == 2 {
-            mesh.x_desc("frequency (Hz)");
-        }
-        mesh.draw().map_err(|e| err(path, e))?;
-        for (label, frf, color) in sets {
-            let color = *color;
-            let value = |p: &FrfPoint| match k {
-                0 => p.gain_db,
-                1 => p.phase_deg,
-                _ => p.coherence,
-            };
-            let anno = c
-                .draw_series(LineSeries::new(
-                    frf.iter().map(|p| (p.frequency_hz, value(p))),
-                    color.stroke_width(2),
-                ))
+        let areas = root.split_evenly((3, 1));
+        let panels: [(&str, f64, f64); 3] = [
+            ("gain (dB)", g0, g1),
+            ("phase (°)", p0, p1),
+            ("coherence", 0.0, 1.05),
+        ];
+        for (k, (area, (desc, lo, hi))) in areas.iter().zip(panels).enumerate() {
+            let mut c = ChartBuilder::on(area)
+                .margin(8)
+                .x_label_area_size(if k == 2 { 40 } else { 20 })
+                .y_label_area_size(72)
+                .build_cartesian_2d((f0..f1).log_scale(), lo..hi)
                 .map_err(|e| err(path, e))?;
+            let mut mesh = c.configure_mesh();
+            mesh.y_desc(desc).label_style(("sans-serif", 14));
+            if k == 2 {
+                mesh.x_desc("frequency (Hz)");
+            }
+            mesh.draw().map_err(|e| err(path, e))?;
+            for (label, frf, color) in sets {
+                let color = *color;
+                let value = |p: &FrfPoint| match k {
+                    0 => p.gain_db,
+                    1 => p.phase_deg,
+                    _ => p.coherence,
+                };
+                let anno = c
+                    .draw_series(LineSeries::new(
+                        frf.iter().map(|p| (p.frequency_hz, value(p))),
+                        color.stroke_width(2),
+                    ))
+                    .map_err(|e| err(path, e))?;
+                if k == 0 {
+                    anno.label(*label).legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 22, y)], color.stroke_width(3))
+                    });
+                }
+            }
             if k == 0 {
-                anno.label(*label).legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 22, y)], color.stroke_width(3))
-                });
+                c.configure_series_labels()
+                    .position(SeriesLabelPosition::LowerLeft)
+                    .background_style(WHITE.mix(0.85))
+                    .border_style(BLACK)
+                    .label_font(("sans-serif", 14))
+                    .draw()
+                    .map_err(|e| err(path, e))?;
             }
         }
-        if k == 0 {
-            c.configure_series_labels()
-                .position(SeriesLabelPosition::LowerLeft)
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 14))
-                .draw()
-                .map_err(|e| err(path, e))?;
-        }
+        root.present().map_err(|e| err(path, e))?;
     }
-    root.present().map_err(|e| err(path, e))?;
+    canvas.save().map_err(|e| err(path, e))?;
     Ok(path.to_path_buf())
 }
 
@@ -381,12 +389,12 @@ pub fn write_plots(dir: &Path, c: &Characterization) -> Result<Vec<PathBuf>, Rep
         (
             &c.torque_loop,
             "bode_torque_loop.png",
-            "Torque loop (clutch holding): T = target → torque, S = injection at the angle command",
+            "Torque loop (clutch holding): T = target to torque, S = injection at the angle command",
         ),
         (
             &c.position_loop,
             "bode_position_loop.png",
-            "Position loop (clutch released): T = target → shaft, S = injection at the torque command",
+            "Position loop (clutch released): T = target to shaft, S = injection at the torque command",
         ),
     ] {
         if let Some(l) = name {

@@ -53,39 +53,45 @@ fn chart(path: &Path, title: &str, y_desc: &str, lines: &[Line]) -> Result<PathB
         return Err(err("no samples to plot".into()));
     }
     let pad = ((y1 - y0) * 0.08).max(1e-6);
-    let root = BitMapBackend::new(path, (1000, 560)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-    let mut c = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 22))
-        .margin(12)
-        .x_label_area_size(44)
-        .y_label_area_size(72)
-        .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
-        .map_err(|e| err(e.to_string()))?;
-    c.configure_mesh()
-        .x_desc("time (s)")
-        .y_desc(y_desc)
-        .label_style(("sans-serif", 15))
-        .draw()
-        .map_err(|e| err(e.to_string()))?;
-    for l in lines {
-        let color = l.color;
-        c.draw_series(LineSeries::new(
-            l.points.iter().copied(),
-            color.stroke_width(2),
-        ))
-        .map_err(|e| err(e.to_string()))?
-        .label(l.label)
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], color.stroke_width(2)));
+    let mut canvas = crate::png_canvas::PngCanvas::new(path, (1000, 560));
+    {
+        let root = canvas.root();
+        root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+        let mut c = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(72)
+            .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
+            .map_err(|e| err(e.to_string()))?;
+        c.configure_mesh()
+            .x_desc("time (s)")
+            .y_desc(y_desc)
+            .label_style(("sans-serif", 15))
+            .draw()
+            .map_err(|e| err(e.to_string()))?;
+        for l in lines {
+            let color = l.color;
+            c.draw_series(LineSeries::new(
+                l.points.iter().copied(),
+                color.stroke_width(2),
+            ))
+            .map_err(|e| err(e.to_string()))?
+            .label(l.label)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 22, y)], color.stroke_width(2))
+            });
+        }
+        c.configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 15))
+            .draw()
+            .map_err(|e| err(e.to_string()))?;
+        root.present().map_err(|e| err(e.to_string()))?;
     }
-    c.configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 15))
-        .draw()
-        .map_err(|e| err(e.to_string()))?;
-    root.present().map_err(|e| err(e.to_string()))?;
+    canvas.save().map_err(err)?;
     Ok(path.to_path_buf())
 }
 
