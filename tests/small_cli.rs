@@ -47,3 +47,36 @@ fn tune_reports_its_start_and_writes_a_gain_set() {
     let written = GainSets::load_dir(&out_dir).expect("the written set loads");
     assert_eq!(written, GainSets::shipped().expect("shipped"));
 }
+
+/// `-v` shows the program's info log on stderr (here the simulated rig's
+/// thread starting under `relay --sim`); `-q` leaves only errors.
+#[test]
+fn verbose_shows_info_logs_and_quiet_hides_them() {
+    use std::io::Read;
+    fn stderr_of(flag: &str) -> String {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_loadrig"))
+            .args([flag, "relay", "--sim"])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("loadrig starts");
+        std::thread::sleep(std::time::Duration::from_millis(1500));
+        let _ = Command::new("kill")
+            .args(["-INT", &child.id().to_string()])
+            .status();
+        let _ = child.wait();
+        let mut s = String::new();
+        if let Some(mut e) = child.stderr.take() {
+            let _ = e.read_to_string(&mut s);
+        }
+        s
+    }
+    let verbose = stderr_of("-v");
+    assert!(verbose.contains("simulated rig thread"), "{verbose}");
+    assert!(verbose.contains("INFO"), "{verbose}");
+    let quiet = stderr_of("-q");
+    assert!(
+        !quiet.contains("INFO") && !quiet.contains("simulated rig thread"),
+        "{quiet}"
+    );
+}

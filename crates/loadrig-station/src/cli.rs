@@ -20,6 +20,38 @@ pub struct Cli {
     /// given no arguments at all; `loadrig-station` alone falls back to `sim`.)
     #[command(subcommand)]
     pub command: Option<Command>,
+    /// More log lines on stderr: -v info, -vv debug (RUST_LOG, if set,
+    /// chooses instead; default: warnings and errors).
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    pub verbose: u8,
+    /// Errors only on stderr (the results are still printed).
+    #[arg(short, long, global = true, conflicts_with = "verbose")]
+    pub quiet: bool,
+}
+
+/// The CLI's log subscriber: stderr, level from `RUST_LOG` when set, else
+/// from -v / -q (warnings by default). Called once by [`main`].
+pub fn init_logging(verbose: u8, quiet: bool) {
+    use tracing_subscriber::EnvFilter;
+    let level = match (quiet, verbose) {
+        (true, _) => "error",
+        (false, 0) => "warn",
+        (false, 1) => "info",
+        (false, _) => "debug",
+    };
+    let filter = match std::env::var("RUST_LOG") {
+        Ok(v) if !v.trim().is_empty() => EnvFilter::try_new(v.trim()).unwrap_or_else(|e| {
+            eprintln!("RUST_LOG={v:?} is not a valid filter ({e}); using {level}");
+            EnvFilter::new(level)
+        }),
+        _ => EnvFilter::new(level),
+    };
+    // A second call (a test harness, an embedding) keeps the first one.
+    let _ = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(filter)
+        .with_target(false)
+        .try_init();
 }
 
 #[derive(Debug, Subcommand)]
@@ -82,6 +114,7 @@ pub fn exit_code(result: &anyhow::Result<()>) -> u8 {
 /// Parse the command line and run the subcommand.
 pub fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
+    init_logging(cli.verbose, cli.quiet);
     match cli.command {
         Some(Command::Sim(args)) => sim::run(args),
         Some(Command::Reproduce(args)) => reproduce::run(args),

@@ -85,6 +85,8 @@ pub enum View {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Level {
     Info,
+    /// A warning logged anywhere in the program (through `tracing`).
+    Warning,
     Error,
 }
 
@@ -147,6 +149,8 @@ pub struct StationApp {
     /// Live samples taken so far.
     pub live_samples: u64,
     pub gain_sets: GainSets,
+    /// Warnings and errors logged anywhere in the program (`tracing`).
+    logged_rx: Receiver<crate::logging::LoggedMessage>,
 }
 
 /// UI frame timing.
@@ -218,6 +222,7 @@ impl StationApp {
             frame_stats: FrameStats::default(),
             live_samples: 0,
             gain_sets,
+            logged_rx: crate::logging::connect_messages(),
             options,
         };
         app.start_session();
@@ -330,6 +335,15 @@ impl StationApp {
 
     /// Take what the session published since the last frame.
     pub fn poll_session(&mut self) {
+        let logged: Vec<_> = self.logged_rx.try_iter().collect();
+        for m in logged {
+            let level = if m.level == tracing::Level::ERROR {
+                Level::Error
+            } else {
+                Level::Warning
+            };
+            self.push_message(level, m.text);
+        }
         let Some(session) = &self.session else {
             return;
         };

@@ -14,6 +14,7 @@
 pub mod app;
 pub mod dialog;
 pub mod history;
+pub mod logging;
 pub mod panels;
 pub mod profile_edit;
 pub mod review;
@@ -84,6 +85,7 @@ pub fn run_app(options: RunOptions) -> anyhow::Result<()> {
 
 /// [`run_app`] with a hook called before every frame.
 pub fn run_app_with(options: RunOptions, hook: Option<FrameHook>) -> anyhow::Result<()> {
+    let log_file = logging::init_window(logging::default_log_file());
     let native = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_title("loadrig station")
@@ -99,8 +101,13 @@ pub fn run_app_with(options: RunOptions, hook: Option<FrameHook>) -> anyhow::Res
         "loadrig",
         native,
         Box::new(move |_cc| {
+            let mut app = StationApp::new(app_options);
+            match &log_file {
+                Ok(path) => app.info(format!("log file: {}", path.display())),
+                Err(e) => app.error(format!("no log file ({e}); warnings still show here")),
+            }
             Ok(Box::new(EframeApp {
-                app: StationApp::new(app_options),
+                app,
                 hook,
                 opened: std::time::Instant::now(),
             }))

@@ -96,6 +96,7 @@ pub fn status_bar(ui: &mut Ui, app: &mut StationApp) {
         if let Some(m) = app.messages.last() {
             let color = match m.level {
                 Level::Error => Color32::from_rgb(220, 40, 40),
+                Level::Warning => Color32::from_rgb(220, 150, 0),
                 Level::Info => ui.visuals().weak_text_color(),
             };
             ui.horizontal(|ui| {
@@ -105,10 +106,10 @@ pub fn status_bar(ui: &mut Ui, app: &mut StationApp) {
                         .max_height(300.0)
                         .show(ui, |ui| {
                             for m in app.messages.iter().rev().take(100) {
-                                let c = if m.level == Level::Error {
-                                    Color32::from_rgb(220, 40, 40)
-                                } else {
-                                    ui.visuals().text_color()
+                                let c = match m.level {
+                                    Level::Error => Color32::from_rgb(220, 40, 40),
+                                    Level::Warning => Color32::from_rgb(220, 150, 0),
+                                    Level::Info => ui.visuals().text_color(),
                                 };
                                 ui.colored_label(c, &m.text);
                             }
