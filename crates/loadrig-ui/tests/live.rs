@@ -98,11 +98,14 @@ fn position_session_from_connect_to_review() {
 
     // E-stop from the keyboard: disarms and latches.
     h.key_press(Key::Escape);
+    // Latched at once; "LATCHED" (not "SENT, NOT CONFIRMED") once the
+    // device's telemetry shows the e-stop, a frame or two later.
     wait_until(&mut h, Duration::from_secs(3), "the e-stop latch", |a| {
         a.snapshot
             .as_ref()
-            .is_some_and(|s| s.estop_latched && !s.state.is_armed())
+            .is_some_and(|s| s.estop_latched && s.estop_confirmed && !s.state.is_armed())
     });
+    h.run();
     h.get_by_label("E-STOP LATCHED");
     // Arming is refused while latched.
     h.get_by_label("Arm").click();
