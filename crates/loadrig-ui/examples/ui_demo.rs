@@ -55,7 +55,8 @@ fn main() -> anyhow::Result<()> {
     let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
     let mut app = AppOptions {
         logs_dir: logs.clone(),
-        gains_dir: repo.join("configs/gains"),
+        gains_dir: Some(repo.join("configs/gains")),
+        presets_dir: logs.join("presets"),
         profiles_dir: repo.join("configs/profiles"),
         export_dir: logs.join("exports"),
         ..AppOptions::default()

@@ -28,8 +28,13 @@ use crate::signals::{self, Row};
 pub struct AppOptions {
     /// Where sessions are recorded and review looks (default `logs`).
     pub logs_dir: PathBuf,
-    /// Gain presets (default `configs/gains`).
-    pub gains_dir: PathBuf,
+    /// The gain set at the start: a folder of the six gain files, or None
+    /// for the shipped set compiled in (the default: the same gains as
+    /// `loadrig run`).
+    pub gains_dir: Option<PathBuf>,
+    /// Where the Gains panel saves and lists presets (default: the
+    /// platform's config directory, `~/.config/loadrig/presets` on Linux).
+    pub presets_dir: PathBuf,
     /// Profiles (default `configs/profiles`).
     pub profiles_dir: PathBuf,
     /// CSV and PNG exports (default `logs/exports`).
@@ -55,7 +60,8 @@ impl Default for AppOptions {
     fn default() -> Self {
         AppOptions {
             logs_dir: "logs".into(),
-            gains_dir: "configs/gains".into(),
+            gains_dir: None,
+            presets_dir: default_presets_dir(),
             profiles_dir: "configs/profiles".into(),
             export_dir: "logs/exports".into(),
             mode: ControlMode::PositionVsPid,
@@ -71,6 +77,15 @@ impl Default for AppOptions {
                 .unwrap_or(30.0),
         }
     }
+}
+
+/// The presets folder: `<config dir>/presets` (the `directories` crate),
+/// `presets` in the working folder where the platform has none.
+pub fn default_presets_dir() -> PathBuf {
+    directories::ProjectDirs::from("", "", "loadrig").map_or_else(
+        || PathBuf::from("presets"),
+        |d| d.config_dir().join("presets"),
+    )
 }
 
 /// Which view fills the window.
@@ -171,16 +186,21 @@ impl StationApp {
     /// message in the window, not a crash.
     pub fn new(options: AppOptions) -> Self {
         let mut messages = Vec::new();
-        let gain_sets = match GainSets::load_dir(&options.gains_dir) {
-            Ok(g) => g,
-            Err(e) => {
-                messages.push(Message {
-                    at: Instant::now(),
-                    level: Level::Info,
-                    text: format!("using the built-in gains ({e})"),
-                });
-                GainSets::shipped().unwrap_or_else(|e| panic!("the shipped gains are broken: {e}"))
-            }
+        let shipped =
+            || GainSets::shipped().unwrap_or_else(|e| panic!("the shipped gains are broken: {e}"));
+        let gain_sets = match &options.gains_dir {
+            None => shipped(),
+            Some(dir) => match GainSets::load_dir(dir) {
+                Ok(g) => g,
+                Err(e) => {
+                    messages.push(Message {
+                        at: Instant::now(),
+                        level: Level::Error,
+                        text: format!("using the shipped gains: {e}"),
+                    });
+                    shipped()
+                }
+            },
         };
         let capacity = (options.history_s.max(1.0) * 1000.0) as usize;
         let mut app = StationApp {
@@ -213,7 +233,10 @@ impl StationApp {
             gains: GainsState::new(options.mode, &gain_sets),
             review: {
                 let mut r = ReviewState::new(&options.logs_dir);
-                r.whatif_gains = options.gains_dir.display().to_string();
+                r.whatif_gains = options
+                    .gains_dir
+                    .as_ref()
+                    .map_or_else(|| "configs/gains".into(), |d| d.display().to_string());
                 r
             },
             characterize: CharacterizeState::new(&options.logs_dir),

@@ -1,7 +1,8 @@
 //! Gains: a slider with a numeric field for every gain of the controllers
 //! in use, applied live (`Command::SetGains`, recorded by the session as a
 //! gain change) when a slider is released or a value typed; reset to the
-//! shipped defaults; presets saved to and loaded from `configs/gains/`.
+//! shipped defaults; presets saved to and loaded from the presets folder
+//! (the platform's config directory), the shipped files offered read-only.
 
 use std::path::{Path, PathBuf};
 
@@ -415,12 +416,35 @@ pub fn list_presets(dir: &Path) -> Vec<PathBuf> {
     v
 }
 
-/// Save the chain (and for the device servo its gains, in `<name>.servo.toml`).
+/// The names of the shipped gain files: a preset may not take one (it
+/// would read as the shipped set).
+pub const SHIPPED_NAMES: [&str; 6] = ["pd", "vs_pid", "arc", "device", "arc_pd", "arc_vs_pid"];
+
+/// The shipped gain files, compiled in (read-only: the same the CLI uses).
+pub fn shipped_files() -> [(&'static str, &'static str); 6] {
+    use loadrig_station::experiments::gains as g;
+    [
+        ("pd.toml", g::PD_TOML),
+        ("vs_pid.toml", g::VS_PID_TOML),
+        ("arc.toml", g::ARC_TOML),
+        ("device.toml", g::DEVICE_TOML),
+        ("arc_pd.toml", g::ARC_PD_TOML),
+        ("arc_vs_pid.toml", g::ARC_VS_PID_TOML),
+    ]
+}
+
+/// Save the chain (and for the device servo its gains, in `<name>.servo.toml`)
+/// into the presets folder `dir`.
 pub fn save_preset(dir: &Path, name: &str, g: &Gains) -> Result<PathBuf, String> {
     let name = name.trim();
     if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
         return Err(format!(
             "{name:?} is not a usable preset name: use letters, digits, - and _"
+        ));
+    }
+    if SHIPPED_NAMES.contains(&name) {
+        return Err(format!(
+            "{name:?} is the name of a shipped gain file: choose another name (the shipped sets stay as they are)"
         ));
     }
     g.chain.validate().map_err(|e| e.to_string())?;
@@ -448,31 +472,39 @@ pub fn save_preset(dir: &Path, name: &str, g: &Gains) -> Result<PathBuf, String>
 pub fn load_preset(path: &Path, g: &mut Gains) -> Result<String, String> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-    if let Ok(dev) = toml::from_str::<DeviceGainsFile>(&text) {
+    // A chain preset with a servo companion brings it along.
+    let companion = std::fs::read_to_string(path.with_extension("servo.toml")).ok();
+    load_preset_text(&path.display().to_string(), &text, companion.as_deref(), g)
+}
+
+/// [`load_preset`] from a file's text (`name` for messages).
+pub fn load_preset_text(
+    name: &str,
+    text: &str,
+    companion: Option<&str>,
+    g: &mut Gains,
+) -> Result<String, String> {
+    if let Ok(dev) = toml::from_str::<DeviceGainsFile>(text) {
         g.servo = dev.servo;
-        return Ok(format!("device servo gains from {}", path.display()));
+        return Ok(format!("device servo gains from {name}"));
     }
-    let chain =
-        ChainConfig::from_toml_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    let chain = ChainConfig::from_toml_str(text).map_err(|e| format!("{name}: {e}"))?;
     let kind = |l: &LowerConfig| std::mem::discriminant(l);
     if kind(&chain.lower) != kind(&g.chain.lower)
         || chain.upper.is_some() != g.chain.upper.is_some()
     {
         return Err(format!(
-            "{} is for another controller ({}): pick a preset of the running one, or change the mode first",
-            path.display(),
+            "{name} is for another controller ({}): pick a preset of the running one, or change the mode first",
             describe(&chain)
         ));
     }
     g.chain = chain;
-    // A chain preset with a servo companion brings it along.
-    let companion = path.with_extension("servo.toml");
-    if let Ok(t) = std::fs::read_to_string(&companion)
-        && let Ok(dev) = toml::from_str::<DeviceGainsFile>(&t)
+    if let Some(t) = companion
+        && let Ok(dev) = toml::from_str::<DeviceGainsFile>(t)
     {
         g.servo = dev.servo;
     }
-    Ok(format!("gains from {}", path.display()))
+    Ok(format!("gains from {name}"))
 }
 
 fn describe(c: &ChainConfig) -> &'static str {
@@ -560,7 +592,7 @@ pub fn ui(ui: &mut Ui, app: &mut StationApp) {
             }
         }
     });
-    let dir = app.options.gains_dir.clone();
+    let dir = app.options.presets_dir.clone();
     ui.horizontal(|ui| {
         let l = ui.label("Preset");
         ui.add(egui::TextEdit::singleline(&mut app.gains.preset_name).desired_width(120.0))
@@ -593,7 +625,24 @@ pub fn ui(ui: &mut Ui, app: &mut StationApp) {
                 }
             }
             if app.gains.presets.is_empty() {
-                ui.label(format!("no *.toml in {}", dir.display()));
+                ui.label(format!("no presets in {} yet", dir.display()));
+            }
+            ui.separator();
+            // The shipped sets, read-only (the same files the CLI uses).
+            for (file, text) in shipped_files() {
+                if ui.button(format!("shipped: {file}")).clicked() {
+                    let mut g = app.gains.gains;
+                    let name = format!("the shipped {file}");
+                    match load_preset_text(&name, text, None, &mut g) {
+                        Ok(m) => {
+                            app.gains.gains = g;
+                            app.gains.message = Some(Ok(m));
+                            apply(app);
+                        }
+                        Err(e) => app.gains.message = Some(Err(e)),
+                    }
+                    ui.close();
+                }
             }
         });
         if menu.response.clicked() {
@@ -646,5 +695,14 @@ mod tests {
             )
             .is_err()
         );
+        // A shipped file's name is refused; the shipped texts load.
+        let pd = GainsState::new(ControlMode::PositionPd, &sets).gains;
+        let e = save_preset(dir.path(), "pd", &pd).expect_err("refused");
+        assert!(e.contains("shipped"), "{e}");
+        assert!(!dir.path().join("pd.toml").exists());
+        let mut g = pd;
+        load_preset_text("the shipped pd.toml", shipped_files()[0].1, None, &mut g)
+            .expect("the shipped PD loads into the PD mode");
+        assert_eq!(g.chain, sets.pd);
     }
 }

@@ -25,7 +25,8 @@ pub fn repo() -> PathBuf {
 pub fn options(dir: &Path, mode: ControlMode) -> AppOptions {
     AppOptions {
         logs_dir: dir.join("logs"),
-        gains_dir: repo().join("configs/gains"),
+        gains_dir: Some(repo().join("configs/gains")),
+        presets_dir: dir.join("presets"),
         profiles_dir: dir.join("profiles"),
         export_dir: dir.join("exports"),
         mode,
