@@ -518,6 +518,20 @@ fn describe(c: &ChainConfig) -> &'static str {
     }
 }
 
+/// Load a preset with `load` into the panel's gains and apply them, or say
+/// why not.
+fn take_preset(app: &mut StationApp, load: impl FnOnce(&mut Gains) -> Result<String, String>) {
+    let mut g = app.gains.gains;
+    match load(&mut g) {
+        Ok(m) => {
+            app.gains.gains = g;
+            app.gains.message = Some(Ok(m));
+            apply(app);
+        }
+        Err(e) => app.gains.message = Some(Err(e)),
+    }
+}
+
 /// Apply the gains now.
 pub fn apply(app: &mut StationApp) {
     match app.gains.update() {
@@ -612,15 +626,7 @@ pub fn ui(ui: &mut Ui, app: &mut StationApp) {
                     .file_name()
                     .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
                 if ui.button(name).clicked() {
-                    let mut g = app.gains.gains;
-                    match load_preset(&p, &mut g) {
-                        Ok(m) => {
-                            app.gains.gains = g;
-                            app.gains.message = Some(Ok(m));
-                            apply(app);
-                        }
-                        Err(e) => app.gains.message = Some(Err(e)),
-                    }
+                    take_preset(app, |g| load_preset(&p, g));
                     ui.close();
                 }
             }
@@ -631,16 +637,8 @@ pub fn ui(ui: &mut Ui, app: &mut StationApp) {
             // The shipped sets, read-only (the same files the CLI uses).
             for (file, text) in shipped_files() {
                 if ui.button(format!("shipped: {file}")).clicked() {
-                    let mut g = app.gains.gains;
                     let name = format!("the shipped {file}");
-                    match load_preset_text(&name, text, None, &mut g) {
-                        Ok(m) => {
-                            app.gains.gains = g;
-                            app.gains.message = Some(Ok(m));
-                            apply(app);
-                        }
-                        Err(e) => app.gains.message = Some(Err(e)),
-                    }
+                    take_preset(app, |g| load_preset_text(&name, text, None, g));
                     ui.close();
                 }
             }
