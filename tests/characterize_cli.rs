@@ -10,13 +10,10 @@ use std::process::Command;
 use loadrig_record::Recording;
 use loadrig_sim::SimConfig;
 
+mod common;
+
 fn tmp(name: &str) -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
-        .join("loadrig-characterize-cli")
-        .join(format!("{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("a temporary folder");
-    dir
+    common::tmp_dir("loadrig-characterize-cli", name)
 }
 
 #[test]

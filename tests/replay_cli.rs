@@ -9,37 +9,18 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use loadrig_record::{RecorderOptions, SessionMetadata};
-use loadrig_sim::{RigParams, SimConfig};
+use loadrig_sim::RigParams;
 use loadrig_station::experiments::gains::GainSets;
-use loadrig_station::experiments::paper::{self, TargetSpec};
 use loadrig_station::experiments::record_trace_with;
 
+mod common;
+
 fn tmp(name: &str) -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
-        .join("loadrig-replay-cli")
-        .join(format!("{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("a temporary folder");
-    dir
+    common::tmp_dir("loadrig-replay-cli", name)
 }
 
 fn staircase(path: &Path, with_truth: bool) {
-    let g = GainSets::shipped().expect("shipped gains");
-    let job = paper::torque_job(
-        &SimConfig::ht04(),
-        &g,
-        &g.arc,
-        1,
-        TargetSpec::TorqueLevels {
-            levels_nm: vec![0.0, 3.0, 6.0],
-            step_s: 1.5,
-        },
-        4.5,
-    );
-    let mut trace = paper::run_jobs(std::slice::from_ref(&job), 1)
-        .pop()
-        .expect("one result")
-        .expect("the staircase runs");
+    let mut trace = common::arc_staircase(&[0.0, 3.0, 6.0]);
     let mut meta = SessionMetadata::new("torque-arc");
     meta.rig_config_toml = RigParams::ht04_toml().to_string();
     meta.extra.insert(

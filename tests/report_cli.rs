@@ -5,10 +5,9 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use loadrig_sim::SimConfig;
-use loadrig_station::experiments::gains::GainSets;
-use loadrig_station::experiments::paper::{self, TargetSpec};
 use loadrig_station::experiments::record_trace;
+
+mod common;
 
 const LEVELS_NM: [f64; 3] = [0.0, 2.5, 5.0];
 
@@ -29,23 +28,7 @@ fn loadrig(args: &[&std::ffi::OsStr]) -> Output {
 }
 
 fn staircase_recording(path: &Path) {
-    let g = GainSets::shipped().expect("the shipped gains load");
-    let job = paper::torque_job(
-        &SimConfig::ht04(),
-        &g,
-        &g.arc,
-        1,
-        TargetSpec::TorqueLevels {
-            levels_nm: LEVELS_NM.to_vec(),
-            step_s: 1.5,
-        },
-        4.5,
-    );
-    let trace = paper::run_jobs(std::slice::from_ref(&job), 1)
-        .pop()
-        .expect("one result")
-        .expect("the staircase runs");
-    record_trace(&trace, path, "torque-arc").expect("recorded");
+    record_trace(&common::arc_staircase(&LEVELS_NM), path, "torque-arc").expect("recorded");
 }
 
 #[test]

@@ -1,4 +1,5 @@
-//! PNG figures without system fonts: plotters draws into an RGB buffer
+//! PNG figures without system fonts (and the one XY chart every figure
+//! of lines or dots against linear axes is drawn with): plotters draws into an RGB buffer
 //! with its `ab_glyph` text (the font is egui's own Ubuntu Light, from
 //! `epaint_default_fonts`, registered once as "sans-serif"), and the
 //! buffer is encoded with the `png` crate. So plotters needs neither
@@ -8,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Once;
 
 use plotters::coord::Shift;
-use plotters::prelude::{BitMapBackend, DrawingArea, IntoDrawingArea};
+use plotters::prelude::*;
 
 /// A figure being drawn, written to `path` by [`PngCanvas::save`].
 pub struct PngCanvas {
@@ -75,10 +76,98 @@ impl PngCanvas {
     }
 }
 
+/// How a [`Series`] is drawn.
+pub enum Style {
+    Line,
+    /// Filled circles of this radius (pixels).
+    Dots(u32),
+}
+
+/// One labelled set of points on an [`xy_chart`].
+pub struct Series {
+    pub label: String,
+    pub points: Vec<(f64, f64)>,
+    pub color: RGBColor,
+    pub style: Style,
+}
+
+/// The finite points' extent: (x0, x1, y0, y1), None for no spread in x.
+fn bounds(series: &[Series]) -> Option<(f64, f64, f64, f64)> {
+    let mut b = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for (x, y) in series.iter().flat_map(|s| s.points.iter().copied()) {
+        if x.is_finite() && y.is_finite() {
+            b = (b.0.min(x), b.1.max(x), b.2.min(y), b.3.max(y));
+        }
+    }
+    (b.0 < b.1).then_some(b)
+}
+
+/// A PNG of `series` against linear axes, with a caption and a legend at
+/// `legend`: `(title, x_desc, y_desc)`. Non-finite points are left out.
+pub fn xy_chart(
+    path: &Path,
+    size: (u32, u32),
+    (title, x_desc, y_desc): (&str, &str, &str),
+    series: &[Series],
+    legend: SeriesLabelPosition,
+) -> Result<PathBuf, String> {
+    let e = |e: &dyn std::fmt::Display| e.to_string();
+    let (x0, x1, y0, y1) = bounds(series).ok_or("no samples to plot")?;
+    let pad = ((y1 - y0) * 0.08).max(1e-9);
+    let mut canvas = PngCanvas::new(path, size);
+    {
+        let root = canvas.root();
+        root.fill(&WHITE).map_err(|x| e(&x))?;
+        let mut c = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(44)
+            .y_label_area_size(72)
+            .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
+            .map_err(|x| e(&x))?;
+        c.configure_mesh()
+            .x_desc(x_desc)
+            .y_desc(y_desc)
+            .label_style(("sans-serif", 15))
+            .draw()
+            .map_err(|x| e(&x))?;
+        for s in series {
+            let color = s.color;
+            let pts = s
+                .points
+                .iter()
+                .copied()
+                .filter(|p| p.0.is_finite() && p.1.is_finite());
+            let anno = match s.style {
+                Style::Line => c
+                    .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+                    .map_err(|x| e(&x))?,
+                Style::Dots(r) => c
+                    .draw_series(pts.map(|p| Circle::new(p, r, color.filled())))
+                    .map_err(|x| e(&x))?,
+            };
+            // An unlabelled series (a second branch of a fit) has no legend entry.
+            if !s.label.is_empty() {
+                anno.label(s.label.clone()).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 22, y)], color.stroke_width(2))
+                });
+            }
+        }
+        c.configure_series_labels()
+            .position(legend)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 15))
+            .draw()
+            .map_err(|x| e(&x))?;
+        root.present().map_err(|x| e(&x))?;
+    }
+    canvas.save()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use plotters::prelude::*;
 
     #[test]
     fn a_figure_with_text_is_a_png_with_dark_pixels_where_the_text_is() {

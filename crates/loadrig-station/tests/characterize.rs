@@ -15,15 +15,7 @@ use loadrig_station::characterize::{Characterization, Options, characterize, fra
 use loadrig_station::experiments::gains::GainSets;
 
 fn options(rig: &RigParams) -> Options {
-    Options {
-        max_torque_nm: 15.0,
-        max_velocity_rad_s: 6.0,
-        clutch_hold_nm: 25.0,
-        output_torque_constant_nm_per_a: rig.output_torque_constant_nm_per_a(),
-        motor_encoder_step_rad: std::f64::consts::TAU
-            / (f64::from(rig.motor.encoder_counts_per_rev) * rig.reducer.ratio),
-        gains: GainSets::shipped().expect("shipped gains load"),
-    }
+    Options::for_rig(rig, GainSets::shipped().expect("shipped gains load"))
 }
 
 fn sim(stiction_scale: f64) -> SimConfig {

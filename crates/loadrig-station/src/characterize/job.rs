@@ -133,55 +133,70 @@ fn run(
     log_dir: &std::path::Path,
     rig_toml: &str,
 ) {
-    let mut progress = |p: Progress| {
+    let c = rig.run(options, abort, &mut |p: Progress| {
         let _ = tx.send(JobUpdate::Progress(p));
-    };
-    let failed = |why: String| Characterization {
-        stopped: Some(why),
-        ..Characterization::default()
-    };
-    let c = match rig {
-        JobRig::Lockstep { sim, seed } => match LockstepIo::new(&sim, seed) {
-            Ok(io) => {
-                let flag = abort.clone();
-                let mut io = io.with_abort(move || flag.load(Ordering::SeqCst));
-                characterize(&mut io, options, &mut progress)
-            }
-            Err(e) => failed(format!("the simulated rig cannot be built: {e}")),
-        },
-        JobRig::SimulatedPty { sim, seed } => match start_simulated_pty(*sim, seed) {
-            Ok(pty) => match SerialTransport::open(&pty.path_str(), crate::session::DEFAULT_BAUD) {
-                Ok(t) => on_link(t, abort, options, &mut progress),
-                Err(e) => failed(format!("cannot open the simulated rig's pty: {e}")),
-            },
-            Err(e) => failed(format!("cannot start the simulated rig: {e}")),
-        },
-        JobRig::Serial { path, baud } => match SerialTransport::open(&path, baud) {
-            Ok(t) => on_link(t, abort, options, &mut progress),
-            Err(e) => failed(format!("cannot open {path}: {e}")),
-        },
-    };
-    let recording = record_result(&c, log_dir, rig_toml);
+    });
+    let recording = serde_json::to_string_pretty(&c)
+        .map_err(|e| e.to_string())
+        .and_then(|json| record(&c, log_dir, rig_toml, &json));
     let _ = tx.send(JobUpdate::Done {
         result: Box::new(c),
         recording,
     });
 }
 
-fn on_link(
-    t: SerialTransport,
-    abort: &Arc<AtomicBool>,
-    options: &Options,
-    progress: &mut dyn FnMut(Progress),
-) -> Characterization {
-    let mut io = LinkIo::new(t, abort.clone());
-    characterize(&mut io as &mut dyn RigIo, options, progress)
+impl JobRig {
+    /// Run the sequence here on this thread; `abort` stops it safely. A rig
+    /// that cannot be opened is a result stopped before its first phase.
+    pub fn run(
+        self,
+        options: &Options,
+        abort: &Arc<AtomicBool>,
+        progress: &mut dyn FnMut(Progress),
+    ) -> Characterization {
+        let failed = |why: String| Characterization {
+            stopped: Some(why),
+            ..Characterization::default()
+        };
+        let on_link = |t: SerialTransport, progress: &mut dyn FnMut(Progress)| {
+            let mut io = LinkIo::new(t, abort.clone());
+            characterize(&mut io as &mut dyn RigIo, options, progress)
+        };
+        match self {
+            JobRig::Lockstep { sim, seed } => match LockstepIo::new(&sim, seed) {
+                Ok(io) => {
+                    let flag = abort.clone();
+                    let mut io = io.with_abort(move || flag.load(Ordering::SeqCst));
+                    characterize(&mut io, options, progress)
+                }
+                Err(e) => failed(format!("the simulated rig cannot be built: {e}")),
+            },
+            JobRig::SimulatedPty { sim, seed } => match start_simulated_pty(*sim, seed) {
+                Ok(pty) => {
+                    match SerialTransport::open(&pty.path_str(), crate::session::DEFAULT_BAUD) {
+                        Ok(t) => on_link(t, progress),
+                        Err(e) => failed(format!("cannot open the simulated rig's pty: {e}")),
+                    }
+                }
+                Err(e) => failed(format!("cannot start the simulated rig: {e}")),
+            },
+            JobRig::Serial { path, baud } => match SerialTransport::open(&path, baud) {
+                Ok(t) => on_link(t, progress),
+                Err(e) => failed(format!(
+                    "cannot open {path}: {e}; `loadrig ports` lists the ports"
+                )),
+            },
+        }
+    }
 }
 
-fn record_result(
+/// Record `c` to a new `<time>-characterize.mcap` in `log_dir` (created if
+/// missing), with `rig_toml` and the results `json` in its metadata.
+pub fn record(
     c: &Characterization,
     log_dir: &std::path::Path,
     rig_toml: &str,
+    json: &str,
 ) -> Result<PathBuf, String> {
     if c.frames.is_empty() {
         return Err("nothing to record: no frame was received".into());
@@ -189,8 +204,7 @@ fn record_result(
     std::fs::create_dir_all(log_dir)
         .map_err(|e| format!("cannot create the log folder {}: {e}", log_dir.display()))?;
     let path = loadrig_record::default_path(log_dir, "characterize");
-    let json = serde_json::to_string_pretty(c).map_err(|e| e.to_string())?;
-    record::record_run(c, &path, rig_toml, &json)
+    record::record_run(c, &path, rig_toml, json)
         .map(|s| s.path)
         .map_err(|e| format!("the run could not be recorded to {}: {e}", path.display()))
 }

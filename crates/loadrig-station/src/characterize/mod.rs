@@ -234,6 +234,21 @@ pub fn arc_bounds(k: &Estimate, b: &Estimate) -> ArcBounds {
 }
 
 impl Options {
+    /// The default maxima (15 N·m, 6 rad/s, the clutch at 25 N·m) and what
+    /// the fits need from `rig`: its output torque constant and the step of
+    /// the motor encoder behind the reported angle.
+    pub fn for_rig(rig: &loadrig_sim::RigParams, gains: GainSets) -> Self {
+        Self {
+            max_torque_nm: 15.0,
+            max_velocity_rad_s: 6.0,
+            clutch_hold_nm: 25.0,
+            output_torque_constant_nm_per_a: rig.output_torque_constant_nm_per_a(),
+            motor_encoder_step_rad: std::f64::consts::TAU
+                / (f64::from(rig.motor.encoder_counts_per_rev) * rig.reducer.ratio),
+            gains,
+        }
+    }
+
     /// Check the operator's maxima against the device's limits.
     fn check(&self, caps: &Capabilities) -> Result<(), CharacterizeError> {
         let bad = |m: String| Err(CharacterizeError::Options(m));
@@ -296,8 +311,6 @@ pub fn characterize(
         io,
         options,
         out: Characterization::default(),
-        t0_s: None,
-        last_time_s: 0.0,
         progress,
         phase: PHASES[0],
     };
@@ -314,8 +327,6 @@ struct Sequencer<'a> {
     io: &'a mut dyn RigIo,
     options: &'a Options,
     out: Characterization,
-    t0_s: Option<f64>,
-    last_time_s: f64,
     progress: &'a mut dyn FnMut(Progress),
     phase: &'static str,
 }
@@ -393,10 +404,12 @@ impl Sequencer<'_> {
     }
 
     fn log(&mut self, t: Telemetry, setpoint: Option<SetPoint>, target: Option<Target>) {
-        let time_s = t.time_us as f64 * 1e-6;
-        let t0 = *self.t0_s.get_or_insert(time_s);
-        self.last_time_s = time_s;
-        self.out.rig_time_s = time_s - t0;
+        let t0_us = self
+            .out
+            .frames
+            .first()
+            .map_or(t.time_us, |f| f.telemetry.time_us);
+        self.out.rig_time_s = t.time_us.saturating_sub(t0_us) as f64 * 1e-6;
         let truth = self.io.truth();
         self.out.frames.push(Frame {
             phase: self.phase,
@@ -413,7 +426,7 @@ impl Sequencer<'_> {
         match setpoint {
             Some(sp) => self.send(HostMsg::SetPoint(sp))?,
             None if self.out.frames.len().is_multiple_of(10) => self.send(HostMsg::Heartbeat {
-                host_time_us: (self.last_time_s * 1e6) as u64,
+                host_time_us: self.out.frames.last().map_or(0, |f| f.telemetry.time_us),
             })?,
             None => {}
         }
@@ -626,20 +639,20 @@ impl Sequencer<'_> {
         Ok(())
     }
 
-    /// Run `config` closed on the rig with the multisine `x` added to the
-    /// target (`Excite::Reference`: returns target and `measured` per
-    /// frame) or to the controller's output (`Excite::Output`: returns `x`
-    /// and the command applied, for the sensitivity).
-    #[allow(clippy::too_many_arguments)]
+    /// Run `config` closed on the rig for [`LOOP_PERIODS`] periods of `ms`
+    /// (after a quarter period at the base), with the multisine `x` added
+    /// to the target (`Excite::Reference`: returns the target and
+    /// `measured` per frame) or to the controller's output
+    /// (`Excite::Output`: returns `x` and the command applied, for the
+    /// sensitivity); then 0.3 s at the base, so that the drive stops
+    /// without a jump.
     fn closed_loop(
         &mut self,
         config: &ChainConfig,
         ms: &Multisine,
-        periods: usize,
         excite: Excite,
         target: impl Fn(&Telemetry, f64) -> Target,
         measured: impl Fn(&Telemetry) -> f64,
-        reference: impl Fn(&Target) -> f64,
     ) -> Step<(Vec<f64>, Vec<f64>)> {
         let mut chain = Chain::new(config).map_err(|source| CharacterizeError::Controller {
             phase: self.phase,
@@ -651,11 +664,14 @@ impl Sequencer<'_> {
         chain.reset(&m);
         let mut prev_s = m.time_s - TELEMETRY_PERIOD_S;
         let (mut input, mut output) = (Vec::new(), Vec::new());
-        let mut t = first;
-        // A quarter period to settle at the base, then the periods.
         let lead = ms.period_samples / 4;
-        for n in 0..lead + periods * ms.period_samples {
-            let x = if n < lead { 0.0 } else { ms.value(n - lead) };
+        let excited = lead..lead + LOOP_PERIODS * ms.period_samples;
+        for n in 0..excited.end + frames(0.3) {
+            let x = if excited.contains(&n) {
+                ms.value(n - lead)
+            } else {
+                0.0
+            };
             let tgt = target(&first, if excite == Excite::Reference { x } else { 0.0 });
             let mut cmd = chain.step(&m, &tgt, (m.time_s - prev_s).max(1e-6));
             prev_s = m.time_s;
@@ -665,35 +681,42 @@ impl Sequencer<'_> {
                     DriveCommand::Position { angle_rad, .. } => *angle_rad += x,
                 }
             }
-            t = self.driven(control_io::setpoint(&cmd), Some(tgt))?;
+            let t = self.driven(control_io::setpoint(&cmd), Some(tgt))?;
             m = control_io::measurement(&t);
-            if n >= lead {
-                match excite {
-                    Excite::Reference => {
-                        input.push(reference(&tgt));
-                        output.push(measured(&t));
-                    }
-                    Excite::Output => {
-                        input.push(x);
-                        output.push(match cmd {
-                            DriveCommand::Torque { torque_nm } => torque_nm,
-                            DriveCommand::Position { angle_rad, .. } => angle_rad,
-                        });
-                    }
-                }
+            if excited.contains(&n) {
+                let (u, y) = match excite {
+                    Excite::Reference => (target_value(&tgt), measured(&t)),
+                    Excite::Output => (x, command_value(&cmd)),
+                };
+                input.push(u);
+                output.push(y);
             }
         }
-        // Back to rest without a jump: hold the base a moment.
-        let tgt = target(&first, 0.0);
-        for _ in 0..frames(0.3) {
-            let cmd = chain.step(&m, &tgt, (m.time_s - prev_s).max(1e-6));
-            prev_s = m.time_s;
-            t = self.driven(control_io::setpoint(&cmd), Some(tgt))?;
-            m = control_io::measurement(&t);
-        }
-        let _ = t;
         self.disable()?;
         Ok((input, output))
+    }
+
+    /// A closed loop's reference response (multisine `reference` on the
+    /// target) and its sensitivity (multisine `injection` on the
+    /// controller's output), as one [`LoopResponse`].
+    fn measure_loop(
+        &mut self,
+        (what, controller): (&'static str, &str),
+        config: &ChainConfig,
+        (reference, injection): (&Multisine, &Multisine),
+        target: impl Fn(&Telemetry, f64) -> Target,
+        measured: impl Fn(&Telemetry) -> f64,
+    ) -> Step<Option<LoopResponse>> {
+        let (r_in, r_out) =
+            self.closed_loop(config, reference, Excite::Reference, &target, &measured)?;
+        let (i_in, i_out) =
+            self.closed_loop(config, injection, Excite::Output, &target, &measured)?;
+        Ok(self.loop_response(
+            what,
+            controller,
+            (reference, &r_in, &r_out),
+            (injection, &i_in, &i_out),
+        ))
     }
 
     fn loop_response(
@@ -735,25 +758,15 @@ impl Sequencer<'_> {
     fn position_loop(&mut self) -> Step<()> {
         let config = self.options.gains.pd;
         let ms = Multisine::log_spaced(2000, TELEMETRY_PERIOD_S, 0.5, 100.0, 30, 0.1);
-        let angle = |tgt: &Target| match tgt {
-            Target::Angle { angle_rad, .. } => *angle_rad,
-            Target::Torque { torque_nm } => *torque_nm,
-        };
-        let target =
-            |first: &Telemetry, x: f64| Target::angle(f64::from(first.shaft_angle_rad) + x);
-        let shaft = |t: &Telemetry| f64::from(t.shaft_angle_rad);
-        let (r_in, r_out) =
-            self.closed_loop(&config, &ms, 5, Excite::Reference, target, shaft, angle)?;
         // The loop broken at the PD's torque output.
         let inj = Multisine::log_spaced(2000, TELEMETRY_PERIOD_S, 0.5, 100.0, 30, 3.0);
-        let (i_in, i_out) =
-            self.closed_loop(&config, &inj, 5, Excite::Output, target, shaft, angle)?;
-        self.out.position_loop = self.loop_response(
-            "position loop",
-            "pd",
-            (&ms, &r_in, &r_out),
-            (&inj, &i_in, &i_out),
-        );
+        self.out.position_loop = self.measure_loop(
+            ("position loop", "pd"),
+            &config,
+            (&ms, &inj),
+            |first, x| Target::angle(f64::from(first.shaft_angle_rad) + x),
+            |t| f64::from(t.shaft_angle_rad),
+        )?;
         Ok(())
     }
 
@@ -861,16 +874,6 @@ impl Sequencer<'_> {
         self.idle(0.05)?;
         let bias = 0.35 * self.options.max_torque_nm;
         let ms = Multisine::log_spaced(2000, TELEMETRY_PERIOD_S, 0.5, 50.0, 25, 0.5 * bias);
-        let target = |_: &Telemetry, x: f64| Target::Torque {
-            torque_nm: bias + x,
-        };
-        let torque = |t: &Telemetry| f64::from(t.torque_nm);
-        let value = |tgt: &Target| match tgt {
-            Target::Torque { torque_nm } => *torque_nm,
-            Target::Angle { angle_rad, .. } => *angle_rad,
-        };
-        let (r_in, r_out) =
-            self.closed_loop(&config, &ms, 5, Excite::Reference, target, torque, value)?;
         // The loop broken at the ARC's angle command: a disturbance worth
         // half the bias in torque, through the nominal stiffness.
         let theta1 = config.upper.map_or(1500.0, |u| u.theta1_init_nm_per_rad);
@@ -882,14 +885,15 @@ impl Sequencer<'_> {
             25,
             0.5 * bias / theta1.max(1.0),
         );
-        let (i_in, i_out) =
-            self.closed_loop(&config, &inj, 5, Excite::Output, target, torque, value)?;
-        self.out.torque_loop = self.loop_response(
-            "torque loop",
-            "arc",
-            (&ms, &r_in, &r_out),
-            (&inj, &i_in, &i_out),
-        );
+        self.out.torque_loop = self.measure_loop(
+            ("torque loop", "arc"),
+            &config,
+            (&ms, &inj),
+            |_, x| Target::Torque {
+                torque_nm: bias + x,
+            },
+            |t| f64::from(t.torque_nm),
+        )?;
         self.clutch(false)?;
         Ok(())
     }
@@ -913,6 +917,28 @@ impl Sequencer<'_> {
 enum Excite {
     Reference,
     Output,
+}
+
+/// Whole multisine periods per closed-loop run (the first is left out as
+/// transient by the fit).
+const LOOP_PERIODS: usize = 5;
+
+/// The value a target sets (angle or torque), the input of a reference
+/// response.
+fn target_value(t: &Target) -> f64 {
+    match *t {
+        Target::Angle { angle_rad, .. } => angle_rad,
+        Target::Torque { torque_nm } => torque_nm,
+    }
+}
+
+/// The value a command sets (torque or angle), where a sensitivity is
+/// measured.
+fn command_value(c: &DriveCommand) -> f64 {
+    match *c {
+        DriveCommand::Torque { torque_nm } => torque_nm,
+        DriveCommand::Position { angle_rad, .. } => angle_rad,
+    }
 }
 
 const STICTION_RAMP_NM_S: f64 = 0.5;

@@ -11,6 +11,7 @@ use loadrig_sim::RigParams;
 use plotters::prelude::*;
 
 use super::Characterization;
+use crate::png_canvas::{Series, Style, xy_chart};
 
 /// Why the report could not be written.
 #[derive(Debug, thiserror::Error)]
@@ -70,28 +71,6 @@ const RED: RGBColor = RGBColor(214, 39, 40);
 const BLUE: RGBColor = RGBColor(31, 119, 180);
 const GREEN: RGBColor = RGBColor(44, 160, 44);
 
-enum Style {
-    Line,
-    Dots(u32),
-}
-
-struct Series {
-    label: String,
-    points: Vec<(f64, f64)>,
-    color: RGBColor,
-    style: Style,
-}
-
-fn bounds(series: &[Series]) -> Option<(f64, f64, f64, f64)> {
-    let mut b = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for (x, y) in series.iter().flat_map(|s| s.points.iter().copied()) {
-        if x.is_finite() && y.is_finite() {
-            b = (b.0.min(x), b.1.max(x), b.2.min(y), b.3.max(y));
-        }
-    }
-    (b.0 < b.1).then_some(b)
-}
-
 fn xy(
     path: &Path,
     title: &str,
@@ -99,55 +78,14 @@ fn xy(
     y_desc: &str,
     series: &[Series],
 ) -> Result<PathBuf, ReportError> {
-    let (x0, x1, y0, y1) = bounds(series).ok_or_else(|| err(path, "no data to plot"))?;
-    let pad = ((y1 - y0) * 0.08).max(1e-9);
-    let mut canvas = crate::png_canvas::PngCanvas::new(path, (900, 560));
-    {
-        let root = canvas.root();
-        root.fill(&WHITE).map_err(|e| err(path, e))?;
-        let mut c = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 22))
-            .margin(12)
-            .x_label_area_size(44)
-            .y_label_area_size(72)
-            .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
-            .map_err(|e| err(path, e))?;
-        c.configure_mesh()
-            .x_desc(x_desc)
-            .y_desc(y_desc)
-            .label_style(("sans-serif", 15))
-            .draw()
-            .map_err(|e| err(path, e))?;
-        for s in series {
-            let color = s.color;
-            let pts = s
-                .points
-                .iter()
-                .copied()
-                .filter(|p| p.0.is_finite() && p.1.is_finite());
-            let anno = match s.style {
-                Style::Line => c
-                    .draw_series(LineSeries::new(pts, color.stroke_width(2)))
-                    .map_err(|e| err(path, e))?,
-                Style::Dots(r) => c
-                    .draw_series(pts.map(|p| Circle::new(p, r, color.filled())))
-                    .map_err(|e| err(path, e))?,
-            };
-            anno.label(s.label.clone()).legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 22, y)], color.stroke_width(3))
-            });
-        }
-        c.configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 15))
-            .draw()
-            .map_err(|e| err(path, e))?;
-        root.present().map_err(|e| err(path, e))?;
-    }
-    canvas.save().map_err(|e| err(path, e))?;
-    Ok(path.to_path_buf())
+    xy_chart(
+        path,
+        (900, 560),
+        (title, x_desc, y_desc),
+        series,
+        SeriesLabelPosition::UpperLeft,
+    )
+    .map_err(|e| err(path, e))
 }
 
 /// Gain (dB), phase (°) and coherence against frequency on a log axis.

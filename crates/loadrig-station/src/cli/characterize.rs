@@ -6,12 +6,11 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, bail};
-use loadrig_link::{SerialTransport, start_simulated_pty};
 use loadrig_sim::SimConfig;
 
-use crate::characterize::io::{LinkIo, LockstepIo, RigIo};
+use crate::characterize::job::{self, JobRig};
 use crate::characterize::report::{KnownRig, rows, write_report};
-use crate::characterize::{Characterization, Options, characterize, fragment, record};
+use crate::characterize::{Characterization, Options, fragment};
 use crate::experiments::gains::GainSets;
 
 #[derive(Debug, clap::Args)]
@@ -85,10 +84,7 @@ pub fn run(args: CharacterizeArgs) -> anyhow::Result<()> {
         max_torque_nm: args.max_torque_nm,
         max_velocity_rad_s: args.max_velocity_rad_s,
         clutch_hold_nm: args.clutch_nm,
-        output_torque_constant_nm_per_a: rig.output_torque_constant_nm_per_a(),
-        motor_encoder_step_rad: std::f64::consts::TAU
-            / (f64::from(rig.motor.encoder_counts_per_rev) * rig.reducer.ratio),
-        gains,
+        ..Options::for_rig(rig, gains)
     };
     let abort = Arc::new(AtomicBool::new(false));
     {
@@ -121,41 +117,24 @@ pub fn run(args: CharacterizeArgs) -> anyhow::Result<()> {
         }
     };
     let wall = std::time::Instant::now();
-    let (c, source, known) = if args.lockstep {
-        let flag = abort.clone();
-        let mut io = LockstepIo::new(&sim, args.seed)
-            .context("cannot build the simulated rig")?
-            .with_abort(move || flag.load(Ordering::SeqCst));
-        let c = run_on(&mut io, &options, &mut progress);
-        (
-            c,
-            format!("the simulated rig in lockstep (seed {})", args.seed),
-            Some(KnownRig::from_rig(rig)),
-        )
+    let job_rig = if args.lockstep {
+        JobRig::Lockstep {
+            sim: Box::new(sim.clone()),
+            seed: args.seed,
+        }
     } else if args.sim {
-        let pty = start_simulated_pty(sim.clone(), args.seed)
-            .context("cannot start the simulated rig on a pseudo-terminal")?;
-        let transport = SerialTransport::open(&pty.path_str(), args.baud)
-            .with_context(|| format!("cannot open the simulated rig's pty {}", pty.path_str()))?;
-        let mut io = LinkIo::new(transport, abort.clone());
-        let c = run_on(&mut io, &options, &mut progress);
-        drop(pty);
-        (
-            c,
-            format!("the simulated rig in real time (seed {})", args.seed),
-            Some(KnownRig::from_rig(rig)),
-        )
+        JobRig::SimulatedPty {
+            sim: Box::new(sim.clone()),
+            seed: args.seed,
+        }
     } else {
-        let port = args.port.clone().unwrap_or_default();
-        let transport = SerialTransport::open(&port, args.baud)
-            .with_context(|| format!("cannot open {port}; `loadrig ports` lists the ports"))?;
-        let mut io = LinkIo::new(transport, abort.clone());
-        (
-            run_on(&mut io, &options, &mut progress),
-            format!("the rig on {port}"),
-            None,
-        )
+        JobRig::Serial {
+            path: args.port.clone().unwrap_or_default(),
+            baud: args.baud,
+        }
     };
+    let (source, known) = (job_rig.describe(), job_rig.known());
+    let c = job_rig.run(&options, &abort, &mut progress);
     eprintln!(
         "{:.1} s of rig time in {:.1} s",
         c.rig_time_s,
@@ -173,15 +152,9 @@ pub fn run(args: CharacterizeArgs) -> anyhow::Result<()> {
     }
     let json_text = serde_json::to_string_pretty(&json)?;
 
-    std::fs::create_dir_all(&args.log_dir)
-        .with_context(|| format!("cannot create the log folder {}", args.log_dir.display()))?;
-    let rec_path = loadrig_record::default_path(&args.log_dir, "characterize");
-    match record::record_run(&c, &rec_path, &rig_toml, &json_text) {
-        Ok(s) => eprintln!("recorded to {}", s.path.display()),
-        Err(e) => eprintln!(
-            "error: the run could not be recorded to {}: {e}",
-            rec_path.display()
-        ),
+    match job::record(&c, &args.log_dir, &rig_toml, &json_text) {
+        Ok(path) => eprintln!("recorded to {}", path.display()),
+        Err(e) => eprintln!("error: {e}"),
     }
     if let Some(p) = &args.fragment {
         write(p, &fragment_text)?;
@@ -203,14 +176,6 @@ pub fn run(args: CharacterizeArgs) -> anyhow::Result<()> {
         bail!(msg);
     }
     Ok(())
-}
-
-fn run_on(
-    io: &mut dyn RigIo,
-    options: &Options,
-    progress: &mut dyn FnMut(crate::characterize::Progress),
-) -> Characterization {
-    characterize(io, options, progress)
 }
 
 fn write(path: &Path, text: &str) -> anyhow::Result<()> {

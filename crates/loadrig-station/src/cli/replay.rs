@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use loadrig_record::Recording;
 
-use crate::experiments::replay::replay_to_file;
+use crate::experiments::replay::replay_recording;
 use crate::report::Report;
 
 #[derive(Debug, clap::Args)]
@@ -36,8 +36,10 @@ pub struct ReplayArgs {
 }
 
 pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
-    let done = replay_to_file(
-        &args.file,
+    let rec = Recording::open(&args.file)
+        .with_context(|| format!("cannot read the recording {}", args.file.display()))?;
+    let done = replay_recording(
+        &rec,
         &args.gains,
         args.rig.as_deref(),
         args.seed,
@@ -46,8 +48,6 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     .map_err(anyhow::Error::msg)?;
     let sc = &done.scenario;
     let out = &done.path;
-    let rec = Recording::open(&args.file)
-        .with_context(|| format!("cannot read the recording {}", args.file.display()))?;
     let original = Report::from_recording(&rec)?;
     let replayed = Report::open(out, &Default::default())?;
     if args.json {

@@ -161,7 +161,6 @@ pub struct LockstepHost {
     rejects: Vec<RejectReason>,
     last_seq: Option<u32>,
     gaps: u64,
-    handshake: Option<u16>,
     handshake_reply: Option<loadrig_proto::HandshakeReply>,
     /// The device's bytes since the last telemetry (kept, so that the loop
     /// does not allocate per frame).
@@ -178,7 +177,6 @@ impl LockstepHost {
             rejects: Vec::new(),
             last_seq: None,
             gaps: 0,
-            handshake: None,
             handshake_reply: None,
             rx_bytes: Vec::with_capacity(4096),
         })
@@ -219,10 +217,7 @@ impl LockstepHost {
             Ok(DeviceMsg::HelloReply(r)) => hello = Some(r),
             _ => {}
         });
-        if let Some(r) = hello {
-            self.handshake = Some(r.protocol_version);
-            self.handshake_reply = Some(r);
-        }
+        self.handshake_reply = hello.or(self.handshake_reply);
         let t = fresh.ok_or(RunError::NoTelemetry)?;
         if let Some(prev) = self.last_seq {
             self.gaps += u64::from(t.seq.wrapping_sub(prev).saturating_sub(1));
@@ -261,7 +256,7 @@ pub fn run(
         protocol_version: PROTOCOL_VERSION,
     });
     host.next_telemetry()?;
-    if let Some(v) = host.handshake
+    if let Some(v) = host.handshake_reply.map(|r| r.protocol_version)
         && v != PROTOCOL_VERSION
     {
         return Err(RunError::Version(v));

@@ -5,6 +5,8 @@ use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
 
+use crate::png_canvas::{Series, Style, xy_chart};
+
 use super::paper::{Figures, POSITION_TARGETS_DEG};
 use super::{Sample, Trace};
 
@@ -16,83 +18,27 @@ pub struct PlotError {
     pub message: String,
 }
 
-struct Line<'a> {
-    label: &'a str,
-    points: Vec<(f64, f64)>,
-    color: RGBColor,
-}
-
-fn line<'a>(
-    label: &'a str,
-    trace: &Trace,
-    color: RGBColor,
-    f: impl Fn(&Sample) -> f64,
-) -> Line<'a> {
-    Line {
-        label,
+fn line(label: &str, trace: &Trace, color: RGBColor, f: impl Fn(&Sample) -> f64) -> Series {
+    Series {
+        label: label.to_string(),
         points: trace.samples.iter().map(|s| (s.t_s, f(s))).collect(),
         color,
+        style: Style::Line,
     }
 }
 
-fn chart(path: &Path, title: &str, y_desc: &str, lines: &[Line]) -> Result<PathBuf, PlotError> {
-    let err = |e: String| PlotError {
+fn chart(path: &Path, title: &str, y_desc: &str, lines: &[Series]) -> Result<PathBuf, PlotError> {
+    xy_chart(
+        path,
+        (1000, 560),
+        (title, "time (s)", y_desc),
+        lines,
+        SeriesLabelPosition::LowerRight,
+    )
+    .map_err(|message| PlotError {
         path: path.display().to_string(),
-        message: e,
-    };
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for l in lines {
-        for &(x, y) in &l.points {
-            x0 = x0.min(x);
-            x1 = x1.max(x);
-            y0 = y0.min(y);
-            y1 = y1.max(y);
-        }
-    }
-    if x0 >= x1 {
-        return Err(err("no samples to plot".into()));
-    }
-    let pad = ((y1 - y0) * 0.08).max(1e-6);
-    let mut canvas = crate::png_canvas::PngCanvas::new(path, (1000, 560));
-    {
-        let root = canvas.root();
-        root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-        let mut c = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 22))
-            .margin(12)
-            .x_label_area_size(44)
-            .y_label_area_size(72)
-            .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
-            .map_err(|e| err(e.to_string()))?;
-        c.configure_mesh()
-            .x_desc("time (s)")
-            .y_desc(y_desc)
-            .label_style(("sans-serif", 15))
-            .draw()
-            .map_err(|e| err(e.to_string()))?;
-        for l in lines {
-            let color = l.color;
-            c.draw_series(LineSeries::new(
-                l.points.iter().copied(),
-                color.stroke_width(2),
-            ))
-            .map_err(|e| err(e.to_string()))?
-            .label(l.label)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 22, y)], color.stroke_width(2))
-            });
-        }
-        c.configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 15))
-            .draw()
-            .map_err(|e| err(e.to_string()))?;
-        root.present().map_err(|e| err(e.to_string()))?;
-    }
-    canvas.save().map_err(err)?;
-    Ok(path.to_path_buf())
+        message,
+    })
 }
 
 const TARGET: RGBColor = RGBColor(0, 0, 0);

@@ -242,6 +242,18 @@ pub fn replay_to_file(
 ) -> Result<Replayed, String> {
     let rec = Recording::open(recording)
         .map_err(|e| format!("cannot read the recording {}: {e}", recording.display()))?;
+    replay_recording(&rec, gains_dir, rig, seed, out)
+}
+
+/// [`replay_to_file`] of a recording already read (`rec.path` names it).
+pub fn replay_recording(
+    rec: &Recording,
+    gains_dir: &std::path::Path,
+    rig: Option<&std::path::Path>,
+    seed: u64,
+    out: Option<&std::path::Path>,
+) -> Result<Replayed, String> {
+    let recording = rec.path.as_path();
     let rig = match rig {
         Some(p) => Some((
             SimConfig::load(p).map_err(|e| format!("cannot use rig file {}: {e}", p.display()))?,
@@ -249,7 +261,7 @@ pub fn replay_to_file(
         )),
         None => None,
     };
-    let sc = scenario(&rec, rig).map_err(|e| e.to_string())?;
+    let sc = scenario(rec, rig).map_err(|e| e.to_string())?;
     let gains = GainSets::load_dir(gains_dir).map_err(|e| e.to_string())?;
     let trace = replay(&sc, &gains, seed).map_err(|e| format!("the replay failed: {e}"))?;
     let path = match out {

@@ -111,10 +111,7 @@ pub fn start(app: &mut StationApp) {
         max_torque_nm,
         max_velocity_rad_s,
         clutch_hold_nm,
-        output_torque_constant_nm_per_a: sim.output_torque_constant_nm_per_a(),
-        motor_encoder_step_rad: std::f64::consts::TAU
-            / (f64::from(sim.motor.encoder_counts_per_rev) * sim.reducer.ratio),
-        gains: app.gain_sets,
+        ..Options::for_rig(&sim, app.gain_sets)
     };
     // The drive is the sequence's now: end the live session first.
     let was_connected = app.snapshot.as_ref().is_some_and(|s| {
