@@ -23,6 +23,7 @@ pub struct CanFrame {
 
 impl CanFrame {
     /// A frame with the first `len` bytes of `data`; `len` is capped at 8.
+    #[inline]
     pub fn new(id: u16, bytes: &[u8]) -> Self {
         let len = bytes.len().min(8);
         let mut data = [0u8; 8];
@@ -35,6 +36,7 @@ impl CanFrame {
     }
 
     /// The data bytes.
+    #[inline]
     pub fn payload(&self) -> &[u8] {
         &self.data[..usize::from(self.len.min(8))]
     }

@@ -322,9 +322,10 @@ const fn stuff_step(state: u8, bit: u8) -> (u8, bool) {
 }
 
 /// For each run state and input byte: stuff bits inserted (high nibble)
-/// and the state after the byte (low nibble).
-static STUFF_TABLE: [[u8; 256]; 9] = {
-    let mut t = [[0u8; 256]; 9];
+/// and the state after the byte (low nibble). Rows 9-15 are never reached;
+/// they make any nibble a valid row, so the lookup needs no bounds check.
+static STUFF_TABLE: [[u8; 256]; 16] = {
+    let mut t = [[0u8; 256]; 16];
     let mut state = 0;
     while state < 9 {
         let mut byte = 0;
@@ -360,7 +361,7 @@ fn stuff_bits(v: u128, n: u32) -> u32 {
     let mut stuffed = 0u32;
     let mut state = 8u8;
     for &byte in &bytes[..whole] {
-        let e = STUFF_TABLE[usize::from(state)][usize::from(byte)];
+        let e = STUFF_TABLE[usize::from(state & 0x0F)][usize::from(byte)];
         stuffed += u32::from(e >> 4);
         state = e & 0x0F;
     }
@@ -374,24 +375,88 @@ fn stuff_bits(v: u128, n: u32) -> u32 {
     stuffed
 }
 
+/// The CRC-15 register after `zeros` more zero bytes, from register `crc`.
+const fn crc15_after_zero_bytes(mut crc: u16, zeros: usize) -> u16 {
+    let mut k = 0;
+    while k < 8 * zeros {
+        crc = if crc & 0x4000 != 0 {
+            ((crc << 1) ^ 0x4599) & 0x7FFF
+        } else {
+            (crc << 1) & 0x7FFF
+        };
+        k += 1;
+    }
+    crc
+}
+
+/// `CRC15_AT[d][b]`: the CRC-15 (from 0) of byte `b` followed by `d` zero
+/// bytes. The CRC is linear, so a message's CRC is the XOR of its bytes'
+/// entries at their distance from the end: independent lookups instead of a
+/// chain of dependent ones.
+static CRC15_AT: [[u16; 256]; 9] = {
+    let mut t = [[0u16; 256]; 9];
+    let mut d = 0;
+    while d < 9 {
+        let mut b = 0;
+        while b < 256 {
+            // One byte into a zero register is the byte table's entry.
+            t[d][b] = crc15_after_zero_bytes(crc15_after_zero_bytes((b as u16) << 7, 1), d);
+            b += 1;
+        }
+        d += 1;
+    }
+    t
+};
+
+/// `CRC15_SHIFT_HI[d][h]` / `CRC15_SHIFT_LO[d][l]`: register `h << 8 | l`
+/// after `d` zero bytes, as the XOR of its two halves' images.
+static CRC15_SHIFT_HI: [[u16; 128]; 9] = {
+    let mut t = [[0u16; 128]; 9];
+    let mut d = 0;
+    while d < 9 {
+        let mut h = 0;
+        while h < 128 {
+            t[d][h] = crc15_after_zero_bytes((h as u16) << 8, d);
+            h += 1;
+        }
+        d += 1;
+    }
+    t
+};
+static CRC15_SHIFT_LO: [[u16; 256]; 9] = {
+    let mut t = [[0u16; 256]; 9];
+    let mut d = 0;
+    while d < 9 {
+        let mut l = 0;
+        while l < 256 {
+            t[d][l] = crc15_after_zero_bytes(l as u16, d);
+            l += 1;
+        }
+        d += 1;
+    }
+    t
+};
+
 /// Bits a classic data frame with a standard identifier occupies on the
 /// bus, stuff bits and the 3-bit intermission included.
 pub fn frame_bits(frame: &CanFrame) -> u32 {
-    let len = u32::from(frame.len.min(8));
+    let len = usize::from(frame.len.min(8));
     // SOF (0), 11-bit id, RTR, IDE, r0 (all 0), DLC: 19 bits.
-    let header = (u32::from(frame.id & 0x7FF) << 7) | len;
-    // Its top 3 bits bit by bit, then two whole bytes through the table.
+    let header = (u32::from(frame.id & 0x7FF) << 7) | len as u32;
+    // Its top 3 bits bit by bit, then two whole bytes through the table,
+    // then carried over the data's length in zero bytes.
     let mut crc = crc15_bits(0, header >> 16, 3);
     for byte in [(header >> 8) as u8, header as u8] {
         crc = ((crc << 8) & 0x7FFF) ^ CRC15_TABLE[usize::from(((crc >> 7) as u8) ^ byte)];
     }
+    crc = CRC15_SHIFT_HI[len][usize::from(crc >> 8)] ^ CRC15_SHIFT_LO[len][usize::from(crc & 0xFF)];
     let mut v: u128 = u128::from(header);
-    for &byte in frame.payload() {
-        crc = ((crc << 8) & 0x7FFF) ^ CRC15_TABLE[usize::from(((crc >> 7) as u8) ^ byte)];
+    for (k, &byte) in frame.payload().iter().enumerate() {
+        crc ^= CRC15_AT[len - 1 - k][usize::from(byte)];
         v = (v << 8) | u128::from(byte);
     }
     v = (v << 15) | u128::from(crc);
-    let n = 19 + 8 * len + 15;
+    let n = 19 + 8 * len as u32 + 15;
     // CRC delimiter, ACK slot, ACK delimiter, EOF, intermission.
     n + stuff_bits(v, n) + 1 + 1 + 1 + 7 + 3
 }
@@ -475,6 +540,12 @@ mod tests {
                 data = [0; 8];
             } else if k % 5 == 0 {
                 data = [0xFF; 8];
+            } else if k % 7 == 0 {
+                // Runs of every length across byte edges and stuff bits.
+                const RUNS: [u8; 8] = [0x00, 0xFF, 0x0F, 0xF0, 0x1F, 0xE0, 0x83, 0x7C];
+                for (i, d) in data.iter_mut().enumerate() {
+                    *d = RUNS[((x >> (3 * i)) & 7) as usize];
+                }
             }
             let f = CanFrame::new((x >> 40) as u16 & 0x7FF, &data[..len]);
             assert_eq!(frame_bits(&f), frame_bits_reference(&f), "{f:?}");

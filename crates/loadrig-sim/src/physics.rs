@@ -499,6 +499,41 @@ fn propagator(a: &Mat, h: f64) -> Propagator {
     Propagator { phi, psi }
 }
 
+/// Below this magnitude every f64 has a fractional part and fits an i64.
+const EXACT_INT_F64: f64 = 4_503_599_627_370_496.0; // 2^52
+
+/// `x.floor()`, exactly, without the library call that `f64::floor` is on a
+/// baseline x86-64 target (no SSE4.1): the sensors' quantization runs once
+/// per physics step.
+#[inline(always)]
+fn floor(x: f64) -> f64 {
+    if x.abs() < EXACT_INT_F64 {
+        let t = x as i64 as f64;
+        if t > x { t - 1.0 } else { t }
+    } else {
+        x.floor()
+    }
+}
+
+/// `x.round()` (half away from zero), exactly, as [`floor`].
+#[inline(always)]
+fn round(x: f64) -> f64 {
+    if x.abs() < EXACT_INT_F64 {
+        let t = x as i64 as f64;
+        // `x - t` is exact here (both within one binade of each other).
+        let frac = x - t;
+        if frac >= 0.5 {
+            t + 1.0
+        } else if frac <= -0.5 {
+            t - 1.0
+        } else {
+            t
+        }
+    } else {
+        x.round()
+    }
+}
+
 /// Index of a configuration: teeth in contact, body 1 stuck, body 2 stuck.
 #[inline(always)]
 fn config_index(contact: bool, stuck1: bool, stuck2: bool) -> usize {
@@ -711,7 +746,7 @@ impl Physics {
     /// angle quantized to one rotor count (floor), rad. Draws no noise.
     #[inline]
     pub fn motor_encoder_angle_rad(&self) -> f64 {
-        (self.state.q1_rad * self.ratio / self.motor_count_rad).floor() * self.motor_count_out_rad
+        floor(self.state.q1_rad * self.ratio / self.motor_count_rad) * self.motor_count_out_rad
     }
 
     /// The actual motor current now, A.
@@ -1124,19 +1159,17 @@ impl Physics {
         let current_noise: f64 = self.rng.sample(StandardNormal);
         let s = &self.state;
 
-        let motor_counts = (s.q1_rad * self.ratio / self.motor_count_rad).floor();
-        let shaft_counts = (s.q2_rad / self.shaft_count_rad).floor();
+        let motor_counts = floor(s.q1_rad * self.ratio / self.motor_count_rad);
+        let shaft_counts = floor(s.q2_rad / self.shaft_count_rad);
 
         let torque_raw =
             s.torque_sensor_nm + self.torque_offset_nm + self.torque_noise_nm * torque_noise;
-        let torque_code = (torque_raw / self.torque_lsb_nm)
-            .round()
+        let torque_code = round(torque_raw / self.torque_lsb_nm)
             .max(self.torque_code_min)
             .min(self.torque_code_max);
 
         let current_raw = s.current_a + self.current_noise_a * current_noise;
-        let current_code = (current_raw / self.current_lsb_a)
-            .round()
+        let current_code = round(current_raw / self.current_lsb_a)
             .max(self.current_code_min)
             .min(self.current_code_max);
 
@@ -1220,4 +1253,49 @@ pub struct SensorResolutions {
     pub torque_nm: f64,
     /// Current code width (2·range / 2^bits), A.
     pub current_a: f64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{floor, round};
+
+    #[test]
+    fn the_fast_floor_and_round_equal_the_librarys() {
+        let mut x: u64 = 0x2545_F491_4F6C_DD1D;
+        let mut cases = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.5,
+            -1.5,
+            2.5,
+            0.499_999_999_999_999_94,
+            -0.499_999_999_999_999_94,
+            4_503_599_627_370_495.5,
+            -4_503_599_627_370_495.5,
+            4_503_599_627_370_496.0,
+            1e300,
+            -1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+        ];
+        for _ in 0..200_000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            // Values over many binades, and half-integers.
+            let scale = 2f64.powi((x % 60) as i32 - 10);
+            let v = ((x >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * scale;
+            cases.push(v);
+            cases.push((v * 2.0).trunc() / 2.0);
+        }
+        for v in cases {
+            assert_eq!(floor(v), v.floor(), "floor({v:e})");
+            assert_eq!(round(v), v.round(), "round({v:e})");
+        }
+        assert!(floor(f64::NAN).is_nan() && round(f64::NAN).is_nan());
+    }
 }
