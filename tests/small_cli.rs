@@ -80,3 +80,54 @@ fn verbose_shows_info_logs_and_quiet_hides_them() {
         "{quiet}"
     );
 }
+
+/// `gui`'s flags are checked before any window opens: two devices at once
+/// is a usage error (exit 2), and its help names the folder flag.
+#[test]
+fn gui_refuses_two_devices_and_documents_its_flags() {
+    let out = Command::new(env!("CARGO_BIN_EXE_loadrig"))
+        .args(["gui", "--sim", "--port", "/dev/ttyUSB0"])
+        .output()
+        .expect("loadrig runs");
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let help = Command::new(env!("CARGO_BIN_EXE_loadrig"))
+        .args(["gui", "--help"])
+        .output()
+        .expect("loadrig runs");
+    let text = String::from_utf8_lossy(&help.stdout);
+    for flag in ["--no-connect", "--log-dir", "--port", "LOADRIG_LOG_DIR"] {
+        assert!(text.contains(flag), "{flag} missing from: {text}");
+    }
+}
+
+/// Without --log-dir, `run` records where LOADRIG_LOG_DIR says (and so
+/// not into whatever folder it was started from).
+#[test]
+fn run_records_into_the_folder_the_environment_names() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let logs = dir.path().join("from-env");
+    let cwd = dir.path().join("cwd");
+    std::fs::create_dir_all(&cwd).expect("mkdir");
+    let out = Command::new(env!("CARGO_BIN_EXE_loadrig"))
+        .current_dir(&cwd)
+        .env("LOADRIG_LOG_DIR", &logs)
+        .args(["run", "--sim", "--mode", "position-pd", "--target-deg", "5"])
+        .args(["--duration", "0.5"])
+        .output()
+        .expect("loadrig runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let recorded: Vec<_> = std::fs::read_dir(&logs)
+        .expect("the folder was made")
+        .flatten()
+        .filter(|e| e.path().extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    assert_eq!(recorded.len(), 1, "{recorded:?}");
+    assert!(
+        std::fs::read_dir(&cwd).expect("cwd").next().is_none(),
+        "nothing written where it was started"
+    );
+}

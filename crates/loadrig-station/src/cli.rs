@@ -2,7 +2,10 @@
 
 use clap::{Parser, Subcommand};
 
+pub use gui::GuiArgs;
+
 mod characterize;
+mod gui;
 mod ports;
 mod relay;
 mod replay;
@@ -56,6 +59,9 @@ pub fn init_logging(verbose: u8, quiet: bool) {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Open the station window (what bare `loadrig` does): on the simulated
+    /// rig, or --port, or --no-connect to review recordings.
+    Gui(GuiArgs),
     /// Run the simulated rig on a pseudo-terminal: prints the pty's path as
     /// the first line of stdout, then serves until killed.
     Sim(sim::SimArgs),
@@ -74,7 +80,8 @@ pub enum Command {
     Ports(ports::PortsArgs),
     /// One headless run in real time: connect (--sim or --port), arm,
     /// follow --target-deg/--target-nm or a --profile for --duration s while
-    /// recording to logs/, then print the error figures. Ctrl-C stops it
+    /// recording (to --log-dir, $LOADRIG_LOG_DIR or the platform's data
+    /// folder), then print the error figures. Ctrl-C stops it
     /// cleanly.
     Run(run::RunArgs),
     /// Relay between a station and a device through a seeded corruptor (bit
@@ -111,11 +118,27 @@ pub fn exit_code(result: &anyhow::Result<()>) -> u8 {
     }
 }
 
-/// Parse the command line and run the subcommand.
+/// Parse the command line and run the subcommand; `gui` has no window in
+/// this library (`loadrig-station` alone) and says so.
 pub fn main() -> anyhow::Result<()> {
+    main_with(|_| {
+        anyhow::bail!(
+            "this build has no window: run the `loadrig` binary for `gui`, or use a headless subcommand"
+        )
+    })
+}
+
+/// [`main`], with the window for `gui` given by the caller (the `loadrig`
+/// binary passes `loadrig_ui`'s).
+pub fn main_with(gui: impl FnOnce(GuiArgs) -> anyhow::Result<()>) -> anyhow::Result<()> {
     let cli = Cli::parse();
-    init_logging(cli.verbose, cli.quiet);
+    // The window installs its own log subscriber (a file and its messages
+    // panel).
+    if !matches!(cli.command, Some(Command::Gui(_))) {
+        init_logging(cli.verbose, cli.quiet);
+    }
     match cli.command {
+        Some(Command::Gui(args)) => gui(args),
         Some(Command::Sim(args)) => sim::run(args),
         Some(Command::Reproduce(args)) => reproduce::run(args),
         Some(Command::Tune(args)) => tune::run(args),

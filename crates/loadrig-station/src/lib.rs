@@ -5,6 +5,7 @@ pub mod characterize;
 pub mod cli;
 pub mod control_io;
 pub mod cpu;
+pub mod dirs;
 pub mod experiments;
 pub mod png_canvas;
 pub mod report;

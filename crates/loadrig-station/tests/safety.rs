@@ -694,3 +694,35 @@ fn after_a_watchdog_trip_on_a_live_link_the_operator_can_clear_it() {
     s.request(Command::Arm, WAIT).expect("and arms again");
     s.shutdown().expect("shutdown");
 }
+
+/// A session that records from its first connect (the window) and whose
+/// recordings' folder cannot be made: the connect goes through, says why
+/// nothing is recorded, and arming is refused, so the drive is never armed
+/// without a recording.
+#[test]
+fn a_session_recording_from_connect_refuses_to_arm_when_the_file_cannot_be_made() {
+    let _rt = realtime();
+    let dir = tempfile::tempdir().expect("temp dir");
+    // A file where the folder should be.
+    let blocked = dir.path().join("not-a-folder");
+    std::fs::write(&blocked, b"x").expect("write");
+    let gains = GainSets::shipped().expect("shipped gains parse");
+    let mut config = SessionConfig::new(ControlMode::PositionPd, gains);
+    config.recording.log_dir = blocked.join("logs");
+    config.recording.options.sync_to_disk = false;
+    config.recording.from_connect = true;
+    let s = Session::start(config).expect("starts: nothing is created before connecting");
+    assert!(s.recording_path().as_os_str().is_empty());
+    let (rig, open) = FakeRig::start(|_, _| {});
+    connect(&s, open);
+    let snap = s.snapshot();
+    let error = snap.recording.error.as_deref().unwrap_or_default();
+    assert!(error.contains("cannot start the recording"), "{error:?}");
+    let refused = s.request(Command::Arm, WAIT);
+    let reason = format!("{refused:?}");
+    assert!(
+        refused.is_err() && reason.contains("not being recorded"),
+        "{reason}"
+    );
+    assert_ne!(rig.device().0, DriveState::Enabled);
+}

@@ -26,7 +26,8 @@ use crate::signals::{self, Row};
 /// How the station starts.
 #[derive(Debug, Clone)]
 pub struct AppOptions {
-    /// Where sessions are recorded and review looks (default `logs`).
+    /// Where sessions are recorded and review looks (default:
+    /// [`loadrig_station::dirs::recordings_dir`]).
     pub logs_dir: PathBuf,
     /// The gain set at the start: a folder of the six gain files, or None
     /// for the shipped set compiled in (the default: the same gains as
@@ -37,7 +38,7 @@ pub struct AppOptions {
     pub presets_dir: PathBuf,
     /// Profiles (default `configs/profiles`).
     pub profiles_dir: PathBuf,
-    /// CSV and PNG exports (default `logs/exports`).
+    /// CSV and PNG exports (default `<logs_dir>/exports`).
     pub export_dir: PathBuf,
     /// The controller at the start.
     pub mode: ControlMode,
@@ -45,8 +46,20 @@ pub struct AppOptions {
     pub sim_seed: u64,
     /// The simulated rig's parameters.
     pub sim_config: SimConfig,
-    /// Connect to the simulated rig right away.
+    /// Connect right away: to `serial_port` if given, else to the
+    /// simulated rig.
     pub auto_connect: bool,
+    /// A serial port (path, baud) to select at the start instead of the
+    /// simulated rig.
+    pub serial_port: Option<(String, u32)>,
+    /// The view at the start.
+    pub start_view: View,
+    /// Where the window remembers its port, mode and view between launches
+    /// (written on exit; None: not remembered, as in tests).
+    pub remember_file: Option<PathBuf>,
+    /// Said in the messages panel at the start (e.g. an unreadable
+    /// remembered-settings file).
+    pub startup_messages: Vec<String>,
     /// Live history kept for the plots, s (at the telemetry rate).
     pub history_s: f64,
     /// Write recordings with fsync (off in tests).
@@ -58,16 +71,21 @@ pub struct AppOptions {
 
 impl Default for AppOptions {
     fn default() -> Self {
+        let logs_dir = loadrig_station::dirs::recordings_dir(None);
         AppOptions {
-            logs_dir: "logs".into(),
+            export_dir: loadrig_station::dirs::exports_dir(&logs_dir),
+            logs_dir,
             gains_dir: None,
             presets_dir: default_presets_dir(),
             profiles_dir: "configs/profiles".into(),
-            export_dir: "logs/exports".into(),
             mode: ControlMode::PositionVsPid,
             sim_seed: 1,
             sim_config: SimConfig::ht04(),
             auto_connect: true,
+            serial_port: None,
+            start_view: View::Operate,
+            remember_file: None,
+            startup_messages: Vec::new(),
             history_s: 600.0,
             sync_recordings: true,
             max_fps: std::env::var("LOADRIG_MAX_FPS")
@@ -82,10 +100,7 @@ impl Default for AppOptions {
 /// The presets folder: `<config dir>/presets` (the `directories` crate),
 /// `presets` in the working folder where the platform has none.
 pub fn default_presets_dir() -> PathBuf {
-    directories::ProjectDirs::from("", "", "loadrig").map_or_else(
-        || PathBuf::from("presets"),
-        |d| d.config_dir().join("presets"),
-    )
+    loadrig_station::dirs::presets_dir()
 }
 
 /// Which view fills the window.
@@ -202,9 +217,32 @@ impl StationApp {
                 }
             },
         };
+        for text in &options.startup_messages {
+            messages.push(Message {
+                at: Instant::now(),
+                level: Level::Warning,
+                text: text.clone(),
+            });
+        }
+        let ports = loadrig_link::list_ports();
+        let (selected, custom_path, baud) = match &options.serial_port {
+            Some((path, baud)) => (
+                ports
+                    .iter()
+                    .position(|p| matches!(p, PortEntry::Serial { path: q, .. } if q == path))
+                    .unwrap_or(ports.len()),
+                path.clone(),
+                baud.to_string(),
+            ),
+            None => (
+                0,
+                String::new(),
+                loadrig_station::session::DEFAULT_BAUD.to_string(),
+            ),
+        };
         let capacity = (options.history_s.max(1.0) * 1000.0) as usize;
         let mut app = StationApp {
-            view: View::Operate,
+            view: options.start_view,
             session: None,
             live_rx: None,
             events_rx: None,
@@ -212,10 +250,10 @@ impl StationApp {
             history: signals::new_history(capacity),
             live_view: PlotView::live(),
             connection: ConnectionState {
-                ports: loadrig_link::list_ports(),
-                selected: 0,
-                custom_path: String::new(),
-                baud: loadrig_station::session::DEFAULT_BAUD.to_string(),
+                ports,
+                selected,
+                custom_path,
+                baud,
             },
             operate: OperateState {
                 mode: options.mode,
@@ -258,13 +296,17 @@ impl StationApp {
     fn start_session(&mut self) {
         let mut config = SessionConfig::new(self.operate.mode, self.gain_sets);
         config.recording.log_dir = self.options.logs_dir.clone();
+        config.recording.from_connect = true;
         config.recording.options.sync_to_disk = self.options.sync_recordings;
         config.live_capacity = 1 << 15;
         match Session::start(config) {
             Ok(mut s) => {
                 self.live_rx = s.take_live();
                 self.events_rx = s.take_events();
-                self.info(format!("recording to {}", s.recording_path().display()));
+                self.info(format!(
+                    "recordings go to {} from the first connect",
+                    self.options.logs_dir.display()
+                ));
                 self.session = Some(s);
             }
             Err(e) => self.error(format!("the session could not start: {e}")),
@@ -487,17 +529,15 @@ impl StationApp {
     }
 
     /// End the session (drive disabled, recording finished); the path of
-    /// the recording.
+    /// the recording, if it recorded anything (it records from its first
+    /// connect).
     pub fn shutdown(&mut self) -> Option<PathBuf> {
         let s = self.session.take()?;
         let path = s.recording_path().to_path_buf();
-        match s.shutdown() {
-            Ok(_) => Some(path),
-            Err(e) => {
-                self.error(format!("the session did not end cleanly: {e}"));
-                Some(path)
-            }
+        if let Err(e) = s.shutdown() {
+            self.error(format!("the session did not end cleanly: {e}"));
         }
+        (!path.as_os_str().is_empty()).then_some(path)
     }
 
     /// Start a new session (a new recording) after [`Self::shutdown`].

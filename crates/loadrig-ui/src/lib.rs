@@ -17,6 +17,7 @@ pub mod history;
 pub mod logging;
 pub mod panels;
 pub mod profile_edit;
+pub mod remember;
 pub mod review;
 pub mod signals;
 
@@ -73,12 +74,82 @@ impl eframe::App for EframeApp {
     }
 
     fn on_exit(&mut self, _gl: Option<&eframe::glow::Context>) {
+        if let Some(path) = &self.app.options.remember_file
+            && let Err(e) = remember::Remembered::of(&self.app).save(path)
+        {
+            tracing::warn!("the window's settings were not remembered: {e}");
+        }
         let _ = self.app.shutdown();
     }
 }
 
 /// Open the station window and run until it is closed. The session ends
 /// (drive disabled, recording finished) when the window closes.
+/// `loadrig gui` (and bare `loadrig`): the window with its flags, falling
+/// back on what it remembers from the last launch (port, mode, view), then
+/// on the defaults. A remembered serial port is selected but not connected
+/// to (a real bench is connected to only when asked: `--port`, or the
+/// Connect button); the simulated rig is connected to at once.
+pub fn run_gui(args: loadrig_station::cli::GuiArgs) -> anyhow::Result<()> {
+    use anyhow::Context as _;
+    let mut options = RunOptions::default();
+    let app = &mut options.app;
+    let remember_file = remember::default_path();
+    let remembered = match remember_file.as_deref().map(remember::Remembered::load) {
+        Some(Ok(r)) => r,
+        Some(Err(e)) => {
+            app.startup_messages.push(e);
+            remember::Remembered::default()
+        }
+        None => remember::Remembered::default(),
+    };
+    app.logs_dir = loadrig_station::dirs::recordings_dir(args.log_dir.as_deref());
+    app.export_dir = loadrig_station::dirs::exports_dir(&app.logs_dir);
+    if args.gains.is_some() {
+        app.gains_dir = args.gains.clone();
+    }
+    if let Some(rig) = &args.rig {
+        app.sim_config = loadrig_sim::SimConfig::load(rig)
+            .with_context(|| format!("cannot use rig file {}", rig.display()))?;
+    }
+    if let Some(seed) = args.seed {
+        app.sim_seed = seed;
+    }
+    app.mode = args
+        .control_mode()?
+        .or(remembered.control_mode())
+        .unwrap_or(app.mode);
+    let baud = args
+        .baud
+        .or(remembered.baud)
+        .unwrap_or(loadrig_station::session::DEFAULT_BAUD);
+    if args.no_connect {
+        app.auto_connect = false;
+    } else if let Some(port) = &args.port {
+        app.serial_port = Some((port.clone(), baud));
+    } else if !args.sim
+        && let Some(port) = remembered
+            .port
+            .as_deref()
+            .filter(|p| *p != remember::SIMULATED)
+    {
+        app.serial_port = Some((port.to_string(), baud));
+        app.auto_connect = false;
+    }
+    if let Some(view) = remembered.view() {
+        app.start_view = view;
+    }
+    app.remember_file = remember_file;
+    if let Some(r) = args.renderer.as_deref() {
+        options.renderer = if r == "glow" {
+            Renderer::Glow
+        } else {
+            Renderer::Wgpu
+        };
+    }
+    run_app(options)
+}
+
 pub fn run_app(options: RunOptions) -> anyhow::Result<()> {
     run_app_with(options, None)
 }

@@ -80,12 +80,7 @@ impl<S: Subscriber> Layer<S> for MessagesLayer {
 /// The log file's default place: the platform's state directory (data
 /// directory where there is none), else None.
 pub fn default_log_file() -> Option<PathBuf> {
-    let dirs = directories::ProjectDirs::from("", "", "loadrig")?;
-    let dir = dirs
-        .state_dir()
-        .map(|d| d.to_path_buf())
-        .unwrap_or_else(|| dirs.data_local_dir().to_path_buf());
-    Some(dir.join("loadrig.log"))
+    Some(loadrig_station::dirs::state_dir()?.join("loadrig.log"))
 }
 
 /// Install the window's subscriber: the log file (appended; its folder

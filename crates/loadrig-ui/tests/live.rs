@@ -266,3 +266,33 @@ fn staircase_profile_is_followed() {
     );
     assert!(done.events.iter().any(|e| e.value.kind == "profile_start"));
 }
+
+/// A window opened only to look (review, say) writes no recording; the
+/// first file begins when it connects, and arming before that is refused.
+#[test]
+fn the_window_records_from_its_first_connect_not_from_opening() {
+    let _one = serial();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let logs = dir.path().join("logs");
+    let app = StationApp::new(options(dir.path(), ControlMode::PositionPd));
+    let mut h = harness(app);
+    run_for(&mut h, Duration::from_millis(500));
+    let files = |d: &std::path::Path| {
+        std::fs::read_dir(d).map_or(0, |r| {
+            r.flatten()
+                .filter(|e| e.path().extension().is_some_and(|x| x == "mcap"))
+                .count()
+        })
+    };
+    assert_eq!(files(&logs), 0, "no recording before connecting");
+    assert!(shows(&h, "not recording"), "shows {}", "not recording");
+
+    connect_and_arm(&mut h);
+    wait_until(&mut h, Duration::from_secs(5), "the recording", |a| {
+        a.snapshot
+            .as_ref()
+            .is_some_and(|s| !s.recording.path.as_os_str().is_empty())
+    });
+    assert_eq!(files(&logs), 1, "one recording once connected");
+    assert!(shows(&h, "REC "), "shows {}", "REC ");
+}

@@ -59,9 +59,10 @@ pub struct CharacterizeArgs {
     /// Write the identified rig fragment to this file.
     #[arg(long, value_name = "FILE")]
     pub fragment: Option<PathBuf>,
-    /// Folder for the recording (<timestamp>-characterize.mcap).
-    #[arg(long, value_name = "DIR", default_value = "logs")]
-    pub log_dir: PathBuf,
+    /// Folder for the recording (<timestamp>-characterize.mcap; default:
+    /// $LOADRIG_LOG_DIR, else ~/.local/share/loadrig/recordings on Linux).
+    #[arg(long, value_name = "DIR")]
+    pub log_dir: Option<PathBuf>,
 }
 
 pub fn run(args: CharacterizeArgs) -> anyhow::Result<()> {
@@ -152,7 +153,12 @@ pub fn run(args: CharacterizeArgs) -> anyhow::Result<()> {
     }
     let json_text = serde_json::to_string_pretty(&json)?;
 
-    match job::record(&c, &args.log_dir, &rig_toml, &json_text) {
+    match job::record(
+        &c,
+        &crate::dirs::recordings_dir(args.log_dir.as_deref()),
+        &rig_toml,
+        &json_text,
+    ) {
         Ok(path) => eprintln!("recorded to {}", path.display()),
         Err(e) => eprintln!("error: {e}"),
     }

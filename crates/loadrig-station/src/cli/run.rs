@@ -68,9 +68,10 @@ pub struct RunArgs {
     /// The recording's file (default: <log-dir>/<timestamp>-<mode>.mcap).
     #[arg(long, value_name = "FILE")]
     pub record: Option<PathBuf>,
-    /// Folder of the recordings.
-    #[arg(long, value_name = "DIR", default_value = "logs")]
-    pub log_dir: PathBuf,
+    /// Folder of the recordings (default: $LOADRIG_LOG_DIR, else the
+    /// platform's data folder, ~/.local/share/loadrig/recordings on Linux).
+    #[arg(long, value_name = "DIR")]
+    pub log_dir: Option<PathBuf>,
     /// Noise seed of the simulated rig.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -176,7 +177,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             String::new()
         }
     });
-    config.recording.log_dir = args.log_dir.clone();
+    config.recording.log_dir = crate::dirs::recordings_dir(args.log_dir.as_deref());
     config.recording.path = args.record.clone();
     config.live_capacity = 0;
     if let Some(ms) = args.loss_timeout_ms {

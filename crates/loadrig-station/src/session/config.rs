@@ -221,9 +221,14 @@ pub const DEFAULT_BAUD: u32 = 921_600;
 pub struct RecordingConfig {
     /// The file; default `<log_dir>/<timestamp>-<mode>.mcap`.
     pub path: Option<PathBuf>,
-    /// Folder of the default file name (default `logs`).
+    /// Folder of the default file name (default `logs`; the CLI and the
+    /// window pass [`crate::dirs::recordings_dir`]).
     pub log_dir: PathBuf,
     pub options: RecorderOptions,
+    /// Begin the first file at the first connect instead of at
+    /// [`Session::start`](super::Session::start): a window opened only to
+    /// review writes nothing. Arming needs a recording either way.
+    pub from_connect: bool,
 }
 
 impl Default for RecordingConfig {
@@ -232,6 +237,7 @@ impl Default for RecordingConfig {
             path: None,
             log_dir: PathBuf::from("logs"),
             options: RecorderOptions::default(),
+            from_connect: false,
         }
     }
 }

@@ -107,19 +107,24 @@ impl Session {
         })?;
         let epoch = Instant::now();
         let plan = RecordingPlan::of(&config);
-        let recorder = plan.open(config.mode, &chain_config, &config.gains.device)?;
-        recorder.record(GainChange {
-            t_s: 0.0,
-            controller: "chain".into(),
-            gains: serde_json::to_value(chain_config).unwrap_or_default(),
-        });
-        if config::uses_device_servo(&chain_config) {
+        let recorder = if config.recording.from_connect {
+            None
+        } else {
+            let recorder = plan.open(config.mode, &chain_config, &config.gains.device)?;
             recorder.record(GainChange {
                 t_s: 0.0,
-                controller: "device_servo".into(),
-                gains: serde_json::to_value(config.gains.device).unwrap_or_default(),
+                controller: "chain".into(),
+                gains: serde_json::to_value(chain_config).unwrap_or_default(),
             });
-        }
+            if config::uses_device_servo(&chain_config) {
+                recorder.record(GainChange {
+                    t_s: 0.0,
+                    controller: "device_servo".into(),
+                    gains: serde_json::to_value(config.gains.device).unwrap_or_default(),
+                });
+            }
+            Some(recorder)
+        };
 
         let (tx, rx) = mpsc::channel();
         let (live_tx, live_rx) = if config.live_capacity > 0 {
@@ -129,7 +134,10 @@ impl Session {
             (None, None)
         };
         let (events_tx, events_rx) = mpsc::sync_channel(config.events_capacity.max(1));
-        let path_arc: Arc<Path> = recorder.path().into();
+        // No recording yet (from_connect): an empty path.
+        let path_arc: Arc<Path> = recorder
+            .as_ref()
+            .map_or_else(|| Path::new("").into(), |r| r.path().into());
         let shared = Arc::new(Shared {
             snapshot: Mutex::new(Snapshot {
                 t_s: 0.0,
@@ -256,7 +264,8 @@ impl Session {
 
     /// The present recording's file (a new one begins at each change of
     /// mode and on [`Command::NewRecording`], unless the session was given
-    /// one file).
+    /// one file); empty before the first connect of a session that records
+    /// from connect.
     pub fn recording_path(&self) -> PathBuf {
         self.snapshot().recording.path.to_path_buf()
     }

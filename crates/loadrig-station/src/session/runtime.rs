@@ -250,7 +250,8 @@ pub(crate) struct RuntimeParts {
     pub shared: Arc<Shared>,
     pub live_tx: Option<SyncSender<LiveSample>>,
     pub events_tx: SyncSender<SessionEvent>,
-    pub recorder: RecorderHandle,
+    /// None for a session that records from its first connect.
+    pub recorder: Option<RecorderHandle>,
     pub plan: super::RecordingPlan,
     pub config: super::SessionConfig,
     pub chain_config: ChainConfig,
@@ -261,14 +262,17 @@ impl Runtime {
     pub(crate) fn new(p: RuntimeParts) -> Runtime {
         let c = p.config;
         let now = Instant::now();
-        let recording_path: Arc<Path> = p.recorder.path().into();
+        let recording_path: Arc<Path> = p
+            .recorder
+            .as_ref()
+            .map_or_else(|| Path::new("").into(), |r| r.path().into());
         Runtime {
             epoch: p.epoch,
             rx: p.rx,
             shared: p.shared,
             live_tx: p.live_tx,
             events_tx: p.events_tx,
-            recorder: Some(p.recorder),
+            recorder: p.recorder,
             recording_path,
             plan: p.plan,
             recording_started_s: 0.0,
@@ -756,6 +760,9 @@ impl Runtime {
             )));
         }
         let shown = port.describe();
+        if self.recorder.is_none() && self.plan.config.from_connect {
+            self.first_recording();
+        }
         self.reconnect = None;
         self.truth_rx = None;
         self.can_rx = None;
@@ -1105,6 +1112,11 @@ impl Runtime {
         if let Some(e) = &self.recording_error {
             return Err(CommandError::NotReady {
                 reason: format!("the session is not being recorded ({e})"),
+            });
+        }
+        if self.recorder.is_none() {
+            return Err(CommandError::NotReady {
+                reason: "nothing is being recorded yet: connect first".into(),
             });
         }
         self.require_link("arm")?;
@@ -1504,6 +1516,37 @@ impl Runtime {
         // new file's name at once.
         self.publish();
         Ok(())
+    }
+
+    /// Begin the session's first file (a session that records from its
+    /// first connect). A failure is the recording's error: it is shown, and
+    /// arming is refused until a recording works.
+    fn first_recording(&mut self) {
+        match self
+            .plan
+            .open(self.mode, &self.chain_config, &self.servo_gains)
+        {
+            Ok(r) => {
+                self.recording_path = r.path().into();
+                self.recorder = Some(r);
+                self.recording_size_bytes = 0;
+                self.recording_error = None;
+                self.recording_started_s = self.now_s();
+                self.record_gains();
+                self.event(
+                    EventKind::Recording,
+                    format!("recording to {}", self.recording_path.display()),
+                );
+            }
+            Err(e) => {
+                let message = format!(
+                    "cannot start the recording: {e}; fix the folder (or pick another with --log-dir) and connect again"
+                );
+                self.recording_error = Some(message.as_str().into());
+                self.error(message);
+            }
+        }
+        self.publish();
     }
 
     /// Join the recordings finished off this thread; report a failure.

@@ -120,11 +120,13 @@ pub fn start(app: &mut StationApp) {
             loadrig_station::session::SessionState::Disconnected
         )
     });
-    if let Some(path) = app.shutdown() {
-        app.info(format!(
+    match app.shutdown() {
+        Some(path) => app.info(format!(
             "live session ended for characterization (recorded to {})",
             path.display()
-        ));
+        )),
+        None if was_connected => app.info("live session ended for characterization"),
+        None => {}
     }
     let rig_toml = sim.to_toml_string();
     let job = Job::start(rig, options, app.options.logs_dir.clone(), rig_toml);

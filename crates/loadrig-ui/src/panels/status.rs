@@ -170,23 +170,33 @@ pub fn status_bar(ui: &mut Ui, app: &mut StationApp) {
             ui.label(RichText::new(arm).strong());
             ui.separator();
             let r = &s.recording;
-            let name = r.path.file_name().map_or_else(
-                || r.path.display().to_string(),
-                |n| n.to_string_lossy().into_owned(),
-            );
-            ui.label(format!(
-                "REC {name} {} {:.1} s",
-                human_bytes(r.size_bytes),
-                r.duration_s
-            ))
-            .on_hover_text(r.path.display().to_string());
-            let disarmed = !matches!(s.state, SessionState::Connected { armed: true });
+            let recording = !r.path.as_os_str().is_empty();
+            if recording {
+                let name = r.path.file_name().map_or_else(
+                    || r.path.display().to_string(),
+                    |n| n.to_string_lossy().into_owned(),
+                );
+                ui.label(format!(
+                    "REC {name} {} {:.1} s",
+                    human_bytes(r.size_bytes),
+                    r.duration_s
+                ))
+                .on_hover_text(r.path.display().to_string());
+            } else {
+                ui.label("not recording")
+                    .on_hover_text("the session records from its first connect");
+            }
+            let disarmed = recording && !matches!(s.state, SessionState::Connected { armed: true });
             new_recording = ui
                 .add_enabled(disarmed, egui::Button::new("New recording"))
                 .on_hover_text(
                     "finish this file and record on in a new one (a change of mode does this too)",
                 )
-                .on_disabled_hover_text("disarm first: a run stays in one recording")
+                .on_disabled_hover_text(if recording {
+                    "disarm first: a run stays in one recording"
+                } else {
+                    "connect first: the first recording begins then"
+                })
                 .clicked();
             if r.dropped_records > 0 {
                 ui.colored_label(

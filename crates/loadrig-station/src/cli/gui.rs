@@ -1,0 +1,58 @@
+//! `loadrig gui`: the station window's options. The window itself is in
+//! `loadrig-ui`, which this library cannot depend on: the binary runs it
+//! (see [`super::main_with`]).
+
+use std::path::PathBuf;
+
+use crate::session::ControlMode;
+
+#[derive(Debug, Clone, Default, clap::Args)]
+#[command(group(clap::ArgGroup::new("device").args(["sim", "port", "no_connect"])))]
+pub struct GuiArgs {
+    /// Connect to the built-in simulated rig at start (the default when no
+    /// port was used before).
+    #[arg(long)]
+    pub sim: bool,
+    /// Connect to this serial port at start (see `loadrig ports`).
+    #[arg(long, value_name = "PATH")]
+    pub port: Option<String>,
+    /// Baud rate of --port.
+    #[arg(long, value_name = "BAUD")]
+    pub baud: Option<u32>,
+    /// Open without connecting (to review recordings, say): nothing is
+    /// recorded until you connect.
+    #[arg(long)]
+    pub no_connect: bool,
+    /// The controller at the start (default: the last one used).
+    #[arg(long, value_parser = ["position-pd", "position-vspid", "torque-arc"])]
+    pub mode: Option<String>,
+    /// The ARC's lower loop (torque-arc only; default device).
+    #[arg(long, value_parser = ["pd", "vspid", "device"], requires = "mode")]
+    pub lower: Option<String>,
+    /// Folder of the recordings (default: $LOADRIG_LOG_DIR, else the
+    /// platform's data folder, ~/.local/share/loadrig/recordings on Linux).
+    #[arg(long, value_name = "DIR")]
+    pub log_dir: Option<PathBuf>,
+    /// Folder with the gain files to start from (default: the shipped set).
+    #[arg(long, value_name = "DIR")]
+    pub gains: Option<PathBuf>,
+    /// The simulated rig's file (default: configs/rig/ht04.toml, compiled in).
+    #[arg(long, value_name = "FILE")]
+    pub rig: Option<PathBuf>,
+    /// Noise seed of the simulated rig.
+    #[arg(long, value_name = "N")]
+    pub seed: Option<u64>,
+    /// Renderer: wgpu (default) or glow (OpenGL; try it where wgpu fails).
+    #[arg(long, value_parser = ["wgpu", "glow"])]
+    pub renderer: Option<String>,
+}
+
+impl GuiArgs {
+    /// The mode asked for, if any.
+    pub fn control_mode(&self) -> anyhow::Result<Option<ControlMode>> {
+        self.mode
+            .as_deref()
+            .map(|m| ControlMode::parse(m, self.lower.as_deref()).map_err(anyhow::Error::msg))
+            .transpose()
+    }
+}

@@ -1,0 +1,135 @@
+//! What the window remembers between launches: the last port (the
+//! simulated rig or a serial port's path, with its baud rate), the mode and
+//! the view. A small TOML file in the platform's state folder
+//! (`~/.local/state/loadrig/window.toml` on Linux), written when the window
+//! closes; flags given to `loadrig gui` win over it.
+
+use std::path::{Path, PathBuf};
+
+use loadrig_link::PortEntry;
+use loadrig_station::session::ControlMode;
+use serde::{Deserialize, Serialize};
+
+use crate::app::{StationApp, View};
+
+/// The port name that means the built-in simulated rig.
+pub const SIMULATED: &str = "sim";
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Remembered {
+    /// [`SIMULATED`] or a serial port's path.
+    pub port: Option<String>,
+    pub baud: Option<u32>,
+    /// `position-pd`, `position-vspid` or `torque-arc`.
+    pub mode: Option<String>,
+    /// The ARC's lower loop (`device`, `pd`, `vspid`).
+    pub lower: Option<String>,
+    /// `operate`, `review` or `characterize`.
+    pub view: Option<String>,
+}
+
+/// The file's default place, if the platform has a state folder.
+pub fn default_path() -> Option<PathBuf> {
+    Some(loadrig_station::dirs::state_dir()?.join("window.toml"))
+}
+
+impl Remembered {
+    /// The remembered settings; none (and no error) when the file does not
+    /// exist yet.
+    pub fn load(path: &Path) -> Result<Remembered, String> {
+        match std::fs::read_to_string(path) {
+            Ok(text) => toml::from_str(&text).map_err(|e| {
+                format!(
+                    "the window's remembered settings {} are unreadable ({e}); starting from the defaults (the file is rewritten on exit)",
+                    path.display()
+                )
+            }),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Remembered::default()),
+            Err(e) => Err(format!("cannot read {}: {e}", path.display())),
+        }
+    }
+
+    /// Write the settings (the folder is created).
+    pub fn save(&self, path: &Path) -> Result<(), String> {
+        let text = toml::to_string(self).map_err(|e| e.to_string())?;
+        if let Some(parent) = path.parent() {
+            std::fs::create_dir_all(parent)
+                .map_err(|e| format!("cannot create {}: {e}", parent.display()))?;
+        }
+        std::fs::write(path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))
+    }
+
+    /// What the window shows now.
+    pub fn of(app: &StationApp) -> Remembered {
+        let c = &app.connection;
+        let port = match c.ports.get(c.selected) {
+            Some(PortEntry::Simulated) => Some(SIMULATED.to_string()),
+            Some(PortEntry::Serial { path, .. }) => Some(path.clone()),
+            None => Some(c.custom_path.trim().to_string()).filter(|p| !p.is_empty()),
+        };
+        let mode = app.operate.mode;
+        Remembered {
+            port,
+            baud: c.baud.trim().parse().ok(),
+            mode: Some(mode.name().to_string()),
+            lower: match mode {
+                ControlMode::TorqueArc { lower } => Some(lower.name().to_string()),
+                _ => None,
+            },
+            view: Some(
+                match app.view {
+                    View::Operate => "operate",
+                    View::Review => "review",
+                    View::Characterize => "characterize",
+                }
+                .to_string(),
+            ),
+        }
+    }
+
+    /// The remembered mode, if it is one.
+    pub fn control_mode(&self) -> Option<ControlMode> {
+        ControlMode::parse(self.mode.as_deref()?, self.lower.as_deref()).ok()
+    }
+
+    /// The remembered view, if it is one.
+    pub fn view(&self) -> Option<View> {
+        match self.view.as_deref()? {
+            "operate" => Some(View::Operate),
+            "review" => Some(View::Review),
+            "characterize" => Some(View::Characterize),
+            _ => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn settings_round_trip_and_a_missing_file_is_no_error() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = dir.path().join("state/window.toml");
+        assert_eq!(Remembered::load(&path), Ok(Remembered::default()));
+        let r = Remembered {
+            port: Some("/dev/serial/by-id/usb-STM32".into()),
+            baud: Some(2_000_000),
+            mode: Some("torque-arc".into()),
+            lower: Some("vspid".into()),
+            view: Some("review".into()),
+        };
+        r.save(&path).expect("saved");
+        let back = Remembered::load(&path).expect("loads");
+        assert_eq!(back, r);
+        assert!(matches!(
+            back.control_mode(),
+            Some(ControlMode::TorqueArc { .. })
+        ));
+        assert_eq!(back.view(), Some(View::Review));
+        std::fs::write(&path, "port = 3").expect("write");
+        let err = Remembered::load(&path).expect_err("a bad file is an error");
+        assert!(err.contains("unreadable"), "{err}");
+    }
+}
