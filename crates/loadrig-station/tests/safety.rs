@@ -726,3 +726,64 @@ fn a_session_recording_from_connect_refuses_to_arm_when_the_file_cannot_be_made(
     );
     assert_ne!(rig.device().0, DriveState::Enabled);
 }
+
+/// A change of mode opens its new file off the control thread: on a slow
+/// disk (the open held 400 ms) the loop goes on taking telemetry the whole
+/// time, arming waits for the file, and the file takes over once open.
+#[test]
+fn a_new_recording_on_a_slow_disk_does_not_stall_the_control_thread() {
+    let _rt = realtime();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let gains = GainSets::shipped().expect("shipped gains parse");
+    let mut config = SessionConfig::new(ControlMode::PositionPd, gains);
+    config.recording.log_dir = dir.path().to_path_buf();
+    config.recording.options.sync_to_disk = false;
+    config.recording.open_delay = Duration::from_millis(400);
+    let s = Session::start(config).expect("session starts");
+    let (_rig, open) = FakeRig::start(|_, _| {});
+    connect(&s, open);
+    std::thread::sleep(Duration::from_millis(100));
+    let first = s.recording_path();
+
+    let asked = Instant::now();
+    s.request(Command::SetMode(ControlMode::PositionVsPid), WAIT)
+        .expect("the mode changes");
+    let answered_in = asked.elapsed();
+    let refused = format!("{:?}", s.request(Command::Arm, WAIT));
+    assert!(refused.contains("being opened"), "{refused}");
+    // Watch the telemetry the loop publishes while the file is opened.
+    let mut last_t = s.snapshot().latest.map(|l| l.t_s);
+    let mut last_change = Instant::now();
+    let mut longest_gap = Duration::ZERO;
+    while s.recording_path() == first && asked.elapsed() < Duration::from_secs(3) {
+        let t = s.snapshot().latest.map(|l| l.t_s);
+        if t != last_t {
+            longest_gap = longest_gap.max(last_change.elapsed());
+            last_change = Instant::now();
+            last_t = t;
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let took_over_after = asked.elapsed();
+    assert!(
+        answered_in < Duration::from_millis(150),
+        "the mode change waited {answered_in:?} for the file"
+    );
+    assert!(
+        longest_gap < Duration::from_millis(150),
+        "telemetry stopped for {longest_gap:?} while the file was opened"
+    );
+    assert!(
+        took_over_after >= Duration::from_millis(350) && s.recording_path() != first,
+        "the new file took over after {took_over_after:?}"
+    );
+    assert!(
+        s.recording_path()
+            .to_string_lossy()
+            .contains("position-vspid"),
+        "{:?}",
+        s.recording_path()
+    );
+    s.request(Command::Arm, WAIT)
+        .expect("arms once the file is open");
+}

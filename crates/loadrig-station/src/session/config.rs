@@ -229,6 +229,9 @@ pub struct RecordingConfig {
     /// [`Session::start`](super::Session::start): a window opened only to
     /// review writes nothing. Arming needs a recording either way.
     pub from_connect: bool,
+    /// Fault injection (a slow disk): a new file's opening thread waits
+    /// this long before creating it. Zero by default.
+    pub open_delay: std::time::Duration,
 }
 
 impl Default for RecordingConfig {
@@ -238,6 +241,7 @@ impl Default for RecordingConfig {
             log_dir: PathBuf::from("logs"),
             options: RecorderOptions::default(),
             from_connect: false,
+            open_delay: std::time::Duration::ZERO,
         }
     }
 }

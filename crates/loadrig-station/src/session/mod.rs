@@ -499,6 +499,12 @@ mod tests {
         session
             .request(Command::SetMode(ControlMode::PositionVsPid), wait)
             .expect("to VS-PID");
+        // The new file is opened off the control thread: it takes over a
+        // moment after the mode change is answered.
+        let t0 = std::time::Instant::now();
+        while session.recording_path() == first && t0.elapsed() < wait {
+            std::thread::sleep(Duration::from_millis(2));
+        }
         let second = session.recording_path();
         session
             .request(Command::NewRecording, wait)

@@ -150,6 +150,18 @@ struct StepOut {
 /// or why it failed.
 type FinishingRecording = std::thread::JoinHandle<Result<u64, String>>;
 
+/// How long the end of a session waits for a file being opened or finished
+/// off the control thread before it gives up on it (and says so).
+const FINISH_WAIT: Duration = Duration::from_secs(10);
+
+/// A new recording's file being opened off the control thread.
+struct OpeningRecording {
+    reason: String,
+    rx: Receiver<Result<RecorderHandle, String>>,
+    /// The operator's NewRecording, answered once the file is in use.
+    reply: Option<Reply>,
+}
+
 /// Everything the control thread owns.
 pub(crate) struct Runtime {
     epoch: Instant,
@@ -165,6 +177,8 @@ pub(crate) struct Runtime {
     /// Recordings being finished off the control thread (after a switch to
     /// a new file).
     finishing: Vec<(Arc<Path>, FinishingRecording)>,
+    /// The next file, while its thread opens it.
+    opening: Option<OpeningRecording>,
     /// The device metadata of the last connect, for every new file.
     device_metadata: Option<std::collections::BTreeMap<String, String>>,
 
@@ -277,6 +291,7 @@ impl Runtime {
             plan: p.plan,
             recording_started_s: 0.0,
             finishing: Vec::new(),
+            opening: None,
             device_metadata: None,
             connect_options: c.connect,
             simulated_min_loss_timeout: c.simulated_min_loss_timeout,
@@ -674,7 +689,7 @@ impl Runtime {
             }
             Command::NewRecording => {
                 self.require_disarmed("start a new recording")?;
-                self.new_recording("asked for by the operator")
+                self.new_recording("asked for by the operator", reply)
             }
             Command::Shutdown => {
                 self.stop = true;
@@ -1119,6 +1134,11 @@ impl Runtime {
                 reason: "nothing is being recorded yet: connect first".into(),
             });
         }
+        if self.opening.is_some() {
+            return Err(CommandError::NotReady {
+                reason: "a new recording is being opened: arm again in a moment".into(),
+            });
+        }
         self.require_link("arm")?;
         let age = self
             .latest_at
@@ -1447,7 +1467,10 @@ impl Runtime {
         self.record_gains();
         if changed
             && self.plan.config.path.is_none()
-            && let Err(e) = self.new_recording(&format!("the mode changed to {}", mode.describe()))
+            && let Err(e) = self.new_recording(
+                &format!("the mode changed to {}", mode.describe()),
+                &mut None,
+            )
         {
             self.error(format!("{e}; the recording goes on in the same file"));
         }
@@ -1457,20 +1480,95 @@ impl Runtime {
         Ok(())
     }
 
-    /// Finish the present recording (off this thread) and go on in a new
-    /// file named by the present mode, with the gains and the device's
-    /// handshake of the last connect as its metadata.
-    fn new_recording(&mut self, reason: &str) -> Result<(), CommandError> {
+    /// Open a new file named by the present mode, with the gains and the
+    /// device's handshake of the last connect as its metadata, on a thread
+    /// of its own (creating it syncs the folder: no disk work on this one);
+    /// the present file goes on until it is open (see
+    /// [`Runtime::poll_opening_recording`]), and arming waits for it.
+    /// `reply`, if any, is taken and answered once the new file is in use.
+    fn new_recording(
+        &mut self,
+        reason: &str,
+        reply: &mut Option<Reply>,
+    ) -> Result<(), CommandError> {
         if let Some(path) = &self.plan.config.path {
             return Err(CommandError::Invalid(format!(
                 "this session records to the one file {} it was given: start a new session for a new recording",
                 path.display()
             )));
         }
-        let next = self
-            .plan
-            .open(self.mode, &self.chain_config, &self.servo_gains)
-            .map_err(|e| CommandError::Invalid(format!("cannot start a new recording: {e}")))?;
+        if self.opening.is_some() {
+            return Err(CommandError::NotReady {
+                reason: "a new recording is being opened: try again in a moment".into(),
+            });
+        }
+        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        let plan = self.plan.clone();
+        let (mode, chain, servo) = (self.mode, self.chain_config, self.servo_gains);
+        let delay = self.plan.config.open_delay;
+        std::thread::Builder::new()
+            .name("loadrig-open-recording".into())
+            .spawn(move || {
+                loadrig_record::normal_scheduling();
+                std::thread::sleep(delay);
+                let _ = tx.send(plan.open(mode, &chain, &servo).map_err(|e| e.to_string()));
+            })
+            .map_err(|e| {
+                CommandError::Invalid(format!("cannot start a new recording: no thread ({e})"))
+            })?;
+        self.opening = Some(OpeningRecording {
+            reason: reason.to_string(),
+            rx,
+            reply: reply.take(),
+        });
+        Ok(())
+    }
+
+    /// Take the new file once its thread has opened it (or report why it
+    /// could not be); `wait` blocks up to [`FINISH_WAIT`] for it (at the
+    /// end of the session).
+    fn poll_opening_recording(&mut self, wait: bool) {
+        let Some(opening) = &self.opening else {
+            return;
+        };
+        let got = if wait {
+            opening.rx.recv_timeout(FINISH_WAIT).map_err(|e| match e {
+                RecvTimeoutError::Timeout => TryRecvError::Empty,
+                RecvTimeoutError::Disconnected => TryRecvError::Disconnected,
+            })
+        } else {
+            opening.rx.try_recv()
+        };
+        let result = match got {
+            Err(TryRecvError::Empty) if !wait => return,
+            Err(TryRecvError::Empty) => Err(format!(
+                "the new file was not open after {} s",
+                FINISH_WAIT.as_secs()
+            )),
+            Err(TryRecvError::Disconnected) => Err("its thread stopped".to_string()),
+            Ok(r) => r,
+        };
+        let Some(opening) = self.opening.take() else {
+            return;
+        };
+        let answer = match result {
+            Ok(next) => {
+                self.swap_recording(next, &opening.reason);
+                Ok(())
+            }
+            Err(e) => {
+                let e = CommandError::Invalid(format!("cannot start a new recording: {e}"));
+                self.error(format!("{e}; the recording goes on in the same file"));
+                Err(e)
+            }
+        };
+        if let Some(r) = opening.reply {
+            let _ = r.try_send(answer);
+        }
+    }
+
+    /// Go on in `next`; the present file is finished off this thread.
+    fn swap_recording(&mut self, next: RecorderHandle, reason: &str) {
         let next_path: Arc<Path> = next.path().into();
         self.event(
             EventKind::Recording,
@@ -1515,7 +1613,6 @@ impl Runtime {
         // Published before the command is answered: whoever asked sees the
         // new file's name at once.
         self.publish();
-        Ok(())
     }
 
     /// Begin the session's first file (a session that records from its
@@ -1550,11 +1647,28 @@ impl Runtime {
     }
 
     /// Join the recordings finished off this thread; report a failure.
+    /// `wait` (the end of the session) waits up to [`FINISH_WAIT`] for the
+    /// rest, then leaves them to finish on their own and says so.
     fn reap_finished_recordings(&mut self, wait: bool) {
+        if wait {
+            let until = Instant::now() + FINISH_WAIT;
+            while Instant::now() < until && self.finishing.iter().any(|(_, h)| !h.is_finished()) {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
         let (done, busy): (Vec<_>, Vec<_>) = std::mem::take(&mut self.finishing)
             .into_iter()
-            .partition(|(_, h)| wait || h.is_finished());
-        self.finishing = busy;
+            .partition(|(_, h)| h.is_finished());
+        for (path, _) in &busy {
+            if wait {
+                self.error(format!(
+                    "the recording {} was still being finished after {} s; it goes on finishing on its own, but may be cut short if the program exits now",
+                    path.display(),
+                    FINISH_WAIT.as_secs()
+                ));
+            }
+        }
+        self.finishing = if wait { Vec::new() } else { busy };
         for (path, handle) in done {
             match handle.join() {
                 Ok(Ok(bytes)) => {
@@ -2177,6 +2291,9 @@ impl Runtime {
     // ------------------------------------------------------------ periodic
 
     fn housekeeping(&mut self) {
+        if self.opening.is_some() {
+            self.poll_opening_recording(false);
+        }
         if !self.finishing.is_empty() {
             self.reap_finished_recordings(false);
         }
@@ -2259,6 +2376,7 @@ impl Runtime {
         self.clear_control();
         self.close_port();
         self.reconnect = None;
+        self.poll_opening_recording(true);
         self.reap_finished_recordings(true);
         let recording = self
             .recorder
