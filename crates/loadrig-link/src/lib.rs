@@ -47,6 +47,7 @@ pub mod priority;
 mod reconnect;
 mod stats;
 mod transport;
+pub mod usb;
 
 pub use corrupt::{
     CorruptingTransport, Corruption, CorruptionCounters, CorruptionHandle, Corruptor, Direction,

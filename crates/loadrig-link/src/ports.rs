@@ -25,6 +25,8 @@ pub enum PortEntry {
         /// What it is, for a port menu (for example
         /// `USB STMicroelectronics STM32 Virtual ComPort (0483:5740)`).
         description: String,
+        /// A USB port's identity (reconnects follow it to a new name).
+        usb: Option<crate::usb::UsbIdentity>,
     },
 }
 
@@ -43,8 +45,12 @@ impl fmt::Display for PortEntry {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             PortEntry::Simulated => f.write_str("Simulated rig (built in)"),
-            PortEntry::Serial { path, description } if description.is_empty() => f.write_str(path),
-            PortEntry::Serial { path, description } => write!(f, "{path} — {description}"),
+            PortEntry::Serial {
+                path, description, ..
+            } if description.is_empty() => f.write_str(path),
+            PortEntry::Serial {
+                path, description, ..
+            } => write!(f, "{path} — {description}"),
         }
     }
 }
@@ -60,6 +66,14 @@ pub fn list_ports() -> Vec<PortEntry> {
                 .into_iter()
                 .map(|p| PortEntry::Serial {
                     description: describe_port_type(&p.port_type),
+                    usb: match &p.port_type {
+                        serialport::SerialPortType::UsbPort(u) => Some(crate::usb::UsbIdentity {
+                            vid: u.vid,
+                            pid: u.pid,
+                            serial: u.serial_number.clone().filter(|s| !s.is_empty()),
+                        }),
+                        _ => None,
+                    },
                     path: p.port_name,
                 })
                 .collect();

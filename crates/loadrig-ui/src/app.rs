@@ -136,6 +136,10 @@ pub struct ConnectionState {
     pub selected: usize,
     pub custom_path: String,
     pub baud: String,
+    /// When `ports` was listed (listed again every
+    /// [`crate::panels::connection::RELIST_EVERY`] while disconnected, so
+    /// that a device plugged in appears).
+    pub listed_at: Instant,
 }
 
 /// The operate panel's typed fields.
@@ -254,6 +258,7 @@ impl StationApp {
                 selected,
                 custom_path,
                 baud,
+                listed_at: Instant::now(),
             },
             operate: OperateState {
                 mode: options.mode,

@@ -5,9 +5,10 @@ use loadrig_link::{PortEntry, list_ports};
 
 #[derive(Debug, clap::Args)]
 pub struct PortsArgs {
-    /// Print the ports as a JSON array of `{kind, path, description}`
+    /// Print the ports as a JSON array of `{kind, path, description, usb}`
     /// (`kind`: "simulated" or "serial"; the simulated rig's path is
-    /// "--sim").
+    /// "--sim"; `usb`: "vid:pid[:serial]" in hex for a USB port, else
+    /// null).
     #[arg(long)]
     pub json: bool,
 }
@@ -23,11 +24,17 @@ pub fn run(args: PortsArgs) -> anyhow::Result<()> {
                     "kind": "simulated",
                     "path": "--sim",
                     "description": p.to_string(),
+                    "usb": null,
                 }),
-                PortEntry::Serial { path, description } => serde_json::json!({
+                PortEntry::Serial {
+                    path,
+                    description,
+                    usb,
+                } => serde_json::json!({
                     "kind": "serial",
                     "path": path,
                     "description": description,
+                    "usb": usb.as_ref().map(ToString::to_string),
                 }),
             })
             .collect();
@@ -40,7 +47,9 @@ pub fn run(args: PortsArgs) -> anyhow::Result<()> {
                 "{:<24} {p} — `loadrig run --sim ...` starts it on a pseudo-terminal",
                 "--sim"
             ),
-            PortEntry::Serial { path, description } => {
+            PortEntry::Serial {
+                path, description, ..
+            } => {
                 println!(
                     "{path:<24} {}",
                     if description.is_empty() {

@@ -80,15 +80,39 @@ pub struct SessionReport {
 
 /// The port to (re)connect to.
 enum PortSlot {
-    Serial { path: String, baud: u32 },
-    Simulated { pty: SimulatedPty },
-    Opener { name: String, open: Opener },
+    /// `usb`: what the port was when first opened, so that a reconnect
+    /// finds the device again if it comes back under another name.
+    Serial {
+        path: String,
+        baud: u32,
+        usb: Option<loadrig_link::usb::UsbIdentity>,
+    },
+    Simulated {
+        pty: SimulatedPty,
+    },
+    Opener {
+        name: String,
+        open: Opener,
+    },
 }
 
 impl PortSlot {
     fn open(&mut self) -> Result<Box<dyn Transport>, LinkError> {
         match self {
-            PortSlot::Serial { path, baud } => Ok(Box::new(SerialTransport::open(path, *baud)?)),
+            PortSlot::Serial { path, baud, usb } => {
+                if let Some(id) = usb
+                    && let Some(moved) =
+                        loadrig_link::usb::relocate(path, id, &loadrig_link::usb::usb_ports())
+                {
+                    tracing::warn!("the device {id} is now {moved} (it was {path}): opening that");
+                    *path = moved;
+                }
+                let transport = SerialTransport::open(path, *baud)?;
+                if usb.is_none() {
+                    *usb = loadrig_link::usb::identity_of(path);
+                }
+                Ok(Box::new(transport))
+            }
             PortSlot::Simulated { pty } => Ok(Box::new(SerialTransport::open(
                 &pty.path_str(),
                 DEFAULT_BAUD,
@@ -99,7 +123,7 @@ impl PortSlot {
 
     fn describe(&self) -> String {
         match self {
-            PortSlot::Serial { path, baud } => format!("{path} at {baud} baud"),
+            PortSlot::Serial { path, baud, .. } => format!("{path} at {baud} baud"),
             PortSlot::Simulated { pty } => format!("the simulated rig on {}", pty.path().display()),
             PortSlot::Opener { name, .. } => name.clone(),
         }
@@ -782,7 +806,11 @@ impl Runtime {
         self.truth_rx = None;
         self.can_rx = None;
         let slot = match port {
-            Port::Serial { path, baud } => PortSlot::Serial { path, baud },
+            Port::Serial { path, baud } => PortSlot::Serial {
+                path,
+                baud,
+                usb: None,
+            },
             Port::Opener { name, open } => PortSlot::Opener { name, open },
             Port::Simulated { config, seed } => {
                 let rig_toml = config.rig.to_toml_string();

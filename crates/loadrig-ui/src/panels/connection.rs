@@ -45,6 +45,39 @@ fn port_label(app: &StationApp, i: usize) -> String {
         .map_or_else(|| "Other path…".to_string(), PortEntry::label)
 }
 
+/// How often the port list is read again while disconnected.
+pub const RELIST_EVERY: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// List the ports again, keeping the selection on the same port (by path),
+/// and selecting a listed port whose path was typed.
+pub fn relist_ports(app: &mut StationApp) {
+    let c = &mut app.connection;
+    let kept = match c.ports.get(c.selected) {
+        Some(PortEntry::Simulated) => Some(None),
+        Some(PortEntry::Serial { path, .. }) => Some(Some(path.clone())),
+        None => None,
+    };
+    let ports = loadrig_link::list_ports();
+    let typed = c.custom_path.trim().to_string();
+    let find = |want: &str| {
+        ports
+            .iter()
+            .position(|p| matches!(p, PortEntry::Serial { path, .. } if path == want))
+    };
+    c.selected = match &kept {
+        Some(None) => 0,
+        Some(Some(path)) => find(path).unwrap_or_else(|| {
+            // It is gone: keep it as a typed path, so that it is not
+            // silently swapped for another port.
+            c.custom_path = path.clone();
+            ports.len()
+        }),
+        None => find(&typed).unwrap_or(ports.len()),
+    };
+    c.ports = ports;
+    c.listed_at = std::time::Instant::now();
+}
+
 pub fn ui(ui: &mut Ui, app: &mut StationApp) {
     ui.heading("Connection");
     let state = app
@@ -52,6 +85,9 @@ pub fn ui(ui: &mut Ui, app: &mut StationApp) {
         .as_ref()
         .map_or(SessionState::Disconnected, |s| s.state);
     let linked = !matches!(state, SessionState::Disconnected);
+    if !linked && app.connection.listed_at.elapsed() >= RELIST_EVERY {
+        relist_ports(app);
+    }
     ui.add_enabled_ui(!linked, |ui| {
         ui.horizontal(|ui| {
             let l = ui.label("Port");
@@ -73,10 +109,7 @@ pub fn ui(ui: &mut Ui, app: &mut StationApp) {
                 .on_hover_text("List the serial ports again")
                 .clicked()
             {
-                app.connection.ports = loadrig_link::list_ports();
-                if app.connection.selected > app.connection.ports.len() {
-                    app.connection.selected = 0;
-                }
+                relist_ports(app);
             }
         });
         if app.connection.selected >= app.connection.ports.len() {
