@@ -11,7 +11,7 @@ use loadrig_link::{PortEntry, SimConfig};
 use loadrig_station::experiments::gains::GainSets;
 use loadrig_station::session::{
     ArcLower, Command, ControlMode, EventKind, LiveSample, Session, SessionConfig, SessionEvent,
-    Snapshot,
+    SessionState, Snapshot,
 };
 
 use crate::history::History;
@@ -64,9 +64,12 @@ pub struct AppOptions {
     pub history_s: f64,
     /// Write recordings with fsync (off in tests).
     pub sync_recordings: bool,
-    /// Redraw rate while live data comes in (default 30/s; the env var
-    /// LOADRIG_MAX_FPS sets it). Lower it on software rendering.
-    pub max_fps: f64,
+    /// Redraw rate while armed and plotting (the env var LOADRIG_MAX_FPS
+    /// sets it); None: [`FPS_HARDWARE`], or [`FPS_SOFTWARE`] once the window
+    /// finds it renders in software (see [`StationApp::set_renderer`]).
+    /// Connected and disarmed it redraws at half this rate, disconnected
+    /// once a second; input redraws at once either way.
+    pub max_fps: Option<f64>,
 }
 
 impl Default for AppOptions {
@@ -91,10 +94,31 @@ impl Default for AppOptions {
             max_fps: std::env::var("LOADRIG_MAX_FPS")
                 .ok()
                 .and_then(|s| s.parse().ok())
-                .filter(|f: &f64| f.is_finite() && *f > 0.0)
-                .unwrap_or(30.0),
+                .filter(|f: &f64| f.is_finite() && *f > 0.0),
         }
     }
+}
+
+/// Redraws per second while plotting on a GPU.
+pub const FPS_HARDWARE: f64 = 30.0;
+/// Redraws per second while plotting on a software renderer (llvmpipe and
+/// the like): each frame of the full window costs the rasterizer tens of ms
+/// on both cores, and a saturated machine stalls the control thread.
+pub const FPS_SOFTWARE: f64 = 10.0;
+
+/// Whether a renderer's name is a software rasterizer's.
+pub fn is_software_renderer(name: &str) -> bool {
+    let n = name.to_ascii_lowercase();
+    [
+        "llvmpipe",
+        "softpipe",
+        "swiftshader",
+        "software",
+        "swrast",
+        "lavapipe",
+    ]
+    .iter()
+    .any(|s| n.contains(s))
 }
 
 /// The presets folder: `<config dir>/presets` (the `directories` crate),
@@ -185,6 +209,8 @@ pub struct StationApp {
     pub gain_sets: GainSets,
     /// Warnings and errors logged anywhere in the program (`tracing`).
     logged_rx: Receiver<crate::logging::LoggedMessage>,
+    /// The window renders on a software rasterizer.
+    pub software_rendering: bool,
 }
 
 /// UI frame timing.
@@ -289,6 +315,7 @@ impl StationApp {
             live_samples: 0,
             gain_sets,
             logged_rx: crate::logging::connect_messages(),
+            software_rendering: false,
             options,
         };
         app.start_session();
@@ -524,13 +551,60 @@ impl StationApp {
             View::Review => panels::review::show(ui, self),
             View::Characterize => panels::characterize::show(ui, self),
         }
-        // Live data keeps coming: draw again soon.
-        if self.session.is_some() || self.characterize.running() {
-            let fps = self.options.max_fps.clamp(1.0, 240.0);
+        // Live data keeps coming: draw again soon, at the rate its state
+        // calls for (input redraws at once regardless).
+        if let Some(fps) = self.redraw_rate() {
             ui.ctx()
                 .request_repaint_after(Duration::from_secs_f64(1.0 / fps));
         }
         self.frame_stats.ui_ms = started.elapsed().as_secs_f64() * 1e3;
+    }
+
+    /// The redraw rate now, per second (None: only on input): the full
+    /// rate while armed or characterizing, half of it connected and
+    /// disarmed (the plots still follow the telemetry), once a second while
+    /// disconnected (the status and the port list).
+    pub fn redraw_rate(&self) -> Option<f64> {
+        let full = self
+            .options
+            .max_fps
+            .unwrap_or(if self.software_rendering {
+                FPS_SOFTWARE
+            } else {
+                FPS_HARDWARE
+            })
+            .clamp(1.0, 240.0);
+        if self.characterize.running() || self.armed() {
+            return Some(full);
+        }
+        self.session.as_ref()?;
+        let connected = self
+            .snapshot
+            .as_ref()
+            .is_some_and(|s| !matches!(s.state, SessionState::Disconnected));
+        Some(if connected {
+            (full / 2.0).max(1.0)
+        } else {
+            1.0
+        })
+    }
+
+    /// Say what the window renders with; a software rasterizer lowers the
+    /// default redraw rate to [`FPS_SOFTWARE`].
+    pub fn set_renderer(&mut self, name: &str) {
+        self.software_rendering = is_software_renderer(name);
+        tracing::info!("renderer: {name} (software: {})", self.software_rendering);
+        if self.software_rendering {
+            let fps = self.options.max_fps.map_or_else(
+                || format!("{FPS_SOFTWARE}"),
+                |f| format!("{f} (LOADRIG_MAX_FPS)"),
+            );
+            self.info(format!(
+                "rendering in software ({name}): the plots redraw at most {fps} times a second; set LOADRIG_MAX_FPS to change it"
+            ));
+        } else {
+            self.info(format!("rendering with {name}"));
+        }
     }
 
     /// End the session (drive disabled, recording finished); the path of

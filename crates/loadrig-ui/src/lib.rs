@@ -26,10 +26,14 @@ pub use app::{AppOptions, StationApp, View};
 /// Which renderer the window uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Renderer {
-    /// wgpu (Vulkan, or GL through EGL). The default.
-    #[default]
+    /// wgpu (Vulkan, or GL through EGL).
     Wgpu,
-    /// OpenGL through glow (works under Xvfb with Mesa's llvmpipe).
+    /// OpenGL through glow: the default. On a software rasterizer (Mesa's
+    /// llvmpipe, under Xvfb or without a GPU driver) a frame of the window
+    /// costs about a fifth of what it costs through wgpu (`scripts/cpu.sh`:
+    /// 44 % against 134 % of a core idle-connected, both at the software
+    /// redraw rate).
+    #[default]
     Glow,
 }
 
@@ -47,8 +51,8 @@ impl Default for RunOptions {
         RunOptions {
             app: AppOptions::default(),
             renderer: match std::env::var("LOADRIG_RENDERER").as_deref() {
-                Ok("glow") => Renderer::Glow,
-                _ => Renderer::Wgpu,
+                Ok("wgpu") => Renderer::Wgpu,
+                _ => Renderer::Glow,
             },
             size: [1600.0, 1000.0],
         }
@@ -141,13 +145,34 @@ pub fn run_gui(args: loadrig_station::cli::GuiArgs) -> anyhow::Result<()> {
     }
     app.remember_file = remember_file;
     if let Some(r) = args.renderer.as_deref() {
-        options.renderer = if r == "glow" {
-            Renderer::Glow
-        } else {
+        options.renderer = if r == "wgpu" {
             Renderer::Wgpu
+        } else {
+            Renderer::Glow
         };
     }
     run_app(options)
+}
+
+/// The adapter eframe renders with: wgpu's adapter name (marked when its
+/// type is a CPU), or OpenGL's `GL_RENDERER` string (e.g. "llvmpipe (LLVM
+/// 15.0.6, 256 bits)").
+fn renderer_name(cc: &eframe::CreationContext<'_>) -> Option<String> {
+    if let Some(rs) = &cc.wgpu_render_state {
+        let info = rs.adapter.get_info();
+        let cpu = info.device_type == eframe::wgpu::DeviceType::Cpu;
+        return Some(format!(
+            "{}{}",
+            info.name,
+            if cpu { " (software)" } else { "" }
+        ));
+    }
+    cc.gl.as_ref().map(|gl| {
+        use eframe::glow::HasContext as _;
+        // SAFETY: a plain string query on the context eframe created and
+        // made current for this callback; no state is changed.
+        unsafe { gl.get_parameter_string(eframe::glow::RENDERER) }
+    })
 }
 
 pub fn run_app(options: RunOptions) -> anyhow::Result<()> {
@@ -171,8 +196,11 @@ pub fn run_app_with(options: RunOptions, hook: Option<FrameHook>) -> anyhow::Res
     eframe::run_native(
         "loadrig",
         native,
-        Box::new(move |_cc| {
+        Box::new(move |cc| {
             let mut app = StationApp::new(app_options);
+            if let Some(name) = renderer_name(cc) {
+                app.set_renderer(&name);
+            }
             match &log_file {
                 Ok(path) => app.info(format!("log file: {}", path.display())),
                 Err(e) => app.error(format!("no log file ({e}); warnings still show here")),
@@ -186,7 +214,7 @@ pub fn run_app_with(options: RunOptions, hook: Option<FrameHook>) -> anyhow::Res
     )
     .map_err(|e| {
         anyhow::anyhow!(
-            "the station window could not open: {e}; without a display, use the headless commands (`loadrig --help`), or try LOADRIG_RENDERER=glow"
+            "the station window could not open: {e}; without a display, use the headless commands (`loadrig --help`), or try the other renderer (--renderer wgpu, or LOADRIG_RENDERER=wgpu)"
         )
     })
 }

@@ -296,3 +296,33 @@ fn the_window_records_from_its_first_connect_not_from_opening() {
     assert_eq!(files(&logs), 1, "one recording once connected");
     assert!(shows(&h, "REC "), "shows {}", "REC ");
 }
+
+/// The window redraws at the rate its state calls for: once a second
+/// disconnected, half rate connected and disarmed, full rate armed; a
+/// software rasterizer lowers the full rate to 10 per second.
+#[test]
+fn the_redraw_rate_follows_the_state_and_the_renderer() {
+    use loadrig_ui::app::{FPS_HARDWARE, FPS_SOFTWARE, is_software_renderer};
+    let _one = serial();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let mut opts = options(dir.path(), ControlMode::PositionPd);
+    opts.max_fps = None;
+    let mut app = StationApp::new(opts);
+    assert!(is_software_renderer("llvmpipe (LLVM 15.0.6, 256 bits)"));
+    assert!(!is_software_renderer("NVIDIA GeForce RTX 3060"));
+    app.set_renderer("llvmpipe (LLVM 15.0.6, 256 bits)");
+    assert!(app.software_rendering);
+    let mut h = harness(app);
+    h.run();
+    assert_eq!(h.state().redraw_rate(), Some(1.0), "disconnected");
+    h.get_by_label("Connect").click();
+    wait_until(&mut h, Duration::from_secs(15), "the link", |a| {
+        state(a) == Some(SessionState::Connected { armed: false })
+    });
+    assert_eq!(h.state().redraw_rate(), Some(FPS_SOFTWARE / 2.0));
+    h.get_by_label("Arm").click();
+    wait_until(&mut h, Duration::from_secs(5), "armed", |a| a.armed());
+    assert_eq!(h.state().redraw_rate(), Some(FPS_SOFTWARE));
+    h.state_mut().set_renderer("NVIDIA GeForce RTX 3060");
+    assert_eq!(h.state().redraw_rate(), Some(FPS_HARDWARE));
+}

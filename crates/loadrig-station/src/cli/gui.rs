@@ -42,8 +42,9 @@ pub struct GuiArgs {
     /// Noise seed of the simulated rig.
     #[arg(long, value_name = "N")]
     pub seed: Option<u64>,
-    /// Renderer: wgpu (default) or glow (OpenGL; try it where wgpu fails).
-    #[arg(long, value_parser = ["wgpu", "glow"])]
+    /// Renderer: glow (OpenGL, the default; light on software rendering)
+    /// or wgpu (Vulkan or GL; try it where glow fails). Also LOADRIG_RENDERER.
+    #[arg(long, value_parser = ["glow", "wgpu"])]
     pub renderer: Option<String>,
 }
 
