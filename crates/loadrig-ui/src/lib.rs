@@ -158,6 +158,7 @@ pub fn run_gui(args: loadrig_station::cli::GuiArgs) -> anyhow::Result<()> {
 /// type is a CPU), or OpenGL's `GL_RENDERER` string (e.g. "llvmpipe (LLVM
 /// 15.0.6, 256 bits)").
 fn renderer_name(cc: &eframe::CreationContext<'_>) -> Option<String> {
+    #[cfg(feature = "wgpu")]
     if let Some(rs) = &cc.wgpu_render_state {
         let info = rs.adapter.get_info();
         let cpu = info.device_type == eframe::wgpu::DeviceType::Cpu;
@@ -187,7 +188,12 @@ pub fn run_app_with(options: RunOptions, hook: Option<FrameHook>) -> anyhow::Res
             .with_title("loadrig station")
             .with_inner_size(options.size),
         renderer: match options.renderer {
+            #[cfg(feature = "wgpu")]
             Renderer::Wgpu => eframe::Renderer::Wgpu,
+            #[cfg(not(feature = "wgpu"))]
+            Renderer::Wgpu => anyhow::bail!(
+                "this build has no wgpu renderer: use the default (OpenGL), or build with `--features wgpu`"
+            ),
             Renderer::Glow => eframe::Renderer::Glow,
         },
         ..Default::default()

@@ -43,7 +43,8 @@ pub struct GuiArgs {
     #[arg(long, value_name = "N")]
     pub seed: Option<u64>,
     /// Renderer: glow (OpenGL, the default; light on software rendering)
-    /// or wgpu (Vulkan or GL; try it where glow fails). Also LOADRIG_RENDERER.
+    /// or wgpu (Vulkan or GL; in a build with `--features wgpu`). Also
+    /// LOADRIG_RENDERER.
     #[arg(long, value_parser = ["glow", "wgpu"])]
     pub renderer: Option<String>,
 }
