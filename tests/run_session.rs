@@ -204,11 +204,17 @@ fn torque_staircase_on_the_simulated_rig() {
         assert_eq!(c.message_encoding, "json", "{}", c.topic);
         let parsed: serde_json::Value =
             serde_json::from_slice(&schema.data).expect("the schema is JSON");
-        assert!(
-            parsed["properties"]["t_s"].is_object(),
-            "{}: {parsed}",
-            c.topic
-        );
+        if c.topic == "/log" {
+            // Foxglove's log schema, for its Log panel.
+            assert_eq!(schema.name, "foxglove.Log");
+            assert!(parsed["properties"]["level"].is_object(), "{parsed}");
+        } else {
+            assert!(
+                parsed["properties"]["t_s"].is_object(),
+                "{}: {parsed}",
+                c.topic
+            );
+        }
         channels.insert(
             c.topic.clone(),
             (schema.name.clone(), schema.encoding.clone()),
@@ -232,6 +238,7 @@ fn torque_staircase_on_the_simulated_rig() {
         "/sim/truth",
         "/sim/can",
         "/recorder",
+        "/log",
     ] {
         assert!(
             channels.contains_key(topic),
@@ -277,6 +284,19 @@ fn torque_staircase_on_the_simulated_rig() {
         !kinds.contains("link_loss") && !kinds.contains("fault"),
         "{kinds:?}"
     );
+    // Every event again on /log; the drive state as a number beside its
+    // name; the rig, gain and profile files attached.
+    assert_eq!(r.log.len(), r.events.len());
+    for t in &r.telemetry {
+        let want = loadrig_record::codes::drive_state(&t.value.state);
+        assert!(want >= 0 && t.value.state_code == want, "{:?}", t.value);
+        assert!(t.value.mode_code >= 0, "{:?}", t.value);
+    }
+    let attached: Vec<&str> = r.attachments.iter().map(|a| a.name.as_str()).collect();
+    assert_eq!(attached, ["rig.toml", "gains.toml", "profile stairs.csv"]);
+    assert_eq!(r.attachments[0].data, meta.rig_config_toml.as_bytes());
+    assert_eq!(r.attachments[2].data, STAIRCASE_CSV.as_bytes());
+    assert_eq!(r.attachments[2].media_type, "text/csv");
 
     // The simulated rig's CAN traffic, checkable against the MIT protocol on
     // its own: commands of 8 bytes to the motor, replies of 6 from it

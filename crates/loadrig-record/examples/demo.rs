@@ -55,7 +55,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             torque_nm: torque,
             current_a: torque / 0.9,
             state: "Enabled".into(),
+            state_code: 1,
             mode: "Position".into(),
+            mode_code: 2,
             faults: 0,
             status: 1,
             last_setpoint_seq: i.saturating_sub(1),
@@ -86,6 +88,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         recorder.record_blocking(LowerLoop {
             t_s: t,
             controller: "device".into(),
+            controller_code: 2,
             error_rad: 0.0,
             p_term_nm: 0.0,
             i_term_nm: 0.0,

@@ -46,13 +46,14 @@ pub use metadata::{
     SessionMetadata, compact_utc, default_path, default_path_at, names as metadata_names,
     rfc3339_utc,
 };
-pub use reader::{ChannelInfo, MAX_RECORD_BYTES, ReadStatus, Stamped};
+pub use reader::{AttachedFile, ChannelInfo, MAX_RECORD_BYTES, ReadStatus, Stamped};
 pub use records::{
-    ArcInternals, ChannelKind, Event, GainChange, LinkStats, LowerLoop, ObserverState,
-    OperatorCommand, Record, RecorderStats, Recording, SetPointSample, SimCan, SimTruth,
-    TelemetrySample,
+    ArcInternals, ChannelKind, Event, FoxgloveTime, GainChange, LinkStats, LogMessage, LowerLoop,
+    ObserverState, OperatorCommand, Record, RecorderStats, Recording, SetPointSample, SimCan,
+    SimTruth, TelemetrySample, codes, log_level,
 };
 pub use schema::{MESSAGE_ENCODING, SCHEMA_ENCODING};
 pub use writer::{
-    Compression, Recorder, RecorderHandle, RecorderOptions, RecordingSummary, normal_scheduling,
+    Compression, FileAttachment, Recorder, RecorderHandle, RecorderOptions, RecordingSummary,
+    TOML_MEDIA_TYPE, normal_scheduling,
 };

@@ -73,6 +73,8 @@ pub struct ReadStatus {
     pub first_decode_error: Option<String>,
     /// Messages on channels this crate does not know (skipped).
     pub unknown_messages: u64,
+    /// Attachment records whose lengths did not add up (skipped).
+    pub malformed_attachments: u64,
     /// What stopped the reading before the end of the data, when it was
     /// damage (a file cut short included): `stopped_early`, typed.
     pub damage: Option<Damage>,
@@ -288,6 +290,10 @@ fn read_data_section(bytes: &[u8], reading: &mut Reading) -> Result<DataSection,
                     reading.apply(record);
                 }
             }
+            op::ATTACHMENT => match attachment(body) {
+                Some(a) => reading.recording.attachments.push(a),
+                None => reading.recording.status.malformed_attachments += 1,
+            },
             _ if USED.contains(&opcode) => {
                 let record = mcap::parse_record(opcode, body).map_err(|e| Damage::Malformed {
                     what: format!("{} record", record_name(opcode)),
@@ -304,6 +310,51 @@ fn read_data_section(bytes: &[u8], reading: &mut Reading) -> Result<DataSection,
         at = next;
     }
     Ok(DataSection::Unfinished)
+}
+
+/// A file attached to a recording (an MCAP Attachment record).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct AttachedFile {
+    pub name: String,
+    pub media_type: String,
+    pub log_time_ns: u64,
+    pub data: Vec<u8>,
+}
+
+/// An attachment record's body, every length checked against the bytes
+/// there (mcap's own parser is not used on these: it can panic on a short
+/// one); None when it does not add up.
+fn attachment(body: &[u8]) -> Option<AttachedFile> {
+    fn take<'a>(b: &mut &'a [u8], n: usize) -> Option<&'a [u8]> {
+        if b.len() < n {
+            return None;
+        }
+        let (head, rest) = b.split_at(n);
+        *b = rest;
+        Some(head)
+    }
+    fn u64_le(b: &mut &[u8]) -> Option<u64> {
+        take(b, 8)?.try_into().ok().map(u64::from_le_bytes)
+    }
+    fn string(b: &mut &[u8]) -> Option<String> {
+        let n: [u8; 4] = take(b, 4)?.try_into().ok()?;
+        let n = usize::try_from(u32::from_le_bytes(n)).ok()?;
+        String::from_utf8(take(b, n)?.to_vec()).ok()
+    }
+    let mut b = body;
+    let log_time_ns = u64_le(&mut b)?;
+    let _create_time = u64_le(&mut b)?;
+    let name = string(&mut b)?;
+    let media_type = string(&mut b)?;
+    let n = usize::try_from(u64_le(&mut b)?).ok()?;
+    let data = take(&mut b, n)?.to_vec();
+    // What is left is the CRC (4 bytes).
+    (b.len() == 4).then_some(AttachedFile {
+        name,
+        media_type,
+        log_time_ns,
+        data,
+    })
 }
 
 /// True when the file ends with a summary section, a footer record pointing

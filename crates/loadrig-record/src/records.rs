@@ -14,6 +14,37 @@ use serde::{Deserialize, Serialize};
 
 use crate::nan::f64_or_nan;
 
+/// Numbers beside the string fields, for tools that plot only numbers.
+/// A name not in a list is −1.
+pub mod codes {
+    /// The code of a name not known (and of files written before codes).
+    pub fn unknown() -> i8 {
+        -1
+    }
+
+    fn position(names: &[&str], name: &str) -> i8 {
+        names
+            .iter()
+            .position(|n| *n == name)
+            .map_or(-1, |i| i as i8)
+    }
+
+    /// Drive state: 0 Disabled, 1 Enabled, 2 Fault, 3 EStop.
+    pub fn drive_state(name: &str) -> i8 {
+        position(&["Disabled", "Enabled", "Fault", "EStop"], name)
+    }
+
+    /// Drive mode: 0 Torque, 1 Velocity, 2 Position.
+    pub fn drive_mode(name: &str) -> i8 {
+        position(&["Torque", "Velocity", "Position"], name)
+    }
+
+    /// Lower loop: 0 pd, 1 vs_pid, 2 device.
+    pub fn lower_loop(name: &str) -> i8 {
+        position(&["pd", "vs_pid", "device"], name)
+    }
+}
+
 /// One telemetry frame from the device (`/telemetry`), widened to `f64`.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 pub struct TelemetrySample {
@@ -44,8 +75,15 @@ pub struct TelemetrySample {
     pub current_a: f64,
     /// Drive state as the device reported it (e.g. "Disabled", "Enabled", "Fault").
     pub state: String,
+    /// `state` as a number, for plotters that drop strings (PlotJuggler):
+    /// see [`codes::drive_state`]. −1 in files written before it existed.
+    #[serde(default = "codes::unknown")]
+    pub state_code: i8,
     /// Drive mode as the device reported it (e.g. "Torque", "Velocity", "Position").
     pub mode: String,
+    /// `mode` as a number: see [`codes::drive_mode`].
+    #[serde(default = "codes::unknown")]
+    pub mode_code: i8,
     /// Fault bits (see the protocol's `fault` flags).
     pub faults: u16,
     /// Status bits (see the protocol's `status` flags).
@@ -159,6 +197,9 @@ pub struct LowerLoop {
     pub t_s: f64,
     /// Which lower controller ran: "pd", "vs_pid" or "device".
     pub controller: String,
+    /// `controller` as a number: see [`codes::lower_loop`].
+    #[serde(default = "codes::unknown")]
+    pub controller_code: i8,
     /// Position error e_p = reference − measured, rad.
     #[serde(deserialize_with = "f64_or_nan")]
     pub error_rad: f64,
@@ -333,6 +374,57 @@ pub struct RecorderStats {
     pub is_final: bool,
 }
 
+/// A time in Foxglove's form: whole seconds and nanoseconds since the Unix
+/// epoch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+pub struct FoxgloveTime {
+    pub sec: u32,
+    pub nsec: u32,
+}
+
+/// One line of `/log`, in Foxglove's `foxglove.Log` schema (JSON
+/// encoding): an event of the session with its level.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
+pub struct LogMessage {
+    /// When it happened (the event's log time).
+    pub timestamp: FoxgloveTime,
+    /// 1 debug, 2 info, 3 warning, 4 error, 5 fatal (Foxglove's levels).
+    pub level: u8,
+    /// `<kind>: <detail>`, e.g. "estop: E-STOP pressed".
+    pub message: String,
+    /// Who logged it: "loadrig".
+    pub name: String,
+    pub file: String,
+    pub line: u32,
+}
+
+impl LogMessage {
+    /// The `/log` line of an event logged at `log_time_ns`.
+    pub fn of_event(event: &Event, log_time_ns: u64) -> LogMessage {
+        LogMessage {
+            timestamp: FoxgloveTime {
+                sec: u32::try_from(log_time_ns / 1_000_000_000).unwrap_or(u32::MAX),
+                nsec: (log_time_ns % 1_000_000_000) as u32,
+            },
+            level: log_level(&event.kind),
+            message: format!("{}: {}", event.kind, event.detail),
+            name: "loadrig".into(),
+            file: String::new(),
+            line: 0,
+        }
+    }
+}
+
+/// Foxglove's log level of an event kind: errors and faults 4, e-stops,
+/// link losses, clamps and reconnects 3, the rest 2.
+pub fn log_level(kind: &str) -> u8 {
+    match kind {
+        "error" | "fault" => 4,
+        "estop" | "link_loss" | "clamp" | "reconnecting" | "warning" => 3,
+        _ => 2,
+    }
+}
+
 /// Declares the record channels once; everything that lists them (the
 /// [`Record`] enum, [`ChannelKind`], the reader's vectors) is generated from
 /// this table, so a new record type is one struct plus one line here.
@@ -385,17 +477,22 @@ macro_rules! channels {
             $( $(#[$doc])* $variant, )*
             /// The recorder's own statistics ([`RecorderStats`]).
             Recorder,
+            /// `/log`: every event again as a [`LogMessage`] in Foxglove's
+            /// `foxglove.Log` schema, for Foxglove's Log panel (written by
+            /// the recorder itself).
+            Log,
         }
 
         impl ChannelKind {
             /// Every channel, in the order the writer registers them.
-            pub const ALL: &'static [ChannelKind] = &[ $( ChannelKind::$variant, )* ChannelKind::Recorder ];
+            pub const ALL: &'static [ChannelKind] = &[ $( ChannelKind::$variant, )* ChannelKind::Recorder, ChannelKind::Log ];
 
             /// The MCAP topic, e.g. "/telemetry".
             pub fn topic(self) -> &'static str {
                 match self {
                     $( ChannelKind::$variant => $topic, )*
                     ChannelKind::Recorder => "/recorder",
+                    ChannelKind::Log => "/log",
                 }
             }
 
@@ -404,6 +501,7 @@ macro_rules! channels {
                 match self {
                     $( ChannelKind::$variant => concat!("loadrig.", stringify!($ty)), )*
                     ChannelKind::Recorder => "loadrig.RecorderStats",
+                    ChannelKind::Log => "foxglove.Log",
                 }
             }
 
@@ -417,6 +515,7 @@ macro_rules! channels {
                 match self {
                     $( ChannelKind::$variant => crate::schema::schema_for::<$ty>(), )*
                     ChannelKind::Recorder => crate::schema::schema_for::<RecorderStats>(),
+                    ChannelKind::Log => crate::schema::schema_for::<LogMessage>(),
                 }
             }
 
@@ -436,6 +535,11 @@ macro_rules! channels {
             $( $(#[$doc])* pub $field: Vec<crate::Stamped<$ty>>, )*
             /// `/recorder`: the recorder's own statistics.
             pub recorder: Vec<crate::Stamped<RecorderStats>>,
+            /// `/log`: the events as Foxglove log lines.
+            pub log: Vec<crate::Stamped<LogMessage>>,
+            /// The files attached (the rig and gain files, profiles run),
+            /// in file order.
+            pub attachments: Vec<crate::AttachedFile>,
             /// The MCAP Metadata records, by name (a later record of the same
             /// name replaces an earlier one).
             pub metadata: std::collections::BTreeMap<String, std::collections::BTreeMap<String, String>>,
@@ -459,6 +563,10 @@ macro_rules! channels {
                         value: serde_json::from_slice(data)?,
                     }), )*
                     ChannelKind::Recorder => self.recorder.push(crate::Stamped {
+                        log_time_ns,
+                        value: serde_json::from_slice(data)?,
+                    }),
+                    ChannelKind::Log => self.log.push(crate::Stamped {
                         log_time_ns,
                         value: serde_json::from_slice(data)?,
                     }),

@@ -16,7 +16,7 @@ use mcap::records::{MessageHeader, Metadata};
 use crate::metadata::{names, rfc3339_utc};
 use crate::records::CHANNEL_COUNT;
 use crate::schema::{MESSAGE_ENCODING, SCHEMA_ENCODING};
-use crate::{ChannelKind, Record, RecordError, RecorderStats, SessionMetadata};
+use crate::{ChannelKind, LogMessage, Record, RecordError, RecorderStats, SessionMetadata};
 
 /// How often the writer adds a `/recorder` stats message (at most).
 const STATS_PERIOD: Duration = Duration::from_secs(1);
@@ -128,6 +128,34 @@ impl Recorder {
         options.validate()?;
         let metadata_records = metadata.to_records()?;
         let start_time = metadata.start_time;
+        // The rig and gain files as attachments too, so that tools that
+        // list attachments (Foxglove, `mcap list attachments`) show them.
+        let mut attachments = Vec::new();
+        if !metadata.rig_config_toml.is_empty() {
+            attachments.push(FileAttachment {
+                name: "rig.toml".into(),
+                media_type: TOML_MEDIA_TYPE.into(),
+                t_s: 0.0,
+                data: metadata.rig_config_toml.clone().into_bytes(),
+            });
+        }
+        if !metadata.gains_text.is_empty() {
+            let format = if metadata.gains_format.is_empty() {
+                "txt"
+            } else {
+                metadata.gains_format.as_str()
+            };
+            attachments.push(FileAttachment {
+                name: format!("gains.{format}"),
+                media_type: if format == "toml" {
+                    TOML_MEDIA_TYPE.into()
+                } else {
+                    "text/plain".into()
+                },
+                t_s: 0.0,
+                data: metadata.gains_text.clone().into_bytes(),
+            });
+        }
 
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(|source| RecordError::Create {
@@ -152,8 +180,11 @@ impl Recorder {
             file,
             sync_handle,
             &options,
-            start_time,
-            &metadata_records,
+            &FileStart {
+                start_time,
+                metadata: &metadata_records,
+                attachments: &attachments,
+            },
             Arc::clone(&shared),
         )
         .map_err(|e| RecordError::Start {
@@ -283,6 +314,18 @@ impl RecorderHandle {
         }
     }
 
+    /// Attach a file (a profile started, say) without waiting; refused
+    /// when the queue is full, like [`RecorderHandle::try_write_metadata`].
+    pub fn try_attach(&self, attachment: FileAttachment) -> Result<(), RecordError> {
+        match self.inner.tx.try_send(Cmd::Attach(attachment)) {
+            Ok(()) => Ok(()),
+            Err(TrySendError::Full(_)) => Err(RecordError::QueueFull {
+                capacity: self.inner.capacity,
+            }),
+            Err(TrySendError::Disconnected(_)) => Err(RecordError::Closed),
+        }
+    }
+
     /// Writes everything queued so far to the file now and waits until it
     /// is there (e.g. after an e-stop). Not for the control path.
     pub fn flush(&self) -> Result<(), RecordError> {
@@ -386,10 +429,48 @@ impl Shared {
     }
 }
 
+/// What a new file begins with after its channels.
+struct FileStart<'a> {
+    start_time: SystemTime,
+    metadata: &'a BTreeMap<String, BTreeMap<String, String>>,
+    attachments: &'a [FileAttachment],
+}
+
+/// The media type of the TOML files attached.
+pub const TOML_MEDIA_TYPE: &str = "application/toml";
+
+/// A file to attach to the recording (an MCAP Attachment record).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FileAttachment {
+    /// File name, e.g. "rig.toml" or "profile staircase_0_10_0.toml".
+    pub name: String,
+    /// e.g. [`TOML_MEDIA_TYPE`], "text/csv".
+    pub media_type: String,
+    /// Session time it was attached at, s (its log time is the start plus this).
+    pub t_s: f64,
+    pub data: Vec<u8>,
+}
+
+impl FileAttachment {
+    fn to_mcap(&self, start_ns: u64) -> mcap::Attachment<'_> {
+        let offset_ns = (self.t_s * 1e9).round() as i64;
+        let start = i64::try_from(start_ns).unwrap_or(i64::MAX);
+        let log_time = u64::try_from(start.saturating_add(offset_ns)).unwrap_or(0);
+        mcap::Attachment {
+            log_time,
+            create_time: log_time,
+            name: self.name.clone(),
+            media_type: self.media_type.clone(),
+            data: std::borrow::Cow::Borrowed(&self.data),
+        }
+    }
+}
+
 #[derive(Debug)]
 enum Cmd {
     Record(Record),
     Metadata(Metadata),
+    Attach(FileAttachment),
     Flush(SyncSender<Result<(), String>>),
     Finish,
 }
@@ -425,10 +506,14 @@ impl Sink {
         file: File,
         sync_handle: File,
         options: &RecorderOptions,
-        start_time: SystemTime,
-        metadata: &BTreeMap<String, BTreeMap<String, String>>,
+        begin: &FileStart<'_>,
         shared: Arc<Shared>,
     ) -> Result<Sink, Box<dyn std::error::Error + Send + Sync>> {
+        let FileStart {
+            start_time,
+            metadata,
+            attachments,
+        } = *begin;
         let compression = match options.compression {
             Compression::Zstd => Some(mcap::Compression::Zstd),
             Compression::Lz4 => Some(mcap::Compression::Lz4),
@@ -468,6 +553,10 @@ impl Sink {
                 name: name.clone(),
                 metadata: map.clone(),
             })?;
+        }
+        let start_ns = crate::metadata::unix_ns(start_time);
+        for a in attachments {
+            writer.attach(&a.to_mcap(start_ns))?;
         }
         writer.flush()?;
         if options.sync_to_disk {
@@ -533,6 +622,16 @@ impl Sink {
                         self.check(result);
                     }
                 }
+                Cmd::Attach(a) => {
+                    if self.failed.is_none() {
+                        self.dirty = true;
+                        let result = self
+                            .writer
+                            .attach(&a.to_mcap(self.start_ns))
+                            .map_err(Into::into);
+                        self.check(result);
+                    }
+                }
                 Cmd::Flush(ack) => {
                     let result = match &self.failed {
                         Some(message) => Err(message.clone()),
@@ -559,7 +658,7 @@ impl Sink {
                 Cmd::Flush(ack) => {
                     let _ = ack.send(Err("the recorder finished".into()));
                 }
-                Cmd::Metadata(_) | Cmd::Finish => {}
+                Cmd::Metadata(_) | Cmd::Attach(_) | Cmd::Finish => {}
             }
         }
         self.finish()
@@ -596,7 +695,13 @@ impl Sink {
             self.latest_t_s = t_s;
         }
         let log_time = self.log_time(t_s);
-        self.write_message(record.channel(), log_time)
+        self.write_message(record.channel(), log_time)?;
+        if let Record::Event(event) = record {
+            self.scratch.clear();
+            serde_json::to_writer(&mut self.scratch, &LogMessage::of_event(event, log_time))?;
+            self.write_message(ChannelKind::Log, log_time)?;
+        }
+        Ok(())
     }
 
     /// Writes `self.scratch` as the next message of `channel`.

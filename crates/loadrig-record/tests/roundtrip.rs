@@ -78,13 +78,17 @@ fn every_record_type_round_trips_through_a_file() {
 
     assert_eq!(summary.path, path);
     assert_eq!(summary.dropped_records, 0);
-    // Every channel listed; the recorder's stats come on top of the records.
+    // Every channel listed; the recorder's stats, and each event again on
+    // /log, come on top of the records.
     assert_eq!(summary.messages_per_topic.len(), ChannelKind::ALL.len());
     assert_eq!(summary.messages_per_topic["/telemetry"], u64::from(STEPS));
     assert_eq!(summary.messages_per_topic["/events"], 3);
+    assert_eq!(summary.messages_per_topic["/log"], 3);
     assert!(summary.messages_per_topic["/recorder"] >= 1);
     assert_eq!(
-        summary.messages_written - summary.messages_per_topic["/recorder"],
+        summary.messages_written
+            - summary.messages_per_topic["/recorder"]
+            - summary.messages_per_topic["/log"],
         n
     );
     assert_eq!(
@@ -114,6 +118,30 @@ fn every_record_type_round_trips_through_a_file() {
     assert_eq!(values(&r.events), expected.events);
     assert_eq!(values(&r.commands), expected.commands);
     assert_eq!(values(&r.gains), expected.gains);
+    // /log: each event as a foxglove.Log line at the event's log time.
+    assert_eq!(r.log.len(), r.events.len());
+    for (line, event) in r.log.iter().zip(&r.events) {
+        assert_eq!(line.log_time_ns, event.log_time_ns);
+        let t = &line.value.timestamp;
+        assert_eq!(
+            u64::from(t.sec) * 1_000_000_000 + u64::from(t.nsec),
+            event.log_time_ns
+        );
+        assert_eq!(
+            line.value.message,
+            format!("{}: {}", event.value.kind, event.value.detail)
+        );
+        assert_eq!(
+            line.value.level,
+            loadrig_record::log_level(&event.value.kind)
+        );
+    }
+    let log_channel = r
+        .channels
+        .iter()
+        .find(|c| c.topic == "/log")
+        .expect("a /log channel");
+    assert_eq!(log_channel.schema_name, "foxglove.Log");
 
     // Log time = session start + t_s.
     for s in &r.telemetry {
@@ -141,7 +169,11 @@ fn every_record_type_round_trips_through_a_file() {
     let last = r.recorder.last().expect("recorder stats");
     assert!(last.value.is_final);
     assert_eq!(last.value.dropped_records, 0);
-    assert_eq!(last.value.messages_written, n);
+    // (Its count includes the /log lines, not the stats themselves.)
+    assert_eq!(
+        last.value.messages_written,
+        n + summary.messages_per_topic["/log"]
+    );
     assert_eq!(last.value.t_s, 2.0);
 
     // Channel list: every loadrig channel, counts as read.
@@ -381,4 +413,44 @@ fn metadata_written_later_supersedes() {
         r.session_metadata().expect("meta").device_handshake_json,
         "{\"fw\":\"2\"}"
     );
+}
+
+/// The rig and gain files are attached when the file is made, a profile
+/// when it is attached later; all come back whole with their log times, and
+/// a short attachment record is counted and skipped, not parsed.
+#[test]
+fn the_rig_gain_and_profile_files_are_attached() {
+    let dir = temp_dir();
+    let path = path_in(&dir, "attached.mcap");
+    let meta = metadata();
+    let recorder =
+        Recorder::create(&path, RecorderOptions::default(), meta.clone()).expect("create");
+    recorder.record(telemetry(0));
+    let profile = "kind = \"torque\"\n[[segment]]\nkind = \"hold\"\nduration_s = 1.0\n";
+    recorder
+        .try_attach(loadrig_record::FileAttachment {
+            name: "profile staircase.toml".into(),
+            media_type: loadrig_record::TOML_MEDIA_TYPE.into(),
+            t_s: 1.5,
+            data: profile.as_bytes().to_vec(),
+        })
+        .expect("queued");
+    recorder.record(telemetry(1));
+    recorder.finish().expect("finish");
+
+    let r = Recording::open(&path).expect("open");
+    assert!(r.is_complete(), "{:?}", r.status);
+    let names: Vec<_> = r.attachments.iter().map(|a| a.name.as_str()).collect();
+    assert_eq!(names, ["rig.toml", "gains.toml", "profile staircase.toml"]);
+    assert_eq!(r.attachments[0].data, meta.rig_config_toml.as_bytes());
+    assert_eq!(r.attachments[1].data, meta.gains_text.as_bytes());
+    assert_eq!(r.attachments[2].data, profile.as_bytes());
+    assert!(
+        r.attachments
+            .iter()
+            .all(|a| a.media_type == "application/toml")
+    );
+    let start_ns = r.attachments[0].log_time_ns;
+    assert_eq!(r.attachments[2].log_time_ns, start_ns + 1_500_000_000);
+    assert_eq!(r.status.malformed_attachments, 0);
 }

@@ -79,6 +79,11 @@ fn every_channel_has_a_json_schema_naming_its_fields() {
         "/recorder",
         stats.as_object().expect("object").keys().cloned().collect(),
     );
+    let log = serde_json::to_value(loadrig_record::LogMessage::default()).expect("json");
+    written.insert(
+        "/log",
+        log.as_object().expect("object").keys().cloned().collect(),
+    );
 
     for channel in &recording.channels {
         let kind = ChannelKind::from_topic(&channel.topic).expect("a loadrig topic");
@@ -96,6 +101,14 @@ fn every_channel_has_a_json_schema_naming_its_fields() {
             .cloned()
             .collect();
         assert_eq!(named, written[channel.topic.as_str()], "{}", channel.topic);
+        if channel.topic == "/log" {
+            // Foxglove's own schema: its fields, no session time.
+            for field in ["timestamp", "level", "message", "name", "file", "line"] {
+                assert!(named.contains(field), "/log lacks {field}");
+            }
+            assert_eq!(channel.schema_name, "foxglove.Log");
+            continue;
+        }
         assert!(named.contains("t_s"), "{}", channel.topic);
         // Doc comments become descriptions (with units).
         assert!(

@@ -117,7 +117,12 @@ fn main() -> anyhow::Result<()> {
                         _ => {
                             if let Ok(definition) = a.profile.definition() {
                                 let name = a.profile.name.clone();
-                                a.send(Command::StartProfile { name, definition });
+                                let text = a.profile.to_toml().unwrap_or_default();
+                                a.send(Command::StartProfile {
+                                    name,
+                                    definition,
+                                    text,
+                                });
                             }
                         }
                     }

@@ -55,14 +55,6 @@ impl SegmentRow {
         }
     }
 
-    fn step(to: f64, duration_s: f64) -> Self {
-        SegmentRow {
-            value: fmt(to),
-            duration_s: fmt(duration_s),
-            ..SegmentRow::new("step")
-        }
-    }
-
     /// Which fields the kind uses: (value, freq, freq2, limits).
     pub fn uses(&self) -> (bool, bool, bool, bool) {
         match self.kind {
@@ -84,6 +76,22 @@ fn fmt(v: f64) -> String {
         s.into()
     }
 }
+
+/// The profiles in `configs/profiles`, compiled in: (file name, text).
+pub const SHIPPED_PROFILES: [(&str, &str); 3] = [
+    (
+        "constant_10nm.toml",
+        include_str!("../../../configs/profiles/constant_10nm.toml"),
+    ),
+    (
+        "staircase_0_10_0.toml",
+        include_str!("../../../configs/profiles/staircase_0_10_0.toml"),
+    ),
+    (
+        "angle_steps_100_200_300.toml",
+        include_str!("../../../configs/profiles/angle_steps_100_200_300.toml"),
+    ),
+];
 
 /// The whole editor.
 #[derive(Debug, Clone, PartialEq)]
@@ -141,46 +149,49 @@ impl Default for ProfileEditor {
 }
 
 impl ProfileEditor {
-    /// The paper's constant torque: 10 N·m for 4 s, then back to 0.
-    pub fn constant_10nm() -> Self {
-        ProfileEditor {
-            name: "constant-10Nm".into(),
+    /// One of the profiles shipped in `configs/profiles` (compiled in, so
+    /// that the presets are the files `loadrig run --profile` takes, from
+    /// any folder). A file that does not parse (a bug: the tests parse
+    /// them all) gives an empty table that says so.
+    pub fn shipped(file_name: &str) -> Self {
+        let text = SHIPPED_PROFILES
+            .iter()
+            .find(|(n, _)| *n == file_name)
+            .map(|(_, t)| *t);
+        let mut ed = ProfileEditor {
+            name: file_name.trim_end_matches(".toml").into(),
             quantity: Quantity::Torque,
-            rows: vec![SegmentRow::step(10.0, 4.0), SegmentRow::step(0.0, 1.5)],
-            path: "configs/profiles/constant-10Nm.toml".into(),
+            rows: Vec::new(),
+            path: format!("configs/profiles/{file_name}"),
             message: None,
+        };
+        let parsed = text
+            .ok_or_else(|| format!("no shipped profile {file_name}"))
+            .and_then(|t| parse_profile_toml(t).map_err(|e| e.to_string()))
+            .and_then(|d| ed.set_definition(&d));
+        if let Err(e) = parsed {
+            ed.message = Some(Err(format!("the shipped profile {file_name}: {e}")));
         }
+        ed
+    }
+
+    /// The paper's constant torque: 10 N·m reached at 50 N·m/s, held 4 s
+    /// (`configs/profiles/constant_10nm.toml`).
+    pub fn constant_10nm() -> Self {
+        Self::shipped("constant_10nm.toml")
     }
 
     /// The paper's load adding and shedding: 0, 2.5, 5, 7.5, 10, 7.5, 5,
-    /// 2.5, 0 N·m, 1.5 s each.
+    /// 2.5, 0 N·m, 1.5 s each, stepped at 50 N·m/s
+    /// (`configs/profiles/staircase_0_10_0.toml`).
     pub fn staircase() -> Self {
-        let levels = [0.0, 2.5, 5.0, 7.5, 10.0, 7.5, 5.0, 2.5, 0.0];
-        ProfileEditor {
-            name: "staircase".into(),
-            quantity: Quantity::Torque,
-            rows: levels.iter().map(|&l| SegmentRow::step(l, 1.5)).collect(),
-            path: "configs/profiles/staircase.toml".into(),
-            message: None,
-        }
+        Self::shipped("staircase_0_10_0.toml")
     }
 
-    /// Steps of the shaft to 100°, 200°, 300° (rate limited, 4 s each).
+    /// Steps of the shaft to 100°, 200°, 300° (6 rad/s, 60 rad/s², 4 s
+    /// each; `configs/profiles/angle_steps_100_200_300.toml`).
     pub fn angle_steps() -> Self {
-        let mut rows = Vec::new();
-        for to in [100.0, 200.0, 300.0] {
-            let mut r = SegmentRow::step(to, 4.0);
-            r.max_rate = fmt(6f64.to_degrees());
-            r.max_accel = fmt(60f64.to_degrees());
-            rows.push(r);
-        }
-        ProfileEditor {
-            name: "angle-steps".into(),
-            quantity: Quantity::Angle,
-            rows,
-            path: "configs/profiles/angle-steps.toml".into(),
-            message: None,
-        }
+        Self::shipped("angle_steps_100_200_300.toml")
     }
 
     /// The segments in SI units, or the first bad field.
@@ -490,6 +501,9 @@ mod tests {
             ProfileEditor::constant_10nm(),
             ProfileEditor::angle_steps(),
         ] {
+            // The presets are the shipped files, whole.
+            assert_eq!(ed.message, None, "{}", ed.name);
+            assert!(!ed.rows.is_empty(), "{}", ed.name);
             let segs = ed.segments().expect("parses");
             for ext in ["toml", "csv"] {
                 let path = dir.path().join(format!("p.{ext}"));

@@ -48,7 +48,9 @@ pub fn telemetry(i: u32) -> TelemetrySample {
         torque_nm: 2.5 + 0.1 * (t * 7.0).sin(),
         current_a: 1.0 / 3.0,
         state: "Enabled".into(),
+        state_code: 1,
         mode: "Position".into(),
+        mode_code: 2,
         faults: 0,
         status: 0b101,
         last_setpoint_seq: i.saturating_sub(1),
@@ -106,6 +108,7 @@ pub fn lower_loop(i: u32) -> LowerLoop {
     LowerLoop {
         t_s: t,
         controller: "vs_pid".into(),
+        controller_code: 1,
         error_rad: 1e-4,
         p_term_nm: 0.4,
         i_term_nm: 0.05,

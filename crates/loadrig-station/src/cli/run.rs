@@ -337,7 +337,7 @@ fn drive(
     out: &mut Progress,
     args: &RunArgs,
     mode: ControlMode,
-    profile: Option<(String, ProfileDefinition)>,
+    profile: Option<(String, ProfileDefinition, String)>,
 ) -> anyhow::Result<RunOutcome> {
     let not_ready = |what: &str, e: CommandError| anyhow::Error::new(e).context(what.to_string());
     let clutch = args
@@ -389,8 +389,12 @@ fn drive(
         Command::SetTargetDeg(deg)
     } else if let Some(nm) = args.target_nm {
         Command::SetTargetTorqueNm(nm)
-    } else if let Some((name, definition)) = profile {
-        Command::StartProfile { name, definition }
+    } else if let Some((name, definition, text)) = profile {
+        Command::StartProfile {
+            name,
+            definition,
+            text,
+        }
     } else {
         bail!("no target: give --target-deg, --target-nm or --profile")
     };
@@ -423,7 +427,7 @@ impl RunOutcome {
 fn read_profile(
     path: &std::path::Path,
     quantity: Quantity,
-) -> anyhow::Result<(String, ProfileDefinition)> {
+) -> anyhow::Result<(String, ProfileDefinition, String)> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read profile file {}", path.display()))?;
     let extension = path
@@ -453,7 +457,7 @@ fn read_profile(
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| path.display().to_string());
-    Ok((name, definition))
+    Ok((name, definition, text))
 }
 
 /// Events and the progress line on stderr.

@@ -45,6 +45,10 @@ pub enum Command {
     StartProfile {
         name: String,
         definition: ProfileDefinition,
+        /// The profile's file as text (what a file of `name` would hold),
+        /// attached to the recording when the profile starts; empty for
+        /// none.
+        text: String,
     },
     /// Stop the profile; the target holds where it is.
     StopProfile,

@@ -7,6 +7,8 @@ use loadrig_record as rec;
 
 /// A telemetry frame received at session time `t_s`.
 pub(crate) fn telemetry(t_s: f64, t: &Telemetry) -> rec::TelemetrySample {
+    let state = format!("{:?}", t.state);
+    let mode = format!("{:?}", t.mode);
     rec::TelemetrySample {
         t_s,
         device_time_us: t.time_us,
@@ -17,8 +19,10 @@ pub(crate) fn telemetry(t_s: f64, t: &Telemetry) -> rec::TelemetrySample {
         shaft_velocity_rad_s: f64::from(t.shaft_velocity_rad_s),
         torque_nm: f64::from(t.torque_nm),
         current_a: f64::from(t.current_a),
-        state: format!("{:?}", t.state),
-        mode: format!("{:?}", t.mode),
+        state_code: rec::codes::drive_state(&state),
+        state,
+        mode_code: rec::codes::drive_mode(&mode),
+        mode,
         faults: t.faults,
         status: t.status,
         last_setpoint_seq: t.last_setpoint_seq,
@@ -120,6 +124,7 @@ pub(crate) fn lower_loop(t_s: f64, lower: &LowerConfig, i: &Internals) -> rec::L
     rec::LowerLoop {
         t_s,
         controller: controller.into(),
+        controller_code: rec::codes::lower_loop(controller),
         error_rad: l.position_error_rad,
         p_term_nm: l.p_term_nm,
         i_term_nm: l.i_term_nm,
@@ -205,5 +210,30 @@ pub fn fault_names(bits: u16) -> String {
         format!("{bits:#06x}")
     } else {
         words.join(", ")
+    }
+}
+
+#[cfg(test)]
+mod code_tests {
+    use loadrig_proto::{DriveMode, DriveState};
+    use loadrig_record::codes;
+
+    /// Every drive state and mode the device can report has its number
+    /// (the protocol's own order), so a plot of `state_code` never shows −1.
+    #[test]
+    fn every_state_and_mode_has_its_code() {
+        for s in [
+            DriveState::Disabled,
+            DriveState::Enabled,
+            DriveState::Fault,
+            DriveState::EStop,
+        ] {
+            assert_eq!(codes::drive_state(&format!("{s:?}")), s as i8, "{s:?}");
+        }
+        for m in [DriveMode::Torque, DriveMode::Velocity, DriveMode::Position] {
+            assert_eq!(codes::drive_mode(&format!("{m:?}")), m as i8, "{m:?}");
+        }
+        assert_eq!(codes::lower_loop("vs_pid"), 1);
+        assert_eq!(codes::drive_state("Sleeping"), -1);
     }
 }

@@ -684,7 +684,11 @@ impl Runtime {
             Command::SetMode(mode) => self.set_mode(mode, reply),
             Command::SetTargetDeg(deg) => self.set_angle_target(deg.to_radians()),
             Command::SetTargetTorqueNm(t) => self.set_torque_target(t),
-            Command::StartProfile { name, definition } => self.start_profile(name, &definition),
+            Command::StartProfile {
+                name,
+                definition,
+                text,
+            } => self.start_profile(name, &definition, text),
             Command::StopProfile => {
                 if let Some(name) = self.target.as_mut().and_then(|t| t.stop_profile()) {
                     self.event(
@@ -1793,6 +1797,7 @@ impl Runtime {
         &mut self,
         name: String,
         definition: &loadrig_control::ProfileDefinition,
+        text: String,
     ) -> Result<(), CommandError> {
         let refuse = |reason: String| CommandError::Profile {
             name: name.clone(),
@@ -1841,6 +1846,24 @@ impl Runtime {
                 quantity.name()
             ),
         );
+        if !text.is_empty()
+            && let Some(r) = &self.recorder
+        {
+            let csv = name.to_ascii_lowercase().ends_with(".csv");
+            let attached = r.try_attach(loadrig_record::FileAttachment {
+                name: format!("profile {name}"),
+                media_type: if csv {
+                    "text/csv".into()
+                } else {
+                    loadrig_record::TOML_MEDIA_TYPE.into()
+                },
+                t_s: self.now_s(),
+                data: text.into_bytes(),
+            });
+            if let Err(e) = attached {
+                tracing::warn!("the profile {name} was not attached to the recording: {e}");
+            }
+        }
         Ok(())
     }
 
@@ -2431,7 +2454,9 @@ fn command_args(c: &Command) -> serde_json::Value {
         Command::NewRecording => json!({}),
         Command::SetTargetDeg(deg) => json!({ "angle_deg": deg }),
         Command::SetTargetTorqueNm(t) => json!({ "torque_nm": t }),
-        Command::StartProfile { name, definition } => json!({
+        Command::StartProfile {
+            name, definition, ..
+        } => json!({
             "name": name,
             "segments": definition.segments.len(),
             "quantity": definition.quantity.map(|q| q.name()),

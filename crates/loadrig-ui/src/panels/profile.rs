@@ -238,7 +238,13 @@ pub fn ui(ui: &mut Ui, app: &mut StationApp) {
             match app.profile.definition() {
                 Ok(definition) => {
                     let name = app.profile.name.clone();
-                    app.send(Command::StartProfile { name, definition });
+                    // What Save would write: attached to the recording.
+                    let text = app.profile.to_toml().unwrap_or_default();
+                    app.send(Command::StartProfile {
+                        name,
+                        definition,
+                        text,
+                    });
                 }
                 Err(e) => app.profile.message = Some(Err(e.message)),
             }
