@@ -2,6 +2,7 @@
 //! rig, in lockstep, as tables beside the paper's numbers.
 
 use std::fmt::Write as _;
+use std::io::IsTerminal as _;
 use std::path::PathBuf;
 
 use anyhow::Context;
@@ -43,11 +44,36 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
         None => GainSets::shipped()?,
     };
     let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
+    // Progress on stderr (not with -q): one line rewritten in a terminal,
+    // a line per tenth of each phase otherwise.
+    let progress = tracing::enabled!(tracing::Level::WARN).then(|| {
+        let terminal = std::io::stderr().is_terminal();
+        let started = std::time::Instant::now();
+        paper::Progress(std::sync::Arc::new(
+            move |phase: &str, done: usize, total: usize| {
+                let line = format!(
+                    "reproduce: {phase} {done}/{total} runs, {:.0} s",
+                    started.elapsed().as_secs_f64()
+                );
+                if terminal {
+                    eprint!("\r{line}\x1b[K");
+                    if done == total {
+                        eprintln!();
+                    }
+                } else if done == total
+                    || (done * 10 / total.max(1)) != ((done - 1) * 10 / total.max(1))
+                {
+                    eprintln!("{line}");
+                }
+            },
+        ))
+    });
     let (results, figures) = paper::reproduce(&Options {
         sim,
         gains,
         fine_factor: args.fine_factor,
         threads,
+        progress,
     })
     .context("an experiment failed")?;
     if let Some(dir) = &args.plots {

@@ -92,6 +92,22 @@ pub struct Options {
     pub fine_factor: u32,
     /// Worker threads.
     pub threads: usize,
+    /// Told after every run: the phase ("experiments", "robustness",
+    /// "hold ripple and cascade"), runs done and runs in that phase.
+    pub progress: Option<Progress>,
+}
+
+/// A progress callback of [`reproduce`] (shared by the worker threads).
+#[derive(Clone)]
+pub struct Progress(pub std::sync::Arc<ProgressFn>);
+
+/// Phase, runs done, runs in the phase.
+pub type ProgressFn = dyn Fn(&str, usize, usize) + Send + Sync;
+
+impl std::fmt::Debug for Progress {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Progress(..)")
+    }
 }
 
 /// How the target evolves in one run.
@@ -166,7 +182,17 @@ impl Job {
 
 /// Run jobs on `threads` workers; results in job order.
 pub fn run_jobs(jobs: &[Job], threads: usize) -> Vec<Result<Trace, RunError>> {
+    run_jobs_telling(jobs, threads, &|_| {})
+}
+
+/// [`run_jobs`], calling `done(n)` after each run with the runs done so far.
+pub fn run_jobs_telling(
+    jobs: &[Job],
+    threads: usize,
+    done: &(dyn Fn(usize) + Sync),
+) -> Vec<Result<Trace, RunError>> {
     let next = std::sync::atomic::AtomicUsize::new(0);
+    let finished = std::sync::atomic::AtomicUsize::new(0);
     let mut results: Vec<Option<Result<Trace, RunError>>> = (0..jobs.len()).map(|_| None).collect();
     let slots = std::sync::Mutex::new(&mut results);
     std::thread::scope(|s| {
@@ -182,6 +208,7 @@ pub fn run_jobs(jobs: &[Job], threads: usize) -> Vec<Result<Trace, RunError>> {
                     if let Ok(mut slots) = slots.lock() {
                         slots[i] = Some(r);
                     }
+                    done(finished.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
                 }
             });
         }
@@ -399,7 +426,12 @@ pub struct RobustnessRow {
 pub const ROBUSTNESS_FIRST_SEED: u64 = 23;
 pub const ROBUSTNESS_SEEDS: u64 = 40;
 
-fn robustness(sim: &SimConfig, g: &GainSets, threads: usize) -> (Robustness, f64) {
+fn robustness(
+    sim: &SimConfig,
+    g: &GainSets,
+    threads: usize,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> (Robustness, f64) {
     let (stair_spec, stair_s) = stair_spec();
     let seeds = ROBUSTNESS_FIRST_SEED..ROBUSTNESS_FIRST_SEED + ROBUSTNESS_SEEDS;
     let mut cases = Vec::new();
@@ -462,7 +494,7 @@ fn robustness(sim: &SimConfig, g: &GainSets, threads: usize) -> (Robustness, f64
         .iter()
         .map(|j| j.setup.duration_s + j.setup.settle_s)
         .sum();
-    let results = run_jobs(&all, threads);
+    let results = run_jobs_telling(&all, threads, &|n| progress(n, all.len()));
     let mut rows = Vec::new();
     let mut at = 0;
     for (controller, experiment, host_stalls, jobs) in &cases {
@@ -977,7 +1009,15 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
                 / sim.rig.simulation.step_s.recip()
         })
         .sum();
-    let results = run_jobs(&jobs, opts.threads);
+    let tell = |phase: &'static str, total: usize| {
+        let progress = opts.progress.clone();
+        move |n: usize| {
+            if let Some(p) = &progress {
+                (p.0)(phase, n, total)
+            }
+        }
+    };
+    let results = run_jobs_telling(&jobs, opts.threads, &tell("experiments", jobs.len()));
     let mut traces = Vec::with_capacity(results.len());
     for (r, job) in results.into_iter().zip(&jobs) {
         traces.push(r.map_err(|e| RunError::Job {
@@ -1094,7 +1134,12 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
         rows,
     };
 
-    let (robustness, robustness_time_s) = robustness(sim, g, opts.threads);
+    let robustness_progress = |n: usize, total: usize| {
+        if let Some(p) = &opts.progress {
+            (p.0)("robustness", n, total)
+        }
+    };
+    let (robustness, robustness_time_s) = robustness(sim, g, opts.threads, &robustness_progress);
 
     // The hold ripple and the other lower-loop strategy: runs that may stop
     // the drive without stopping the reproduction (a finding, reported).
@@ -1106,7 +1151,11 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
         .iter()
         .map(|j| j.setup.duration_s + j.setup.settle_s)
         .sum();
-    let extra_results = run_jobs(&extra, opts.threads);
+    let extra_results = run_jobs_telling(
+        &extra,
+        opts.threads,
+        &tell("hold ripple and cascade", extra.len()),
+    );
     let mut hold_ripples = Vec::new();
     for ((name, mounted, job), r) in ripple_jobs.iter().zip(&extra_results) {
         match r {
