@@ -660,6 +660,7 @@ pub fn live_row(s: &LiveSample) -> Row {
             .filter(|_| torque_mode)
             .map(|i| i.observer.angle_rad),
         motor_angle_rad: s.motor_angle_rad,
+        shaft_velocity_rad_s: s.shaft_velocity_rad_s,
     }
 }
 

@@ -175,6 +175,7 @@ pub fn layout(rec: &Recording) -> History {
             q_c_rad: obs.map(|o| o.input_rad),
             zeta1_rad: obs.map(|o| o.zeta1_rad),
             motor_angle_rad: t.motor_angle_rad,
+            shaft_velocity_rad_s: t.shaft_velocity_rad_s,
         };
         h.push(t.t_s, &row.values());
     }

@@ -17,7 +17,8 @@ pub mod col {
     pub const Q_C: usize = 9;
     pub const ZETA1: usize = 10;
     pub const MOTOR_ANGLE: usize = 11;
-    pub const COUNT: usize = 12;
+    pub const SHAFT_VELOCITY: usize = 12;
+    pub const COUNT: usize = 13;
 }
 
 /// Column names (CSV headers), with their units.
@@ -34,6 +35,7 @@ pub const NAMES: [&str; col::COUNT] = [
     "q_c_deg",
     "observer_zeta1_deg",
     "motor_angle_deg",
+    "shaft_velocity_deg_s",
 ];
 
 /// A history with the station's signal layout.
@@ -54,6 +56,7 @@ pub struct Row {
     pub q_c_rad: Option<f64>,
     pub zeta1_rad: Option<f64>,
     pub motor_angle_rad: f64,
+    pub shaft_velocity_rad_s: f64,
 }
 
 impl Row {
@@ -74,6 +77,7 @@ impl Row {
         out[col::Q_C] = deg(self.q_c_rad);
         out[col::ZETA1] = deg(self.zeta1_rad);
         out[col::MOTOR_ANGLE] = self.motor_angle_rad.to_degrees() as f32;
+        out[col::SHAFT_VELOCITY] = self.shaft_velocity_rad_s.to_degrees() as f32;
         out
     }
 }

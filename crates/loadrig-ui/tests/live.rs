@@ -326,3 +326,21 @@ fn the_redraw_rate_follows_the_state_and_the_renderer() {
     h.state_mut().set_renderer("NVIDIA GeForce RTX 3060");
     assert_eq!(h.state().redraw_rate(), Some(FPS_HARDWARE));
 }
+
+/// The XY plot: ticked in the plots' toolbar, it draws torque against the
+/// twist over the followed window, live.
+#[test]
+fn the_xy_plot_draws_torque_against_twist_live() {
+    let _one = serial();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let app = StationApp::new(options(dir.path(), ControlMode::PositionPd));
+    let mut h = harness(app);
+    h.run();
+    connect_and_arm(&mut h);
+    run_for(&mut h, Duration::from_millis(500));
+    assert_eq!(h.state().live_view.xy.last_points, 0, "hidden at first");
+    h.get_by_label("XY plot").click();
+    run_for(&mut h, Duration::from_millis(500));
+    let drawn = h.state().live_view.xy.last_points;
+    assert!(drawn > 100, "{drawn} points");
+}

@@ -2298,6 +2298,7 @@ impl Runtime {
                 armed: self.armed,
                 shaft_angle_rad: f64::from(t.shaft_angle_rad),
                 motor_angle_rad: f64::from(t.motor_angle_rad),
+                shaft_velocity_rad_s: f64::from(t.shaft_velocity_rad_s),
                 torque_nm: f64::from(t.torque_nm),
                 target: step.map(|s| s.target),
                 setpoint: step.map(|s| s.setpoint),

@@ -180,6 +180,7 @@ pub struct LiveSample {
     pub armed: bool,
     pub shaft_angle_rad: f64,
     pub motor_angle_rad: f64,
+    pub shaft_velocity_rad_s: f64,
     pub torque_nm: f64,
     pub target: Option<Target>,
     pub setpoint: Option<SetPoint>,

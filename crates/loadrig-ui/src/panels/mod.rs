@@ -9,3 +9,4 @@ pub mod plots;
 pub mod profile;
 pub mod review;
 pub mod status;
+pub mod xy;

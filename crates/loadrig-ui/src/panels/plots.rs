@@ -33,6 +33,8 @@ pub struct PlotView {
     pub last_points: usize,
     /// Set by "Zoom to all": the next frame shows everything.
     pub zoom_all: bool,
+    /// The XY plot beside the time plots.
+    pub xy: crate::panels::xy::XyView,
 }
 
 impl PlotView {
@@ -47,6 +49,7 @@ impl PlotView {
             visible: vec![true; PLOTS.len()],
             last_points: 0,
             zoom_all: false,
+            xy: crate::panels::xy::XyView::default(),
         }
     }
 
@@ -128,6 +131,8 @@ pub fn toolbar(ui: &mut Ui, view: &mut PlotView, latest: Option<f64>, live: bool
                 ui.checkbox(v, def.title);
             }
         }
+        ui.separator();
+        crate::panels::xy::controls(ui, &mut view.xy);
     });
 }
 
@@ -153,6 +158,14 @@ pub fn show(ui: &mut Ui, id: &str, view: &mut PlotView, traces: &[Trace<'_>]) {
         view.x_range = (start, end.max(start + 1e-3));
     }
     let (x0, x1) = view.x_range;
+    if view.xy.shown {
+        egui::Panel::right(format!("{id}/xy_panel"))
+            .default_size(420.0)
+            .resizable(true)
+            .show(ui, |ui| {
+                crate::panels::xy::show(ui, id, &mut view.xy, traces, x0, x1);
+            });
+    }
     // The angle and torque plots always show; the others once a trace has
     // data for them (the ARC's and the observer's only in torque loading).
     let has_data = |def: &PlotDef| {
