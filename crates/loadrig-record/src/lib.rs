@@ -54,6 +54,6 @@ pub use records::{
 };
 pub use schema::{MESSAGE_ENCODING, SCHEMA_ENCODING};
 pub use writer::{
-    Compression, FileAttachment, Recorder, RecorderHandle, RecorderOptions, RecordingSummary,
-    TOML_MEDIA_TYPE, normal_scheduling,
+    Compression, FileAttachment, Mirror, Recorder, RecorderHandle, RecorderOptions,
+    RecordingSummary, TOML_MEDIA_TYPE, normal_scheduling,
 };

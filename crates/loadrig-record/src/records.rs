@@ -463,7 +463,7 @@ macro_rules! channels {
             }
 
             /// Appends its JSON payload to `out`.
-            pub(crate) fn write_json(&self, out: &mut Vec<u8>) -> serde_json::Result<()> {
+            pub fn write_json(&self, out: &mut Vec<u8>) -> serde_json::Result<()> {
                 match self {
                     $( Record::$variant(r) => serde_json::to_writer(out, r), )*
                 }
@@ -519,7 +519,8 @@ macro_rules! channels {
                 }
             }
 
-            pub(crate) fn index(self) -> usize {
+            /// Its position in [`ChannelKind::ALL`].
+            pub fn index(self) -> usize {
                 self as usize
             }
         }

@@ -60,6 +60,9 @@ pub struct RecorderOptions {
     /// Also `fsync` the data at each flush, so that a power cut (not just a
     /// crash of the station) loses at most one flush interval. Default true.
     pub sync_to_disk: bool,
+    /// A copy of every record offered to a live consumer (the Foxglove
+    /// bridge) while it is switched on; None by default.
+    pub mirror: Option<Mirror>,
 }
 
 impl Default for RecorderOptions {
@@ -71,6 +74,7 @@ impl Default for RecorderOptions {
             compression: Compression::Zstd,
             compression_level: 1,
             sync_to_disk: true,
+            mirror: None,
         }
     }
 }
@@ -210,6 +214,7 @@ impl Recorder {
                 path,
                 capacity: options.queue_capacity,
                 start_time,
+                mirror: options.mirror.clone(),
             }),
         })
     }
@@ -242,6 +247,9 @@ impl RecorderHandle {
     /// fault event is not lost behind it.
     pub fn try_record(&self, record: impl Into<Record>) -> Result<(), RecordError> {
         let record = record.into();
+        if let Some(m) = &self.inner.mirror {
+            m.offer(&record);
+        }
         let essential = matches!(
             record.channel(),
             ChannelKind::Event | ChannelKind::Command | ChannelKind::Gains
@@ -397,6 +405,7 @@ struct Inner {
     path: PathBuf,
     capacity: usize,
     start_time: SystemTime,
+    mirror: Option<Mirror>,
 }
 
 impl Drop for Inner {
@@ -426,6 +435,59 @@ struct Shared {
 impl Shared {
     fn count_drop(&self) {
         self.dropped.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+/// A live copy of the records, for a consumer beside the file (the
+/// Foxglove bridge): while switched on, each record is cloned into a
+/// bounded channel without waiting; when the consumer falls behind, copies
+/// are dropped and counted. Switched off, it costs one atomic load.
+#[derive(Debug, Clone)]
+pub struct Mirror {
+    tx: SyncSender<Record>,
+    on: Arc<std::sync::atomic::AtomicBool>,
+    dropped: Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl PartialEq for Mirror {
+    fn eq(&self, other: &Self) -> bool {
+        Arc::ptr_eq(&self.on, &other.on)
+    }
+}
+
+impl Mirror {
+    /// A mirror (off) and the receiving end of its `capacity` copies.
+    pub fn new(capacity: usize) -> (Mirror, std::sync::mpsc::Receiver<Record>) {
+        let (tx, rx) = mpsc::sync_channel(capacity.max(1));
+        (
+            Mirror {
+                tx,
+                on: Arc::default(),
+                dropped: Arc::default(),
+            },
+            rx,
+        )
+    }
+
+    pub fn set_enabled(&self, on: bool) {
+        self.on.store(on, Ordering::Relaxed);
+    }
+
+    pub fn is_enabled(&self) -> bool {
+        self.on.load(Ordering::Relaxed)
+    }
+
+    /// Copies dropped because the consumer was behind.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+
+    fn offer(&self, record: &Record) {
+        if self.on.load(Ordering::Relaxed)
+            && let Err(TrySendError::Full(_)) = self.tx.try_send(record.clone())
+        {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+        }
     }
 }
 
@@ -870,6 +932,7 @@ mod tests {
                 path: PathBuf::from("stalled.mcap"),
                 capacity,
                 start_time: SystemTime::UNIX_EPOCH,
+                mirror: None,
             }),
         };
         (handle, rx)

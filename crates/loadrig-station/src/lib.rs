@@ -7,6 +7,7 @@ pub mod control_io;
 pub mod cpu;
 pub mod dirs;
 pub mod experiments;
+pub mod foxglove;
 pub mod png_canvas;
 pub mod report;
 pub mod session;

@@ -60,6 +60,9 @@ pub struct AppOptions {
     /// Said in the messages panel at the start (e.g. an unreadable
     /// remembered-settings file).
     pub startup_messages: Vec<String>,
+    /// The Foxglove bridge's address, and whether it serves from the start.
+    pub foxglove_addr: String,
+    pub foxglove_at_start: bool,
     /// Live history kept for the plots, s (at the telemetry rate).
     pub history_s: f64,
     /// Write recordings with fsync (off in tests).
@@ -89,6 +92,8 @@ impl Default for AppOptions {
             start_view: View::Operate,
             remember_file: None,
             startup_messages: Vec::new(),
+            foxglove_addr: "127.0.0.1:8765".into(),
+            foxglove_at_start: false,
             history_s: 600.0,
             sync_recordings: true,
             max_fps: std::env::var("LOADRIG_MAX_FPS")
@@ -211,6 +216,8 @@ pub struct StationApp {
     logged_rx: Receiver<crate::logging::LoggedMessage>,
     /// The window renders on a software rasterizer.
     pub software_rendering: bool,
+    /// The Foxglove bridge (switch in the connection panel).
+    pub foxglove: crate::panels::foxglove::FoxgloveState,
 }
 
 /// UI frame timing.
@@ -316,8 +323,15 @@ impl StationApp {
             gain_sets,
             logged_rx: crate::logging::connect_messages(),
             software_rendering: false,
+            foxglove: crate::panels::foxglove::FoxgloveState::new(&options.foxglove_addr),
             options,
         };
+        if app.options.foxglove_at_start {
+            app.foxglove.start();
+            if let Some(e) = app.foxglove.error.clone() {
+                app.error(e);
+            }
+        }
         app.start_session();
         if app.options.auto_connect {
             app.connect();
@@ -329,6 +343,7 @@ impl StationApp {
         let mut config = SessionConfig::new(self.operate.mode, self.gain_sets);
         config.recording.log_dir = self.options.logs_dir.clone();
         config.recording.from_connect = true;
+        config.recording.options.mirror = Some(self.foxglove.mirror.clone());
         config.recording.options.sync_to_disk = self.options.sync_recordings;
         config.live_capacity = 1 << 15;
         match Session::start(config) {
@@ -522,6 +537,8 @@ impl StationApp {
                     .show(ui, |ui| {
                         egui::ScrollArea::vertical().show(ui, |ui| {
                             panels::connection::ui(ui, self);
+                            ui.separator();
+                            panels::foxglove::ui(ui, self);
                             ui.separator();
                             panels::operate::ui(ui, self);
                             ui.separator();

@@ -140,6 +140,10 @@ pub fn run_gui(args: loadrig_station::cli::GuiArgs) -> anyhow::Result<()> {
         app.serial_port = Some((port.to_string(), baud));
         app.auto_connect = false;
     }
+    if let Some(addr) = &args.foxglove {
+        app.foxglove_addr = addr.clone();
+        app.foxglove_at_start = true;
+    }
     if let Some(view) = remembered.view() {
         app.start_view = view;
     }

@@ -344,3 +344,36 @@ fn the_xy_plot_draws_torque_against_twist_live() {
     let drawn = h.state().live_view.xy.last_points;
     assert!(drawn > 100, "{drawn} points");
 }
+
+/// The window's Foxglove switch starts the bridge (here on a free port)
+/// and says where; switched off, it stops and can start again.
+#[test]
+fn the_foxglove_switch_starts_and_stops_the_bridge() {
+    let _one = serial();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let mut opts = options(dir.path(), ControlMode::PositionPd);
+    opts.foxglove_addr = "127.0.0.1:0".into();
+    let mut h = harness(StationApp::new(opts));
+    h.run();
+    h.get_by_label("Foxglove bridge").click();
+    h.run();
+    assert!(
+        h.state().foxglove.running(),
+        "{:?}",
+        h.state().foxglove.error
+    );
+    let addr = h
+        .state()
+        .foxglove
+        .bridge
+        .as_ref()
+        .map(|b| b.local_addr())
+        .expect("listening");
+    assert!(std::net::TcpStream::connect(addr).is_ok(), "{addr} accepts");
+    h.get_by_label("Foxglove bridge").click();
+    h.run();
+    assert!(!h.state().foxglove.running());
+    h.get_by_label("Foxglove bridge").click();
+    h.run();
+    assert!(h.state().foxglove.running(), "starts again");
+}

@@ -42,6 +42,11 @@ pub struct GuiArgs {
     /// Noise seed of the simulated rig.
     #[arg(long, value_name = "N")]
     pub seed: Option<u64>,
+    /// Serve the session's channels live over the Foxglove WebSocket
+    /// protocol at this address from the start (also a switch in the
+    /// window, default address 127.0.0.1:8765).
+    #[arg(long, value_name = "HOST:PORT")]
+    pub foxglove: Option<String>,
     /// Renderer: glow (OpenGL, the default; light on software rendering)
     /// or wgpu (Vulkan or GL; in a build with `--features wgpu`). Also
     /// LOADRIG_RENDERER.

@@ -75,6 +75,11 @@ pub struct RunArgs {
     /// Noise seed of the simulated rig.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Serve the session's channels live over the Foxglove WebSocket
+    /// protocol at this address (e.g. 127.0.0.1:8765; open
+    /// ws://127.0.0.1:8765 in Foxglove or PlotJuggler's Foxglove bridge).
+    #[arg(long, value_name = "HOST:PORT")]
+    pub foxglove: Option<String>,
     /// Clutch set torque, N·m: engaged before arming (default: 15 N·m for
     /// torque-arc, released for position modes).
     #[arg(long, value_name = "NM")]
@@ -180,6 +185,15 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     config.recording.log_dir = crate::dirs::recordings_dir(args.log_dir.as_deref());
     config.recording.path = args.record.clone();
     config.live_capacity = 0;
+    let bridge = match &args.foxglove {
+        Some(addr) => {
+            let (mirror, bridge) = crate::foxglove::start_with_mirror(addr)?;
+            config.recording.options.mirror = Some(mirror);
+            eprintln!("Foxglove bridge on ws://{}", bridge.local_addr());
+            Some(bridge)
+        }
+        None => None,
+    };
     if let Some(ms) = args.loss_timeout_ms {
         config.connect.min_loss_timeout = Duration::from_millis(ms);
         config.simulated_min_loss_timeout = Duration::from_millis(ms);
@@ -228,6 +242,11 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             "port": port_shown,
             "armed_s": run.armed_s,
             "interrupted": run.interrupted,
+            "foxglove": bridge.as_ref().map(|b| serde_json::json!({
+                "address": b.local_addr().to_string(),
+                "messages_sent": b.stats().messages_sent.load(std::sync::atomic::Ordering::Relaxed),
+                "messages_lagged": b.stats().messages_lagged.load(std::sync::atomic::Ordering::Relaxed),
+            })),
             "recording": {
                 "path": summary.path.display().to_string(),
                 "size_bytes": summary.file_size_bytes,

@@ -3,6 +3,7 @@
 
 pub mod characterize;
 pub mod connection;
+pub mod foxglove;
 pub mod gains;
 pub mod operate;
 pub mod plots;

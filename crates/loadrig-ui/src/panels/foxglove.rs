@@ -1,0 +1,103 @@
+//! The Foxglove switch: serve the session's channels live over the
+//! Foxglove WebSocket protocol (`loadrig_station::foxglove`), fed from the
+//! recorder's mirror, never from the control thread.
+
+use std::sync::atomic::Ordering;
+use std::sync::mpsc::Receiver;
+
+use egui::Ui;
+use loadrig_record::{Mirror, Record};
+use loadrig_station::foxglove::{Bridge, MIRROR_CAPACITY};
+
+use crate::app::StationApp;
+
+/// The bridge's state in the window.
+pub struct FoxgloveState {
+    /// Where it listens (typed).
+    pub addr: String,
+    /// Given to every recording the session opens.
+    pub mirror: Mirror,
+    /// The mirror's receiving end while no bridge runs.
+    spare: Option<Receiver<Record>>,
+    pub bridge: Option<Bridge>,
+    pub error: Option<String>,
+}
+
+impl FoxgloveState {
+    pub fn new(addr: &str) -> Self {
+        let (mirror, rx) = Mirror::new(MIRROR_CAPACITY);
+        FoxgloveState {
+            addr: addr.to_string(),
+            mirror,
+            spare: Some(rx),
+            bridge: None,
+            error: None,
+        }
+    }
+
+    pub fn running(&self) -> bool {
+        self.bridge.is_some()
+    }
+
+    /// Start serving at `self.addr`; an error is kept to show.
+    pub fn start(&mut self) {
+        if self.bridge.is_some() {
+            return;
+        }
+        match Bridge::start(self.addr.trim(), &mut self.spare) {
+            Ok(b) => {
+                self.mirror.set_enabled(true);
+                self.bridge = Some(b);
+                self.error = None;
+            }
+            Err(e) => self.error = Some(e.to_string()),
+        }
+    }
+
+    pub fn stop(&mut self) {
+        self.mirror.set_enabled(false);
+        if let Some(b) = self.bridge.take() {
+            self.spare = b.stop();
+        }
+    }
+}
+
+pub fn ui(ui: &mut Ui, app: &mut StationApp) {
+    let f = &mut app.foxglove;
+    ui.horizontal(|ui| {
+        let mut on = f.running();
+        if ui
+            .checkbox(&mut on, "Foxglove bridge")
+            .on_hover_text(
+                "serve the session's channels live (Foxglove WebSocket protocol): open ws://ADDRESS in Foxglove, or in PlotJuggler's Foxglove bridge",
+            )
+            .changed()
+        {
+            if on {
+                f.start();
+            } else {
+                f.stop();
+            }
+        }
+        let l = ui.label("at");
+        ui.add_enabled(
+            !f.running(),
+            egui::TextEdit::singleline(&mut f.addr).desired_width(130.0),
+        )
+        .labelled_by(l.id);
+    });
+    if let Some(b) = &f.bridge {
+        let s = b.stats();
+        ui.weak(format!(
+            "ws://{} — {} client(s), {} messages sent, {} missed by slow clients, {} copies dropped",
+            b.local_addr(),
+            s.clients.load(Ordering::Relaxed),
+            s.messages_sent.load(Ordering::Relaxed),
+            s.messages_lagged.load(Ordering::Relaxed),
+            f.mirror.dropped()
+        ));
+    }
+    if let Some(e) = &f.error {
+        ui.colored_label(egui::Color32::RED, e);
+    }
+}
