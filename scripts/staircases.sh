@@ -6,6 +6,7 @@
 # this VM freezes every thread for ~100 ms when both cores are busy.
 #
 #     scripts/staircases.sh [N=20] [LOG_DIR=logs/staircases]
+#     LOADRIG_RUN_ARGS="--loss-timeout-ms 50" scripts/staircases.sh   # extra `run` flags
 set -euo pipefail
 cd "$(dirname "$0")/.."
 n="${1:-20}"
@@ -18,7 +19,7 @@ for i in $(seq 1 "$n"); do
   out="$log_dir/run-$i.json"
   if "$bin" run --sim --mode torque-arc --lower device \
       --profile configs/profiles/staircase_0_10_0.toml --duration 14 \
-      --seed "$i" --log-dir "$log_dir" --json >"$out" 2>"$log_dir/run-$i.log"; then
+      --seed "$i" --log-dir "$log_dir" --json ${LOADRIG_RUN_ARGS:-} >"$out" 2>"$log_dir/run-$i.log"; then
     status=0
   else
     status=$?

@@ -46,6 +46,11 @@ pub struct HostStalls {
     pub seed: u64,
     /// Chance that a stall starts at any one frame.
     pub per_frame_probability: f64,
+    /// After a stall, step the controller once per frame missed (oldest
+    /// first, their commands not sent: they are stale) before the step on
+    /// the newest frame, instead of one step with the whole gap. The
+    /// session does the latter; `examples/stall_policy.rs` compares the two.
+    pub catch_up: bool,
 }
 
 impl HostStalls {
@@ -54,6 +59,7 @@ impl HostStalls {
         Self {
             seed,
             per_frame_probability: 0.003,
+            catch_up: false,
         }
     }
 }
@@ -293,6 +299,8 @@ pub fn run(
     let mut stalls = setup.host_stalls.as_ref().map(StallDraws::new);
     // Frames still to miss, the present one included.
     let mut stalled = 0usize;
+    let catch_up = setup.host_stalls.is_some_and(|s| s.catch_up);
+    let mut missed: Vec<Telemetry> = Vec::new();
     for _ in 0..frames {
         let m = control_io::measurement(&telemetry);
         let t_s = m.time_s - t0_s;
@@ -313,7 +321,16 @@ pub fn run(
             // Late: this frame waits in the port; the device keeps the
             // last set point.
             stalled -= 1;
+            if catch_up {
+                missed.push(telemetry);
+            }
         } else {
+            for old in missed.drain(..) {
+                let mo = control_io::measurement(&old);
+                let dt_s = mo.time_s - prev_time_s;
+                prev_time_s = mo.time_s;
+                let _stale = chain.step(&mo, &target(mo.time_s - t0_s), dt_s);
+            }
             let dt_s = m.time_s - prev_time_s;
             prev_time_s = m.time_s;
             let cmd = chain.step(&m, &tgt, dt_s);

@@ -920,7 +920,7 @@ fn staircase(trace: &Trace) -> Result<TorqueStaircase, RunError> {
 }
 
 /// Table 4's target (the paper's staircase, slewed) and its length, s.
-fn stair_spec() -> (TargetSpec, f64) {
+pub fn stair_spec() -> (TargetSpec, f64) {
     (
         TargetSpec::TorqueLevels {
             levels_nm: STAIRCASE_NM.to_vec(),
@@ -930,7 +930,7 @@ fn stair_spec() -> (TargetSpec, f64) {
     )
 }
 
-fn constant_spec() -> TargetSpec {
+pub fn constant_spec() -> TargetSpec {
     TargetSpec::TorqueLevels {
         levels_nm: vec![TORQUE_CONSTANT_NM],
         step_s: TORQUE_RUN_S,
