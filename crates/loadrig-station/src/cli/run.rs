@@ -85,8 +85,7 @@ pub struct RunArgs {
     #[arg(long, value_name = "NM")]
     pub clutch_nm: Option<f64>,
     /// The link counts as lost after this long without a valid frame, ms
-    /// (default 50, the device's watchdog period; 250 for --sim, whose
-    /// simulated rig shares this machine's CPU and stalls with it).
+    /// (default 50, the device's watchdog period; the simulated rig too).
     #[arg(long, value_name = "MS")]
     pub loss_timeout_ms: Option<u64>,
     /// Print the summary as one JSON object on stdout.
@@ -196,7 +195,6 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     };
     if let Some(ms) = args.loss_timeout_ms {
         config.connect.min_loss_timeout = Duration::from_millis(ms);
-        config.simulated_min_loss_timeout = Duration::from_millis(ms);
     }
     let mut session = Session::start(config).context("cannot start the session")?;
     let events = session

@@ -260,12 +260,6 @@ pub struct SessionConfig {
     pub recording: RecordingConfig,
     /// Handshake, heartbeat and loss detection of the first connect.
     pub connect: ConnectOptions,
-    /// `connect.min_loss_timeout` for the built-in simulated rig
-    /// ([`Port::Simulated`]): it shares this machine's CPU, and a loaded
-    /// machine starves it for tens of milliseconds at a time (its clock
-    /// then slips, so it cannot trip its own watchdog that way). Default
-    /// 250 ms; a real device gets `connect.min_loss_timeout` (50 ms).
-    pub simulated_min_loss_timeout: Duration,
     /// Handshake timeout of reconnect attempts (shorter, so that commands
     /// such as e-stop are taken promptly between attempts).
     pub reconnect_handshake_timeout: Duration,
@@ -297,7 +291,6 @@ impl SessionConfig {
             rig_config_toml: String::new(),
             recording: RecordingConfig::default(),
             connect: ConnectOptions::default(),
-            simulated_min_loss_timeout: Duration::from_millis(250),
             reconnect_handshake_timeout: Duration::from_millis(500),
             backoff: Backoff::default(),
             auto_reconnect: true,

@@ -207,7 +207,6 @@ pub(crate) struct Runtime {
     device_metadata: Option<std::collections::BTreeMap<String, String>>,
 
     connect_options: ConnectOptions,
-    simulated_min_loss_timeout: Duration,
     reconnect_handshake_timeout: Duration,
     backoff: Backoff,
     auto_reconnect: bool,
@@ -318,7 +317,6 @@ impl Runtime {
             opening: None,
             device_metadata: None,
             connect_options: c.connect,
-            simulated_min_loss_timeout: c.simulated_min_loss_timeout,
             reconnect_handshake_timeout: c.reconnect_handshake_timeout,
             backoff: c.backoff,
             auto_reconnect: c.auto_reconnect,
@@ -883,9 +881,6 @@ impl Runtime {
         let mut options = self.connect_options;
         if is_reconnect {
             options.handshake_timeout = self.reconnect_handshake_timeout;
-        }
-        if matches!(self.port, Some(PortSlot::Simulated { .. })) {
-            options.min_loss_timeout = self.simulated_min_loss_timeout;
         }
         // An e-stop asked for meanwhile (Session::estop sets the flag from
         // any thread) goes to the device at once, not after the handshake.
