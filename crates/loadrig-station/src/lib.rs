@@ -1,8 +1,10 @@
-//! The loadrig station: the CLI subcommands, the controllers' link to the
-//! rig ([`control_io`]) and the paper's experiments ([`experiments`]).
+//! The loadrig station: the live session ([`session`]), the controllers'
+//! link to the rig ([`control_io`]), the paper's experiments
+//! ([`experiments`]), characterization, reports and the Foxglove bridge.
+//! The command line that drives them is the `loadrig` binary's (`src/cli/`
+//! at the workspace root).
 
 pub mod characterize;
-pub mod cli;
 pub mod control_io;
 pub mod cpu;
 pub mod dirs;

@@ -89,12 +89,34 @@ impl eframe::App for EframeApp {
 
 /// Open the station window and run until it is closed. The session ends
 /// (drive disabled, recording finished) when the window closes.
+/// What `loadrig gui` was asked for (the binary's flags; every field
+/// optional: bare `loadrig` is the default).
+#[derive(Debug, Clone, Default)]
+pub struct GuiOptions {
+    /// Connect to the simulated rig at start.
+    pub sim: bool,
+    /// Connect to this serial port at start.
+    pub port: Option<String>,
+    pub baud: Option<u32>,
+    /// Open without connecting.
+    pub no_connect: bool,
+    pub mode: Option<loadrig_station::session::ControlMode>,
+    pub log_dir: Option<std::path::PathBuf>,
+    pub gains: Option<std::path::PathBuf>,
+    pub rig: Option<std::path::PathBuf>,
+    pub seed: Option<u64>,
+    /// Serve the Foxglove bridge at this address from the start.
+    pub foxglove: Option<String>,
+    /// "glow" or "wgpu".
+    pub renderer: Option<String>,
+}
+
 /// `loadrig gui` (and bare `loadrig`): the window with its flags, falling
 /// back on what it remembers from the last launch (port, mode, view), then
 /// on the defaults. A remembered serial port is selected but not connected
 /// to (a real bench is connected to only when asked: `--port`, or the
 /// Connect button); the simulated rig is connected to at once.
-pub fn run_gui(args: loadrig_station::cli::GuiArgs) -> anyhow::Result<()> {
+pub fn run_gui(args: GuiOptions) -> anyhow::Result<()> {
     use anyhow::Context as _;
     let mut options = RunOptions::default();
     let app = &mut options.app;
@@ -119,10 +141,7 @@ pub fn run_gui(args: loadrig_station::cli::GuiArgs) -> anyhow::Result<()> {
     if let Some(seed) = args.seed {
         app.sim_seed = seed;
     }
-    app.mode = args
-        .control_mode()?
-        .or(remembered.control_mode())
-        .unwrap_or(app.mode);
+    app.mode = args.mode.or(remembered.control_mode()).unwrap_or(app.mode);
     let baud = args
         .baud
         .or(remembered.baud)

@@ -38,7 +38,7 @@ use loadrig_control::LowerConfig;
 use loadrig_control::metrics::{self, Band, StepSpec, TimeWindow};
 
 /// What to tune.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Tunable {
     Pd,
     VsPid,
@@ -50,6 +50,26 @@ pub enum Tunable {
     ArcPd,
     /// VS-PID as the ARC's lower loop (ARC gains fixed).
     ArcVsPid,
+}
+
+impl Tunable {
+    /// Every one, with its command-line name.
+    pub const ALL: [(Tunable, &'static str); 6] = [
+        (Tunable::Pd, "pd"),
+        (Tunable::VsPid, "vs-pid"),
+        (Tunable::Arc, "arc"),
+        (Tunable::Device, "device"),
+        (Tunable::ArcPd, "arc-pd"),
+        (Tunable::ArcVsPid, "arc-vs-pid"),
+    ];
+
+    /// The one of this command-line name.
+    pub fn from_name(name: &str) -> Option<Tunable> {
+        Tunable::ALL
+            .iter()
+            .find(|(_, n)| *n == name)
+            .map(|(t, _)| *t)
+    }
 }
 
 /// One tunable gain: how to read it and write it in a gain set.

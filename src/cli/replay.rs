@@ -7,8 +7,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 use loadrig_record::Recording;
 
-use crate::experiments::replay::replay_recording;
-use crate::report::Report;
+use loadrig_station::experiments::replay::replay_recording;
+use loadrig_station::report::Report;
 
 #[derive(Debug, clap::Args)]
 pub struct ReplayArgs {

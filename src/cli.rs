@@ -1,4 +1,5 @@
-//! The `loadrig` command line: one file per subcommand under `cli/`.
+//! The `loadrig` command line: one file per subcommand under `cli/`; the
+//! libraries do the work (`loadrig_station`, `loadrig_ui` for `gui`).
 
 use clap::{Parser, Subcommand};
 
@@ -19,8 +20,7 @@ mod tune;
 #[derive(Debug, Parser)]
 #[command(name = "loadrig", version, about, long_about = None)]
 pub struct Cli {
-    /// What to do. (The `loadrig` binary opens the station window when it is
-    /// given no arguments at all; `loadrig-station` alone falls back to `sim`.)
+    /// What to do (none: open the station window, as `gui`).
     #[command(subcommand)]
     pub command: Option<Command>,
     /// More log lines on stderr: -v info, -vv debug (RUST_LOG, if set,
@@ -118,27 +118,17 @@ pub fn exit_code(result: &anyhow::Result<()>) -> u8 {
     }
 }
 
-/// Parse the command line and run the subcommand; `gui` has no window in
-/// this library (`loadrig-station` alone) and says so.
+/// Parse the command line and run the subcommand; no subcommand is `gui`.
 pub fn main() -> anyhow::Result<()> {
-    main_with(|_| {
-        anyhow::bail!(
-            "this build has no window: run the `loadrig` binary for `gui`, or use a headless subcommand"
-        )
-    })
-}
-
-/// [`main`], with the window for `gui` given by the caller (the `loadrig`
-/// binary passes `loadrig_ui`'s).
-pub fn main_with(gui: impl FnOnce(GuiArgs) -> anyhow::Result<()>) -> anyhow::Result<()> {
     let cli = Cli::parse();
     // The window installs its own log subscriber (a file and its messages
     // panel).
-    if !matches!(cli.command, Some(Command::Gui(_))) {
+    if !matches!(cli.command, None | Some(Command::Gui(_))) {
         init_logging(cli.verbose, cli.quiet);
     }
     match cli.command {
-        Some(Command::Gui(args)) => gui(args),
+        None => gui::run(GuiArgs::default()),
+        Some(Command::Gui(args)) => gui::run(args),
         Some(Command::Sim(args)) => sim::run(args),
         Some(Command::Reproduce(args)) => reproduce::run(args),
         Some(Command::Tune(args)) => tune::run(args),
@@ -148,15 +138,5 @@ pub fn main_with(gui: impl FnOnce(GuiArgs) -> anyhow::Result<()>) -> anyhow::Res
         Some(Command::Relay(args)) => relay::run(args),
         Some(Command::Characterize(args)) => characterize::run(args),
         Some(Command::Replay(args)) => replay::run(args),
-        None => {
-            eprintln!(
-                "no subcommand given: starting the simulated rig (`loadrig --help` lists the rest)"
-            );
-            sim::run(sim::SimArgs {
-                rig: None,
-                seed: 1,
-                protocol_version: None,
-            })
-        }
     }
 }

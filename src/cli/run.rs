@@ -1,5 +1,5 @@
 //! `loadrig run`: one headless run in real time on the session runtime
-//! (`crate::session`): connect, prepare (clutch and tare for torque
+//! (`loadrig_station::session`): connect, prepare (clutch and tare for torque
 //! loading), arm, follow a target or a profile for `--duration` seconds,
 //! disarm, and print the paper-style error figures of the recording.
 
@@ -15,11 +15,11 @@ use loadrig_control::{ProfileDefinition, Quantity, Target};
 use loadrig_record::Recording;
 use loadrig_sim::{RigParams, SimConfig};
 
-use crate::cpu;
-use crate::experiments::gains::GainSets;
-use crate::experiments::paper::{CLUTCH_HOLD_NM, CLUTCH_SETTLE_S};
-use crate::report::Report;
-use crate::session::{
+use loadrig_station::cpu;
+use loadrig_station::experiments::gains::GainSets;
+use loadrig_station::experiments::paper::{CLUTCH_HOLD_NM, CLUTCH_SETTLE_S};
+use loadrig_station::report::Report;
+use loadrig_station::session::{
     Command, CommandError, ControlMode, EventKind, Port, Session, SessionConfig, SessionEvent,
     Snapshot,
 };
@@ -36,7 +36,7 @@ pub struct RunArgs {
     #[arg(long, value_name = "PATH")]
     pub port: Option<String>,
     /// Baud rate of --port.
-    #[arg(long, default_value_t = crate::session::DEFAULT_BAUD)]
+    #[arg(long, default_value_t = loadrig_station::session::DEFAULT_BAUD)]
     pub baud: u32,
     /// The controller.
     #[arg(long, value_parser = ["position-pd", "position-vspid", "torque-arc"])]
@@ -181,12 +181,12 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             String::new()
         }
     });
-    config.recording.log_dir = crate::dirs::recordings_dir(args.log_dir.as_deref());
+    config.recording.log_dir = loadrig_station::dirs::recordings_dir(args.log_dir.as_deref());
     config.recording.path = args.record.clone();
     config.live_capacity = 0;
     let bridge = match &args.foxglove {
         Some(addr) => {
-            let (mirror, bridge) = crate::foxglove::start_with_mirror(addr)?;
+            let (mirror, bridge) = loadrig_station::foxglove::start_with_mirror(addr)?;
             config.recording.options.mirror = Some(mirror);
             eprintln!("Foxglove bridge on ws://{}", bridge.local_addr());
             Some(bridge)

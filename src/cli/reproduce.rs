@@ -8,9 +8,11 @@ use std::path::PathBuf;
 use anyhow::Context;
 use loadrig_sim::SimConfig;
 
-use crate::experiments::gains::GainSets;
-use crate::experiments::paper::{self, Options, Reproduction, TorqueHold, paper_figures as pf};
-use crate::experiments::plots;
+use loadrig_station::experiments::gains::GainSets;
+use loadrig_station::experiments::paper::{
+    self, Options, Reproduction, TorqueHold, paper_figures as pf,
+};
+use loadrig_station::experiments::plots;
 
 #[derive(Debug, clap::Args)]
 pub struct ReproduceArgs {

@@ -1,10 +1,9 @@
-//! `loadrig gui`: the station window's options. The window itself is in
-//! `loadrig-ui`, which this library cannot depend on: the binary runs it
-//! (see [`super::main_with`]).
+//! `loadrig gui`: the station window's flags, handed to
+//! `loadrig_ui::run_gui`.
 
 use std::path::PathBuf;
 
-use crate::session::ControlMode;
+use loadrig_station::session::ControlMode;
 
 #[derive(Debug, Clone, Default, clap::Args)]
 #[command(group(clap::ArgGroup::new("device").args(["sim", "port", "no_connect"])))]
@@ -62,4 +61,22 @@ impl GuiArgs {
             .map(|m| ControlMode::parse(m, self.lower.as_deref()).map_err(anyhow::Error::msg))
             .transpose()
     }
+}
+
+/// Open the window with these flags.
+pub fn run(args: GuiArgs) -> anyhow::Result<()> {
+    let mode = args.control_mode()?;
+    loadrig_ui::run_gui(loadrig_ui::GuiOptions {
+        sim: args.sim,
+        port: args.port,
+        baud: args.baud,
+        no_connect: args.no_connect,
+        mode,
+        log_dir: args.log_dir,
+        gains: args.gains,
+        rig: args.rig,
+        seed: args.seed,
+        foxglove: args.foxglove,
+        renderer: args.renderer,
+    })
 }

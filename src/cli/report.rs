@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 
-use crate::report::{
+use loadrig_station::report::{
     DEFAULT_HOLD_S, DEFAULT_MIN_SEGMENT_S, LinkFigures, Quantity, Report, ReportOptions,
 };
 

@@ -6,13 +6,21 @@ use std::path::PathBuf;
 use anyhow::Context;
 use loadrig_sim::SimConfig;
 
-use crate::experiments::gains::GainSets;
-use crate::experiments::tune::{self, Tunable};
+use loadrig_station::experiments::gains::GainSets;
+use loadrig_station::experiments::tune::{self, Tunable};
+
+/// The names `tune` takes (clap checks the argument against them before
+/// the map runs, so the map's fallback is never used).
+fn tunable_names() -> impl clap::builder::TypedValueParser<Value = Tunable> {
+    use clap::builder::TypedValueParser as _;
+    clap::builder::PossibleValuesParser::new(Tunable::ALL.map(|(_, name)| name))
+        .map(|name| Tunable::from_name(&name).unwrap_or(Tunable::Pd))
+}
 
 #[derive(Debug, clap::Args)]
 pub struct TuneArgs {
     /// Which controller's gains to sweep.
-    #[arg(value_enum)]
+    #[arg(value_parser = tunable_names())]
     pub controller: Tunable,
     /// Start from the gain files in this folder (default: configs/gains).
     #[arg(long, value_name = "DIR")]
@@ -78,11 +86,10 @@ pub fn run(args: TuneArgs) -> anyhow::Result<()> {
         println!("  {:<30} = {:.6}", p.name, (p.get)(&shown));
     }
     if let Some(dir) = &args.write {
-        use clap::ValueEnum as _;
-        let name = args.controller.to_possible_value().map_or_else(
-            || format!("{:?}", args.controller),
-            |v| v.get_name().to_string(),
-        );
+        let name = Tunable::ALL
+            .iter()
+            .find(|(t, _)| *t == args.controller)
+            .map_or_else(|| format!("{:?}", args.controller), |(_, n)| n.to_string());
         let rig = args
             .rig
             .as_ref()
