@@ -67,11 +67,9 @@ pub fn list_ports() -> Vec<PortEntry> {
                 .map(|p| PortEntry::Serial {
                     description: describe_port_type(&p.port_type),
                     usb: match &p.port_type {
-                        serialport::SerialPortType::UsbPort(u) => Some(crate::usb::UsbIdentity {
-                            vid: u.vid,
-                            pid: u.pid,
-                            serial: u.serial_number.clone().filter(|s| !s.is_empty()),
-                        }),
+                        serialport::SerialPortType::UsbPort(u) => {
+                            Some(crate::usb::UsbIdentity::of(u))
+                        }
                         _ => None,
                     },
                     path: p.port_name,

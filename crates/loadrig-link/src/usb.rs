@@ -15,6 +15,17 @@ pub struct UsbIdentity {
     pub serial: Option<String>,
 }
 
+impl UsbIdentity {
+    /// What `serialport` says about a USB port.
+    pub fn of(u: &serialport::UsbPortInfo) -> UsbIdentity {
+        UsbIdentity {
+            vid: u.vid,
+            pid: u.pid,
+            serial: u.serial_number.clone().filter(|s| !s.is_empty()),
+        }
+    }
+}
+
 impl fmt::Display for UsbIdentity {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(f, "{:04x}:{:04x}", self.vid, self.pid)?;
@@ -31,15 +42,8 @@ pub fn usb_ports() -> Vec<(String, UsbIdentity)> {
     serialport::available_ports()
         .unwrap_or_default()
         .into_iter()
-        .filter_map(|p| match p.port_type {
-            serialport::SerialPortType::UsbPort(u) => Some((
-                p.port_name,
-                UsbIdentity {
-                    vid: u.vid,
-                    pid: u.pid,
-                    serial: u.serial_number.filter(|s| !s.is_empty()),
-                },
-            )),
+        .filter_map(|p| match &p.port_type {
+            serialport::SerialPortType::UsbPort(u) => Some((p.port_name, UsbIdentity::of(u))),
             _ => None,
         })
         .collect()

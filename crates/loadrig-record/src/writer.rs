@@ -60,8 +60,8 @@ pub struct RecorderOptions {
     /// Also `fsync` the data at each flush, so that a power cut (not just a
     /// crash of the station) loses at most one flush interval. Default true.
     pub sync_to_disk: bool,
-    /// A copy of every record offered to a live consumer (the Foxglove
-    /// bridge) while it is switched on; None by default.
+    /// Every record handed on, once written, to a live consumer (the
+    /// Foxglove bridge) while it is switched on; None by default.
     pub mirror: Option<Mirror>,
 }
 
@@ -214,7 +214,6 @@ impl Recorder {
                 path,
                 capacity: options.queue_capacity,
                 start_time,
-                mirror: options.mirror.clone(),
             }),
         })
     }
@@ -247,9 +246,6 @@ impl RecorderHandle {
     /// fault event is not lost behind it.
     pub fn try_record(&self, record: impl Into<Record>) -> Result<(), RecordError> {
         let record = record.into();
-        if let Some(m) = &self.inner.mirror {
-            m.offer(&record);
-        }
         let essential = matches!(
             record.channel(),
             ChannelKind::Event | ChannelKind::Command | ChannelKind::Gains
@@ -405,7 +401,6 @@ struct Inner {
     path: PathBuf,
     capacity: usize,
     start_time: SystemTime,
-    mirror: Option<Mirror>,
 }
 
 impl Drop for Inner {
@@ -438,10 +433,11 @@ impl Shared {
     }
 }
 
-/// A live copy of the records, for a consumer beside the file (the
-/// Foxglove bridge): while switched on, each record is cloned into a
-/// bounded channel without waiting; when the consumer falls behind, copies
-/// are dropped and counted. Switched off, it costs one atomic load.
+/// The records live, for a consumer beside the file (the Foxglove bridge):
+/// while switched on, the writer thread hands each record on, once it has
+/// written it, into a bounded channel without waiting; when the consumer
+/// falls behind, records are dropped and counted. The producer (the control
+/// thread) does nothing more for it.
 #[derive(Debug, Clone)]
 pub struct Mirror {
     tx: SyncSender<Record>,
@@ -482,13 +478,21 @@ impl Mirror {
         self.dropped.load(Ordering::Relaxed)
     }
 
-    fn offer(&self, record: &Record) {
+    fn forward(&self, record: Record) {
         if self.on.load(Ordering::Relaxed)
-            && let Err(TrySendError::Full(_)) = self.tx.try_send(record.clone())
+            && let Err(TrySendError::Full(_)) = self.tx.try_send(record)
         {
             self.dropped.fetch_add(1, Ordering::Relaxed);
         }
     }
+}
+
+/// The MCAP log time of session time `t_s`: the session's start plus it.
+fn log_time_ns(start_ns: u64, t_s: f64) -> u64 {
+    // NaN -> 0 offset, huge values saturate: both are safe casts.
+    let offset_ns = (t_s * 1e9).round() as i64;
+    let start = i64::try_from(start_ns).unwrap_or(i64::MAX);
+    u64::try_from(start.saturating_add(offset_ns)).unwrap_or(0)
 }
 
 /// What a new file begins with after its channels.
@@ -515,9 +519,7 @@ pub struct FileAttachment {
 
 impl FileAttachment {
     fn to_mcap(&self, start_ns: u64) -> mcap::Attachment<'_> {
-        let offset_ns = (self.t_s * 1e9).round() as i64;
-        let start = i64::try_from(start_ns).unwrap_or(i64::MAX);
-        let log_time = u64::try_from(start.saturating_add(offset_ns)).unwrap_or(0);
+        let log_time = log_time_ns(start_ns, self.t_s);
         mcap::Attachment {
             log_time,
             create_time: log_time,
@@ -560,6 +562,8 @@ struct Sink {
     dirty: bool,
     /// Set once a write failed; everything after is dropped.
     failed: Option<String>,
+    /// Where each record goes on after it is written (the live bridge).
+    mirror: Option<Mirror>,
 }
 
 impl Sink {
@@ -645,6 +649,7 @@ impl Sink {
             shared,
             dirty: false,
             failed: None,
+            mirror: options.mirror.clone(),
         })
     }
 
@@ -675,6 +680,10 @@ impl Sink {
                     } else {
                         let result = self.write(&record);
                         self.check(result);
+                    }
+                    // Live consumers go on even when the file failed.
+                    if let Some(m) = &self.mirror {
+                        m.forward(record);
                     }
                 }
                 Cmd::Metadata(metadata) => {
@@ -738,10 +747,7 @@ impl Sink {
     }
 
     fn log_time(&self, t_s: f64) -> u64 {
-        // NaN -> 0 offset, huge values saturate: both are safe casts.
-        let offset_ns = (t_s * 1e9).round() as i64;
-        let start = i64::try_from(self.start_ns).unwrap_or(i64::MAX);
-        u64::try_from(start.saturating_add(offset_ns)).unwrap_or(0)
+        log_time_ns(self.start_ns, t_s)
     }
 
     fn write(&mut self, record: &Record) -> Result<(), WriteError> {
@@ -932,7 +938,6 @@ mod tests {
                 path: PathBuf::from("stalled.mcap"),
                 capacity,
                 start_time: SystemTime::UNIX_EPOCH,
-                mirror: None,
             }),
         };
         (handle, rx)

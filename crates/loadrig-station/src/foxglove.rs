@@ -12,11 +12,12 @@
 //! `subscribe` / `unsubscribe`, and binary message data (opcode 1,
 //! subscription id, timestamp in ns, the JSON payload).
 //!
-//! Data comes from the recorder's [`Mirror`]: a copy of each record the
-//! control thread hands the recorder, taken off its thread by a bounded
-//! channel. Nothing here runs on the control thread; a record is turned
-//! into JSON only when some client subscribed to its channel, and a client
-//! that falls behind loses messages (counted) instead of slowing anyone.
+//! Data comes from the recorder's [`Mirror`]: the recorder's writer thread
+//! hands each record on once it has written it, through a bounded channel.
+//! Nothing here runs on the control thread, nor costs it anything; a
+//! record is turned into JSON only when some client subscribed to its
+//! channel, and a client that falls behind loses messages (counted) instead
+//! of slowing anyone.
 
 use std::collections::HashMap;
 use std::net::SocketAddr;

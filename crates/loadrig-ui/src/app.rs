@@ -82,7 +82,7 @@ impl Default for AppOptions {
             export_dir: loadrig_station::dirs::exports_dir(&logs_dir),
             logs_dir,
             gains_dir: None,
-            presets_dir: default_presets_dir(),
+            presets_dir: loadrig_station::dirs::presets_dir(),
             profiles_dir: "configs/profiles".into(),
             mode: ControlMode::PositionVsPid,
             sim_seed: 1,
@@ -126,12 +126,6 @@ pub fn is_software_renderer(name: &str) -> bool {
     .any(|s| n.contains(s))
 }
 
-/// The presets folder: `<config dir>/presets` (the `directories` crate),
-/// `presets` in the working folder where the platform has none.
-pub fn default_presets_dir() -> PathBuf {
-    loadrig_station::dirs::presets_dir()
-}
-
 /// Which view fills the window.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum View {
@@ -169,6 +163,18 @@ pub struct ConnectionState {
     /// [`crate::panels::connection::RELIST_EVERY`] while disconnected, so
     /// that a device plugged in appears).
     pub listed_at: Instant,
+}
+
+impl ConnectionState {
+    /// The serial port selected, listed or typed (trimmed; maybe empty),
+    /// or None for the simulated rig.
+    pub fn selected_path(&self) -> Option<String> {
+        match self.ports.get(self.selected) {
+            Some(PortEntry::Simulated) => None,
+            Some(PortEntry::Serial { path, .. }) => Some(path.clone()),
+            None => Some(self.custom_path.trim().to_string()),
+        }
+    }
 }
 
 /// The operate panel's typed fields.

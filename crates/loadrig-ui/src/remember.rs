@@ -6,7 +6,6 @@
 
 use std::path::{Path, PathBuf};
 
-use loadrig_link::PortEntry;
 use loadrig_station::session::ControlMode;
 use serde::{Deserialize, Serialize};
 
@@ -63,10 +62,9 @@ impl Remembered {
     /// What the window shows now.
     pub fn of(app: &StationApp) -> Remembered {
         let c = &app.connection;
-        let port = match c.ports.get(c.selected) {
-            Some(PortEntry::Simulated) => Some(SIMULATED.to_string()),
-            Some(PortEntry::Serial { path, .. }) => Some(path.clone()),
-            None => Some(c.custom_path.trim().to_string()).filter(|p| !p.is_empty()),
+        let port = match c.selected_path() {
+            None => Some(SIMULATED.to_string()),
+            Some(path) => Some(path).filter(|p| !p.is_empty()),
         };
         let mode = app.operate.mode;
         Remembered {

@@ -182,14 +182,15 @@ impl Job {
 
 /// Run jobs on `threads` workers; results in job order.
 pub fn run_jobs(jobs: &[Job], threads: usize) -> Vec<Result<Trace, RunError>> {
-    run_jobs_telling(jobs, threads, &|_| {})
+    run_jobs_telling(jobs, threads, &|_, _| {})
 }
 
-/// [`run_jobs`], calling `done(n)` after each run with the runs done so far.
+/// [`run_jobs`], calling `done(n, total)` after each run with the runs done
+/// so far and the runs in all.
 pub fn run_jobs_telling(
     jobs: &[Job],
     threads: usize,
-    done: &(dyn Fn(usize) + Sync),
+    done: &(dyn Fn(usize, usize) + Sync),
 ) -> Vec<Result<Trace, RunError>> {
     let next = std::sync::atomic::AtomicUsize::new(0);
     let finished = std::sync::atomic::AtomicUsize::new(0);
@@ -208,7 +209,8 @@ pub fn run_jobs_telling(
                     if let Ok(mut slots) = slots.lock() {
                         slots[i] = Some(r);
                     }
-                    done(finished.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+                    let n = finished.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+                    done(n, jobs.len());
                 }
             });
         }
@@ -494,7 +496,7 @@ fn robustness(
         .iter()
         .map(|j| j.setup.duration_s + j.setup.settle_s)
         .sum();
-    let results = run_jobs_telling(&all, threads, &|n| progress(n, all.len()));
+    let results = run_jobs_telling(&all, threads, progress);
     let mut rows = Vec::new();
     let mut at = 0;
     for (controller, experiment, host_stalls, jobs) in &cases {
@@ -1009,15 +1011,15 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
                 / sim.rig.simulation.step_s.recip()
         })
         .sum();
-    let tell = |phase: &'static str, total: usize| {
-        let progress = opts.progress.clone();
-        move |n: usize| {
-            if let Some(p) = &progress {
+    // Progress of one phase, for `run_jobs_telling`.
+    let tell = |phase: &'static str| {
+        move |n: usize, total: usize| {
+            if let Some(p) = &opts.progress {
                 (p.0)(phase, n, total)
             }
         }
     };
-    let results = run_jobs_telling(&jobs, opts.threads, &tell("experiments", jobs.len()));
+    let results = run_jobs_telling(&jobs, opts.threads, &tell("experiments"));
     let mut traces = Vec::with_capacity(results.len());
     for (r, job) in results.into_iter().zip(&jobs) {
         traces.push(r.map_err(|e| RunError::Job {
@@ -1134,12 +1136,7 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
         rows,
     };
 
-    let robustness_progress = |n: usize, total: usize| {
-        if let Some(p) = &opts.progress {
-            (p.0)("robustness", n, total)
-        }
-    };
-    let (robustness, robustness_time_s) = robustness(sim, g, opts.threads, &robustness_progress);
+    let (robustness, robustness_time_s) = robustness(sim, g, opts.threads, &tell("robustness"));
 
     // The hold ripple and the other lower-loop strategy: runs that may stop
     // the drive without stopping the reproduction (a finding, reported).
@@ -1151,11 +1148,7 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
         .iter()
         .map(|j| j.setup.duration_s + j.setup.settle_s)
         .sum();
-    let extra_results = run_jobs_telling(
-        &extra,
-        opts.threads,
-        &tell("hold ripple and cascade", extra.len()),
-    );
+    let extra_results = run_jobs_telling(&extra, opts.threads, &tell("hold ripple and cascade"));
     let mut hold_ripples = Vec::new();
     for ((name, mounted, job), r) in ripple_jobs.iter().zip(&extra_results) {
         match r {

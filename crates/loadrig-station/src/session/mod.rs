@@ -158,7 +158,7 @@ impl Session {
                 tared: false,
                 profile: None,
                 recording: RecordingStatus {
-                    path: path_arc,
+                    path: path_arc.clone(),
                     size_bytes: 0,
                     duration_s: 0.0,
                     dropped_records: 0,
@@ -178,6 +178,7 @@ impl Session {
             live_tx,
             events_tx,
             recorder,
+            recording_path: path_arc,
             plan,
             config,
             chain_config,

@@ -289,6 +289,8 @@ pub(crate) struct RuntimeParts {
     pub events_tx: SyncSender<SessionEvent>,
     /// None for a session that records from its first connect.
     pub recorder: Option<RecorderHandle>,
+    /// Its path (empty without a recorder), as published at the start.
+    pub recording_path: Arc<Path>,
     pub plan: super::RecordingPlan,
     pub config: super::SessionConfig,
     pub chain_config: ChainConfig,
@@ -299,10 +301,6 @@ impl Runtime {
     pub(crate) fn new(p: RuntimeParts) -> Runtime {
         let c = p.config;
         let now = Instant::now();
-        let recording_path: Arc<Path> = p
-            .recorder
-            .as_ref()
-            .map_or_else(|| Path::new("").into(), |r| r.path().into());
         Runtime {
             epoch: p.epoch,
             rx: p.rx,
@@ -310,7 +308,7 @@ impl Runtime {
             live_tx: p.live_tx,
             events_tx: p.events_tx,
             recorder: p.recorder,
-            recording_path,
+            recording_path: p.recording_path,
             plan: p.plan,
             recording_started_s: 0.0,
             finishing: Vec::new(),
@@ -1558,22 +1556,22 @@ impl Runtime {
         let Some(opening) = &self.opening else {
             return;
         };
-        let got = if wait {
-            opening.rx.recv_timeout(FINISH_WAIT).map_err(|e| match e {
-                RecvTimeoutError::Timeout => TryRecvError::Empty,
-                RecvTimeoutError::Disconnected => TryRecvError::Disconnected,
-            })
+        let stopped = || Err("its thread stopped".to_string());
+        let result = if wait {
+            match opening.rx.recv_timeout(FINISH_WAIT) {
+                Ok(r) => r,
+                Err(RecvTimeoutError::Timeout) => Err(format!(
+                    "the new file was not open after {} s",
+                    FINISH_WAIT.as_secs()
+                )),
+                Err(RecvTimeoutError::Disconnected) => stopped(),
+            }
         } else {
-            opening.rx.try_recv()
-        };
-        let result = match got {
-            Err(TryRecvError::Empty) if !wait => return,
-            Err(TryRecvError::Empty) => Err(format!(
-                "the new file was not open after {} s",
-                FINISH_WAIT.as_secs()
-            )),
-            Err(TryRecvError::Disconnected) => Err("its thread stopped".to_string()),
-            Ok(r) => r,
+            match opening.rx.try_recv() {
+                Ok(r) => r,
+                Err(TryRecvError::Empty) => return,
+                Err(TryRecvError::Disconnected) => stopped(),
+            }
         };
         let Some(opening) = self.opening.take() else {
             return;
@@ -1604,8 +1602,8 @@ impl Runtime {
                 next_path.display()
             ),
         );
-        let previous_path = std::mem::replace(&mut self.recording_path, next_path);
-        if let Some(old) = self.recorder.replace(next) {
+        let (previous_path, old) = self.begin_file(next);
+        if let Some(old) = old {
             let name = previous_path.clone();
             let finishing = std::thread::Builder::new()
                 .name("loadrig-finish-recording".into())
@@ -1623,9 +1621,6 @@ impl Runtime {
                 )),
             }
         }
-        self.recording_size_bytes = 0;
-        self.recording_error = None;
-        self.recording_started_s = self.now_s();
         self.event(
             EventKind::Recording,
             format!(
@@ -1633,13 +1628,30 @@ impl Runtime {
                 previous_path.display()
             ),
         );
+        self.record_file_start();
+        // Published before the command is answered: whoever asked sees the
+        // new file's name at once.
+        self.publish();
+    }
+
+    /// Make `next` the present file (its size, error and start reset); the
+    /// previous file's path and handle (None before the first file).
+    fn begin_file(&mut self, next: RecorderHandle) -> (Arc<Path>, Option<RecorderHandle>) {
+        let previous_path = std::mem::replace(&mut self.recording_path, next.path().into());
+        let old = self.recorder.replace(next);
+        self.recording_size_bytes = 0;
+        self.recording_error = None;
+        self.recording_started_s = self.now_s();
+        (previous_path, old)
+    }
+
+    /// What every file holds from its start: the gains in force, and the
+    /// device's handshake of the last connect (if there was one).
+    fn record_file_start(&self) {
         self.record_gains();
         if let (Some(r), Some(meta)) = (&self.recorder, &self.device_metadata) {
             let _ = r.try_write_metadata(loadrig_record::metadata_names::DEVICE, meta.clone());
         }
-        // Published before the command is answered: whoever asked sees the
-        // new file's name at once.
-        self.publish();
     }
 
     /// Begin the session's first file (a session that records from its
@@ -1651,12 +1663,8 @@ impl Runtime {
             .open(self.mode, &self.chain_config, &self.servo_gains)
         {
             Ok(r) => {
-                self.recording_path = r.path().into();
-                self.recorder = Some(r);
-                self.recording_size_bytes = 0;
-                self.recording_error = None;
-                self.recording_started_s = self.now_s();
-                self.record_gains();
+                self.begin_file(r);
+                self.record_file_start();
                 self.event(
                     EventKind::Recording,
                     format!("recording to {}", self.recording_path.display()),

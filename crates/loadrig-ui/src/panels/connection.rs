@@ -15,26 +15,15 @@ pub fn selected_port(app: &StationApp) -> Result<Port, String> {
     let baud: u32 = baud.parse().ok().filter(|b| *b > 0).ok_or_else(|| {
         format!("the baud rate {baud:?} is not a whole number above 0: type e.g. 921600")
     })?;
-    match c.ports.get(c.selected) {
-        Some(PortEntry::Simulated) => Ok(Port::Simulated {
+    match c.selected_path() {
+        None => Ok(Port::Simulated {
             config: Box::new(app.options.sim_config.clone()),
             seed: app.options.sim_seed,
         }),
-        Some(PortEntry::Serial { path, .. }) => Ok(Port::Serial {
-            path: path.clone(),
-            baud,
-        }),
-        None => {
-            let path = c.custom_path.trim();
-            if path.is_empty() {
-                Err("type the path of the serial port (e.g. /dev/ttyACM0 or /dev/pts/3)".into())
-            } else {
-                Ok(Port::Serial {
-                    path: path.to_string(),
-                    baud,
-                })
-            }
+        Some(path) if path.is_empty() => {
+            Err("type the path of the serial port (e.g. /dev/ttyACM0 or /dev/pts/3)".into())
         }
+        Some(path) => Ok(Port::Serial { path, baud }),
     }
 }
 
@@ -52,27 +41,23 @@ pub const RELIST_EVERY: std::time::Duration = std::time::Duration::from_secs(2);
 /// and selecting a listed port whose path was typed.
 pub fn relist_ports(app: &mut StationApp) {
     let c = &mut app.connection;
-    let kept = match c.ports.get(c.selected) {
-        Some(PortEntry::Simulated) => Some(None),
-        Some(PortEntry::Serial { path, .. }) => Some(Some(path.clone())),
-        None => None,
-    };
+    let kept = c.selected_path();
+    let was_listed = c.selected < c.ports.len();
     let ports = loadrig_link::list_ports();
-    let typed = c.custom_path.trim().to_string();
-    let find = |want: &str| {
-        ports
+    c.selected = match kept {
+        None => 0,
+        Some(want) => ports
             .iter()
-            .position(|p| matches!(p, PortEntry::Serial { path, .. } if path == want))
-    };
-    c.selected = match &kept {
-        Some(None) => 0,
-        Some(Some(path)) => find(path).unwrap_or_else(|| {
-            // It is gone: keep it as a typed path, so that it is not
-            // silently swapped for another port.
-            c.custom_path = path.clone();
-            ports.len()
-        }),
-        None => find(&typed).unwrap_or(ports.len()),
+            .position(|p| matches!(p, PortEntry::Serial { path, .. } if *path == want))
+            .unwrap_or_else(|| {
+                // A listed port that is gone stays as a typed path, so that
+                // it is not silently swapped for another port (a typed
+                // path stays as typed).
+                if was_listed {
+                    c.custom_path = want;
+                }
+                ports.len()
+            }),
     };
     c.ports = ports;
     c.listed_at = std::time::Instant::now();
