@@ -87,6 +87,21 @@ pub enum RecordError {
     #[error("{} holds nothing readable: {damage}", path.display())]
     Damaged { path: PathBuf, damage: Damage },
 
+    /// The file has no summary to open it by (it was not finished):
+    /// read it whole with `Recording::open`.
+    #[error(
+        "{} cannot be opened by its index: {reason}; it is read whole instead (Recording::open)",
+        path.display()
+    )]
+    NoIndex { path: PathBuf, reason: String },
+
+    /// The overview attachment does not read.
+    #[error(
+        "the overview attached to {} is unusable: {reason}; the recording can still be read whole (Recording::open)",
+        path.display()
+    )]
+    BadOverview { path: PathBuf, reason: String },
+
     /// The metadata records do not have the layout `SessionMetadata` expects.
     #[error(
         "the recording's session metadata is unusable: {reason}; the file was not written by loadrig-record, or by an incompatible version"

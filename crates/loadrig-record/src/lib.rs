@@ -13,6 +13,12 @@
 //!   the bytes it holds and [`MAX_RECORD_BYTES`] before it is used: a corrupt
 //!   or hostile file is an error ([`Damage`]), never a huge allocation.
 //!
+//! - When it finishes, the recorder attaches an [`Overview`] (min and max of
+//!   the plotted signals per time bucket); [`IndexedRecording::open`] maps
+//!   a finished file and reads its summary, metadata and overview without
+//!   the data, and [`IndexedRecording::read_range`] the chunks of one time
+//!   range: a long recording opens at once.
+//!
 //! One channel per record type (see [`ChannelKind`]); payloads are JSON
 //! (message encoding "json") with a JSON Schema per channel (schema encoding
 //! "jsonschema"), so Foxglove and the other MCAP tools open the files as they
@@ -34,18 +40,22 @@
 //! ```
 
 mod error;
+mod index;
 mod metadata;
 mod nan;
+pub mod overview;
 mod reader;
 mod records;
 mod schema;
 mod writer;
 
 pub use error::{Damage, RecordError};
+pub use index::IndexedRecording;
 pub use metadata::{
     SessionMetadata, compact_utc, default_path, default_path_at, names as metadata_names,
     rfc3339_utc,
 };
+pub use overview::Overview;
 pub use reader::{AttachedFile, ChannelInfo, MAX_RECORD_BYTES, ReadStatus, Stamped};
 pub use records::{
     ArcInternals, ChannelKind, Event, FoxgloveTime, GainChange, LinkStats, LogMessage, LowerLoop,

@@ -8,6 +8,7 @@ use mcap::records::{Record as McapRecord, op};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
 use crate::metadata::names;
+use crate::records::CHANNEL_COUNT;
 use crate::schema::MESSAGE_ENCODING;
 use crate::writer::MAX_CHUNK_SIZE;
 use crate::{ChannelKind, Damage, RecordError, Recording, SessionMetadata};
@@ -27,7 +28,7 @@ use crate::{ChannelKind, Damage, RecordError, Recording, SessionMetadata};
 pub const MAX_RECORD_BYTES: u64 = MAX_CHUNK_SIZE + 64 * 1024 * 1024;
 
 /// An MCAP record's opcode (1 byte) and length (u64).
-const OPCODE_AND_LENGTH_BYTES: usize = 9;
+pub(crate) const OPCODE_AND_LENGTH_BYTES: usize = 9;
 
 /// One message's value with its MCAP log time.
 #[derive(Debug, Clone, PartialEq)]
@@ -118,15 +119,7 @@ impl Recording {
                 },
             });
         }
-        let mut reading = Reading {
-            recording: Recording {
-                path: path.to_path_buf(),
-                ..Recording::default()
-            },
-            channels: HashMap::new(),
-            schemas: HashMap::new(),
-            records_after_header: 0,
-        };
+        let mut reading = Reading::new(path);
         reading.recording.status.summary_present = summary_present(bytes);
 
         match read_data_section(bytes, &mut reading) {
@@ -185,17 +178,36 @@ impl Recording {
 }
 
 /// The state of one read: the recording so far and the channels seen.
-struct Reading {
-    recording: Recording,
+pub(crate) struct Reading {
+    pub(crate) recording: Recording,
     /// Channel id -> (index into recording.channels, known loadrig channel).
     channels: HashMap<u16, (usize, Option<ChannelKind>)>,
     schemas: HashMap<u16, (String, String, String)>,
     /// Records read after the file's header record.
     records_after_header: u64,
+    /// The channels whose messages are decoded (by [`ChannelKind::index`]);
+    /// the others are counted only.
+    pub(crate) decode: [bool; CHANNEL_COUNT],
 }
 
 impl Reading {
-    fn apply(&mut self, record: McapRecord<'_>) {
+    /// A read of the file at `path` from nothing.
+    pub(crate) fn new(path: &Path) -> Reading {
+        Reading {
+            recording: Recording {
+                path: path.to_path_buf(),
+                ..Recording::default()
+            },
+            channels: HashMap::new(),
+            schemas: HashMap::new(),
+            records_after_header: 0,
+            decode: [true; CHANNEL_COUNT],
+        }
+    }
+}
+
+impl Reading {
+    pub(crate) fn apply(&mut self, record: McapRecord<'_>) {
         let recording = &mut self.recording;
         match record {
             McapRecord::Schema { header, data } => {
@@ -243,6 +255,9 @@ impl Reading {
                     recording.status.unknown_messages += 1;
                     return;
                 };
+                if !self.decode[kind.index()] {
+                    return;
+                }
                 if let Err(e) = recording.push_json(kind, header.log_time, &data) {
                     recording.status.undecodable_messages += 1;
                     if recording.status.first_decode_error.is_none() {
@@ -291,6 +306,8 @@ fn read_data_section(bytes: &[u8], reading: &mut Reading) -> Result<DataSection,
                 }
             }
             op::ATTACHMENT => match attachment(body) {
+                // The recorder's own: read by `IndexedRecording::overview`.
+                Some(a) if a.name == crate::overview::OVERVIEW_ATTACHMENT => {}
                 Some(a) => reading.recording.attachments.push(a),
                 None => reading.recording.status.malformed_attachments += 1,
             },
@@ -324,7 +341,7 @@ pub struct AttachedFile {
 /// An attachment record's body, every length checked against the bytes
 /// there (mcap's own parser is not used on these: it can panic on a short
 /// one); None when it does not add up.
-fn attachment(body: &[u8]) -> Option<AttachedFile> {
+pub(crate) fn attachment(body: &[u8]) -> Option<AttachedFile> {
     fn take<'a>(b: &mut &'a [u8], n: usize) -> Option<&'a [u8]> {
         if b.len() < n {
             return None;
@@ -358,42 +375,41 @@ fn attachment(body: &[u8]) -> Option<AttachedFile> {
 }
 
 /// True when the file ends with a summary section, a footer record pointing
-/// at it and the magic bytes: the recorder finished it. Walks the summary's
-/// records without parsing them (mcap's summary reader parses every one).
-fn summary_present(bytes: &[u8]) -> bool {
+/// at it and the magic bytes: the recorder finished it.
+pub(crate) fn summary_present(bytes: &[u8]) -> bool {
+    summary_bounds(bytes).is_some()
+}
+
+/// Where the summary section starts and the footer record is, when the file
+/// ends with a summary, a footer pointing at it and the magic bytes. Walks
+/// the summary's records without parsing them (mcap's summary reader
+/// parses every one).
+pub(crate) fn summary_bounds(bytes: &[u8]) -> Option<(usize, usize)> {
     /// A footer record: opcode, length, summary start, summary offset start, CRC.
     const FOOTER_RECORD_BYTES: usize = OPCODE_AND_LENGTH_BYTES + 8 + 8 + 4;
-    let Some(footer_at) = bytes
+    let footer_at = bytes
         .len()
         .checked_sub(mcap::MAGIC.len() + FOOTER_RECORD_BYTES)
-        .filter(|&at| at >= mcap::MAGIC.len() && bytes.ends_with(mcap::MAGIC))
-    else {
-        return false;
-    };
+        .filter(|&at| at >= mcap::MAGIC.len() && bytes.ends_with(mcap::MAGIC))?;
     let Ok((op::FOOTER, footer)) = frame(bytes, footer_at) else {
-        return false;
+        return None;
     };
-    let Some(summary_start) = footer
+    let summary_start = footer
         .first_chunk::<8>()
         .map(|start| u64::from_le_bytes(*start))
         .and_then(|start| usize::try_from(start).ok())
-        .filter(|&start| start >= mcap::MAGIC.len() && start < footer_at)
-    else {
-        return false;
-    };
+        .filter(|&start| start >= mcap::MAGIC.len() && start < footer_at)?;
     let mut at = summary_start;
     while at < footer_at {
-        match frame(bytes, at) {
-            Ok((_, body)) => at += OPCODE_AND_LENGTH_BYTES + body.len(),
-            Err(_) => return false,
-        }
+        let (_, body) = frame(bytes, at).ok()?;
+        at += OPCODE_AND_LENGTH_BYTES + body.len();
     }
-    at == footer_at
+    (at == footer_at).then_some((summary_start, footer_at))
 }
 
 /// The opcode and body of the record at `at`, its declared length checked
 /// against the bytes left in the file and against [`MAX_RECORD_BYTES`].
-fn frame(bytes: &[u8], at: usize) -> Result<(u8, &[u8]), Damage> {
+pub(crate) fn frame(bytes: &[u8], at: usize) -> Result<(u8, &[u8]), Damage> {
     let rest = bytes.get(at..).unwrap_or_default();
     let Some((&[opcode, l0, l1, l2, l3, l4, l5, l6, l7], body_and_more)) =
         rest.split_first_chunk::<OPCODE_AND_LENGTH_BYTES>()
@@ -432,7 +448,11 @@ fn frame(bytes: &[u8], at: usize) -> Result<(u8, &[u8]), Damage> {
 /// The records of the chunk record `chunk` (opcode and length included) at
 /// byte `at`, `body` its body. Its sizes are checked before anything is
 /// decompressed; every record inside is bounded by the chunk's sizes.
-fn read_chunk(chunk: &[u8], at: u64, body: &[u8]) -> Result<Vec<McapRecord<'static>>, Damage> {
+pub(crate) fn read_chunk(
+    chunk: &[u8],
+    at: u64,
+    body: &[u8],
+) -> Result<Vec<McapRecord<'static>>, Damage> {
     let malformed = |reason: String| Damage::Malformed {
         what: "chunk".into(),
         at_byte: at,
@@ -451,10 +471,16 @@ fn read_chunk(chunk: &[u8], at: u64, body: &[u8]) -> Result<Vec<McapRecord<'stat
     let compression = match header.compression.as_str() {
         "" => "uncompressed",
         "zstd" => "zstd",
-        "lz4" => "lz4",
+        // mcap's lz4 is a C build for a format loadrig never writes: not
+        // built. Such a file from another tool: `mcap compress` it to zstd.
+        "lz4" => {
+            return Err(malformed(
+                "lz4 compression is not supported by this build (loadrig writes zstd or none); recompress the file with `mcap compress --compression zstd`".into(),
+            ));
+        }
         other => {
             return Err(malformed(format!(
-                "unknown compression `{other}` (loadrig writes zstd, lz4 or none)"
+                "unknown compression `{other}` (loadrig writes zstd or none)"
             )));
         }
     };
@@ -538,7 +564,7 @@ fn chunk_damage(e: McapError, at: u64, compression: &str, limit_bytes: u64) -> D
 }
 
 /// The record type of an opcode, for people.
-fn record_name(opcode: u8) -> &'static str {
+pub(crate) fn record_name(opcode: u8) -> &'static str {
     match opcode {
         op::HEADER => "header",
         op::FOOTER => "footer",

@@ -32,8 +32,6 @@ pub enum Compression {
     /// zstd (the default): small files, fast enough for the station's rates.
     #[default]
     Zstd,
-    /// lz4: faster, larger.
-    Lz4,
     /// No compression.
     None,
 }
@@ -564,6 +562,8 @@ struct Sink {
     failed: Option<String>,
     /// Where each record goes on after it is written (the live bridge).
     mirror: Option<Mirror>,
+    /// The plotted signals' extremes, attached when the file is finished.
+    overview: crate::Overview,
 }
 
 impl Sink {
@@ -582,7 +582,6 @@ impl Sink {
         } = *begin;
         let compression = match options.compression {
             Compression::Zstd => Some(mcap::Compression::Zstd),
-            Compression::Lz4 => Some(mcap::Compression::Lz4),
             Compression::None => None,
         };
         let write_options = mcap::WriteOptions::new()
@@ -650,6 +649,7 @@ impl Sink {
             dirty: false,
             failed: None,
             mirror: options.mirror.clone(),
+            overview: crate::Overview::default(),
         })
     }
 
@@ -764,6 +764,7 @@ impl Sink {
         }
         let log_time = self.log_time(t_s);
         self.write_message(record.channel(), log_time)?;
+        self.overview.add(record);
         if let Record::Event(event) = record {
             self.scratch.clear();
             serde_json::to_writer(&mut self.scratch, &LogMessage::of_event(event, log_time))?;
@@ -873,6 +874,13 @@ impl Sink {
             name: names::RECORDER.into(),
             metadata: recorder,
         })?;
+        let overview = FileAttachment {
+            name: crate::overview::OVERVIEW_ATTACHMENT.into(),
+            media_type: crate::overview::OVERVIEW_MEDIA_TYPE.into(),
+            t_s: self.latest_t_s,
+            data: self.overview.to_json(),
+        };
+        self.writer.attach(&overview.to_mcap(self.start_ns))?;
 
         self.writer.finish()?;
         let buffered = self.writer.into_inner();

@@ -424,6 +424,16 @@ fn truncated_recordings_still_report_with_a_warning() {
     .expect("recorded");
     let full = Report::open(&path, &ReportOptions::default()).expect("full report");
     let bytes = std::fs::read(&path).expect("read back");
+    // Where the last chunk ends: a cut after it (in the metadata, the
+    // overview attachment or the summary) loses no telemetry.
+    let data_end = mcap::Summary::read(&bytes[..])
+        .expect("summary")
+        .expect("present")
+        .chunk_indexes
+        .iter()
+        .map(|c| c.chunk_start_offset + c.chunk_length)
+        .max()
+        .expect("chunks") as usize;
     let mut with_segments = 0;
     for percent in [1, 5, 10, 20, 35, 50, 65, 80, 90, 95, 99] {
         let cut = tmp(&format!("cut{percent}.mcap"));
@@ -450,8 +460,14 @@ fn truncated_recordings_still_report_with_a_warning() {
             r.warnings
         );
         assert!(!r.recorder.summary_present && !r.recorder.complete);
-        if r.recorder.stopped_early.is_some() {
+        let cut_at = bytes.len() * percent / 100;
+        if r.recorder.stopped_early.is_some() && cut_at < data_end {
             assert!(r.telemetry.count < trace.samples.len(), "cut at {percent}%");
+        } else {
+            assert!(
+                r.telemetry.count <= trace.samples.len(),
+                "cut at {percent}%"
+            );
         }
         // What was saved reports as it did in the full file.
         for (a, b) in r.segments.iter().zip(&full.segments) {
