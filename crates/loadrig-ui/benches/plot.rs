@@ -70,6 +70,7 @@ fn run(name: &str, frames: usize, history: &mut History, view: &mut PlotView, li
                     suffix: "",
                     real_angle: "RealAngle_PID_V",
                     secondary: false,
+                    envelope: false,
                 };
                 plots::show(ui, "bench", view, &[trace]);
             });

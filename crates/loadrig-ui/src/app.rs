@@ -57,6 +57,8 @@ pub struct AppOptions {
     /// Where the window remembers its port, mode and view between launches
     /// (written on exit; None: not remembered, as in tests).
     pub remember_file: Option<PathBuf>,
+    /// The layout to start with (remembered from the last launch).
+    pub layout: crate::remember::Layout,
     /// Said in the messages panel at the start (e.g. an unreadable
     /// remembered-settings file).
     pub startup_messages: Vec<String>,
@@ -91,6 +93,7 @@ impl Default for AppOptions {
             serial_port: None,
             start_view: View::Operate,
             remember_file: None,
+            layout: Default::default(),
             startup_messages: Vec::new(),
             foxglove_addr: "127.0.0.1:8765".into(),
             foxglove_at_start: false,
@@ -193,6 +196,8 @@ pub struct OperateState {
 pub struct StationApp {
     pub options: AppOptions,
     pub view: View,
+    /// Window and panel sizes, noted every frame, remembered on exit.
+    pub layout: crate::remember::Layout,
     session: Option<Session>,
     live_rx: Option<Receiver<LiveSample>>,
     events_rx: Option<Receiver<SessionEvent>>,
@@ -291,7 +296,18 @@ impl StationApp {
             events_rx: None,
             snapshot: None,
             history: signals::new_history(capacity),
-            live_view: PlotView::live(),
+            live_view: {
+                let mut v = PlotView::live();
+                if let Some(shown) = &options.layout.live_plots
+                    && shown.len() == v.visible.len()
+                {
+                    v.visible = shown.clone();
+                }
+                v.xy.shown = options.layout.live_xy.unwrap_or(false);
+                v.xy.panel_width = options.layout.panel("live/xy_panel", v.xy.panel_width);
+                v
+            },
+            layout: options.layout.clone(),
             connection: ConnectionState {
                 ports,
                 selected,
@@ -535,10 +551,12 @@ impl StationApp {
         panels::characterize::poll(self);
         panels::status::top_bar(ui, self);
         panels::status::status_bar(ui, self);
+        let window = ui.ctx().content_rect().size();
+        self.layout.window = Some([window.x, window.y]);
         match self.view {
             View::Operate => {
-                egui::Panel::left("controls")
-                    .default_size(360.0)
+                let shown = egui::Panel::left("controls")
+                    .default_size(self.layout.panel("controls", 360.0))
                     .resizable(true)
                     .show(ui, |ui| {
                         egui::ScrollArea::vertical().show(ui, |ui| {
@@ -551,12 +569,16 @@ impl StationApp {
                             panels::gains::ui(ui, self);
                         });
                     });
-                egui::Panel::right("profile")
-                    .default_size(420.0)
+                self.layout
+                    .note_panel("controls", shown.response.rect.width());
+                let shown = egui::Panel::right("profile")
+                    .default_size(self.layout.panel("profile", 420.0))
                     .resizable(true)
                     .show(ui, |ui| {
                         egui::ScrollArea::vertical().show(ui, |ui| panels::profile::ui(ui, self));
                     });
+                self.layout
+                    .note_panel("profile", shown.response.rect.width());
                 egui::CentralPanel::default().show(ui, |ui| {
                     let latest = self.history.time_span().map(|s| s.1);
                     panels::plots::toolbar(ui, &mut self.live_view, latest, true);
@@ -567,9 +589,12 @@ impl StationApp {
                         suffix: "",
                         real_angle: legend,
                         secondary: false,
+                        envelope: false,
                     };
                     panels::plots::show(ui, "live", &mut self.live_view, &[trace]);
                 });
+                self.layout
+                    .note_panel("live/xy_panel", self.live_view.xy.panel_width);
             }
             View::Review => panels::review::show(ui, self),
             View::Characterize => panels::characterize::show(ui, self),

@@ -166,7 +166,11 @@ pub fn run_gui(args: GuiOptions) -> anyhow::Result<()> {
     if let Some(view) = remembered.view() {
         app.start_view = view;
     }
+    app.layout = remembered.layout.clone();
     app.remember_file = remember_file;
+    if let Some(size) = remembered.layout.window_size() {
+        options.size = size;
+    }
     if let Some(r) = args.renderer.as_deref() {
         options.renderer = if r == "wgpu" {
             Renderer::Wgpu

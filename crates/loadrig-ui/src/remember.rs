@@ -1,9 +1,10 @@
 //! What the window remembers between launches: the last port (the
-//! simulated rig or a serial port's path, with its baud rate), the mode and
-//! the view. A small TOML file in the platform's state folder
+//! simulated rig or a serial port's path, with its baud rate), the mode,
+//! the view and the layout (window size, panel sizes, plots shown). A small TOML file in the platform's state folder
 //! (`~/.local/state/loadrig/window.toml` on Linux), written when the window
 //! closes; flags given to `loadrig gui` win over it.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use loadrig_station::session::ControlMode;
@@ -26,6 +27,51 @@ pub struct Remembered {
     pub lower: Option<String>,
     /// `operate`, `review` or `characterize`.
     pub view: Option<String>,
+    pub layout: Layout,
+}
+
+/// The window's layout: what the user resized or chose to show.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Layout {
+    /// The window's inner size, points.
+    pub window: Option<[f32; 2]>,
+    /// Resizable panels by id: a side panel's width, a bottom panel's
+    /// height, points.
+    pub panels: BTreeMap<String, f32>,
+    /// Which of the live view's plots are shown (in `signals::PLOTS` order).
+    pub live_plots: Option<Vec<bool>>,
+    /// The live view's XY plot shown.
+    pub live_xy: Option<bool>,
+}
+
+/// Panel sizes outside this range (points) are not believed.
+const PANEL_POINTS: std::ops::RangeInclusive<f32> = 60.0..=4000.0;
+/// Window sizes outside this range (points) are not believed.
+const WINDOW_POINTS: std::ops::RangeInclusive<f32> = 320.0..=16_000.0;
+
+impl Layout {
+    /// The size to open panel `id` with: the remembered one, else `default`.
+    pub fn panel(&self, id: &str, default: f32) -> f32 {
+        self.panels
+            .get(id)
+            .copied()
+            .filter(|v| PANEL_POINTS.contains(v))
+            .unwrap_or(default)
+    }
+
+    /// Notes the size panel `id` was drawn with.
+    pub fn note_panel(&mut self, id: &str, size: f32) {
+        if PANEL_POINTS.contains(&size) && self.panels.get(id) != Some(&size) {
+            self.panels.insert(id.to_string(), size);
+        }
+    }
+
+    /// The window size to open with, if one is remembered and plausible.
+    pub fn window_size(&self) -> Option<[f32; 2]> {
+        self.window
+            .filter(|[w, h]| WINDOW_POINTS.contains(w) && WINDOW_POINTS.contains(h))
+    }
 }
 
 /// The file's default place, if the platform has a state folder.
@@ -83,6 +129,11 @@ impl Remembered {
                 }
                 .to_string(),
             ),
+            layout: Layout {
+                live_plots: Some(app.live_view.visible.clone()),
+                live_xy: Some(app.live_view.xy.shown),
+                ..app.layout.clone()
+            },
         }
     }
 
@@ -117,6 +168,12 @@ mod tests {
             mode: Some("torque-arc".into()),
             lower: Some("vspid".into()),
             view: Some("review".into()),
+            layout: Layout {
+                window: Some([1280.0, 800.0]),
+                panels: [("controls".to_string(), 512.5)].into(),
+                live_plots: Some(vec![true, false, true]),
+                live_xy: Some(true),
+            },
         };
         r.save(&path).expect("saved");
         let back = Remembered::load(&path).expect("loads");
@@ -126,6 +183,16 @@ mod tests {
             Some(ControlMode::TorqueArc { .. })
         ));
         assert_eq!(back.view(), Some(View::Review));
+        assert_eq!(back.layout.panel("controls", 360.0), 512.5);
+        assert_eq!(back.layout.panel("profile", 420.0), 420.0);
+        assert_eq!(back.layout.window_size(), Some([1280.0, 800.0]));
+        let absurd = Layout {
+            window: Some([5.0, f32::NAN]),
+            panels: [("controls".to_string(), 1e9)].into(),
+            ..Layout::default()
+        };
+        assert_eq!(absurd.window_size(), None);
+        assert_eq!(absurd.panel("controls", 360.0), 360.0);
         std::fs::write(&path, "port = 3").expect("write");
         let err = Remembered::load(&path).expect_err("a bad file is an error");
         assert!(err.contains("unreadable"), "{err}");

@@ -2,10 +2,12 @@
 //! into the plots' signal layout, its report, and exports (CSV, PNG).
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::sync::mpsc::{Receiver, TryRecvError, channel};
 use std::time::SystemTime;
 
-use loadrig_record::Recording;
+use loadrig_record::overview::{Overview, OverviewSignal};
+use loadrig_record::{ChannelKind, IndexedRecording, Recording};
 use loadrig_station::report::Report;
 use plotters::prelude::*;
 
@@ -58,11 +60,29 @@ pub fn list_recordings(dir: &Path) -> Result<Vec<RecordingEntry>, String> {
     Ok(out)
 }
 
+/// A finished recording with more telemetry frames than this (10 minutes at
+/// 1 kHz) opens on its overview; a shorter one, or one without an overview
+/// (cut short, or written before overviews), is read whole.
+pub const FULL_READ_MAX_FRAMES: u64 = 600_000;
+/// Every sample is read for a visible range up to this long, s.
+pub const DETAIL_MAX_S: f64 = 60.0;
+/// The channels a range read decodes: what the plots show.
+const PLOTTED: [ChannelKind; 4] = [
+    ChannelKind::Telemetry,
+    ChannelKind::SetPoint,
+    ChannelKind::Arc,
+    ChannelKind::Observer,
+];
+
 /// A recording read back and laid out for the plots.
 pub struct LoadedRecording {
     pub path: PathBuf,
     pub name: String,
+    /// Every sample (a recording read whole), or the overview's envelope
+    /// (min and max per bucket) of a long one: see [`LoadedRecording::index`].
     pub history: History,
+    /// A long recording's index, and the samples of the range last read.
+    pub index: Option<Indexed>,
     /// Session mode from the metadata (e.g. `position-pd`).
     pub mode: String,
     /// Metadata lines for people (`key: value`).
@@ -74,10 +94,89 @@ pub struct LoadedRecording {
     pub warnings: Vec<String>,
 }
 
+/// A long recording opened by its index: the file, and every sample of one
+/// time range read through the chunk index when the view zooms in.
+pub struct Indexed {
+    pub file: Arc<IndexedRecording>,
+    /// The overview's bucket width, s.
+    pub bucket_s: f64,
+    /// Every sample of `[t0_s, t1_s]`.
+    pub detail: Option<Detail>,
+    pending: Option<PendingDetail>,
+}
+
+/// Every sample of a time range of a long recording.
+pub struct Detail {
+    pub t0_s: f64,
+    pub t1_s: f64,
+    pub history: History,
+    /// Damage met in the range (a skipped chunk).
+    pub warning: Option<String>,
+}
+
+struct PendingDetail {
+    t0_s: f64,
+    t1_s: f64,
+    rx: Receiver<Detail>,
+}
+
 impl LoadedRecording {
+    /// Opens `path`: by its index and overview when it is long (see
+    /// [`FULL_READ_MAX_FRAMES`]), else whole.
     pub fn open(path: &Path) -> Result<LoadedRecording, String> {
+        Self::open_with(path, FULL_READ_MAX_FRAMES)
+    }
+
+    /// [`open`](LoadedRecording::open) with the frame count above which the
+    /// overview is used.
+    pub fn open_with(path: &Path, full_read_max_frames: u64) -> Result<LoadedRecording, String> {
+        if let Ok(file) = IndexedRecording::open(path)
+            && file.message_count(ChannelKind::Telemetry) > full_read_max_frames
+        {
+            match file.overview() {
+                Ok(Some(overview)) => return Ok(Self::from_index(file, &overview)),
+                Ok(None) => {}
+                Err(e) => tracing::warn!("{e}"),
+            }
+        }
         let rec = Recording::open(path).map_err(|e| e.to_string())?;
         Ok(Self::from_recording(&rec))
+    }
+
+    /// A long recording on its overview; the report is left to `loadrig
+    /// report` (it needs every sample).
+    pub fn from_index(file: IndexedRecording, overview: &Overview) -> LoadedRecording {
+        let head = file.head();
+        let frames = file.message_count(ChannelKind::Telemetry);
+        let minutes = file
+            .time_span_s()
+            .map_or(0.0, |(a, b)| (b - a).max(0.0) / 60.0);
+        let warnings = vec![format!(
+            "a long recording ({frames} telemetry frames, {minutes:.1} min): the plots show \
+             the minimum and maximum per {:.2} s until you zoom in to {DETAIL_MAX_S:.0} s or \
+             less, where every sample is read",
+            overview.bucket_s
+        )];
+        LoadedRecording {
+            name: file_name(&head.path),
+            path: head.path.clone(),
+            history: overview_history(overview),
+            mode: session_mode(head),
+            metadata: metadata_lines(head),
+            report: Err(format!(
+                "not computed in review for a recording this long ({frames} telemetry \
+                 frames): run `loadrig report {}`",
+                head.path.display()
+            )),
+            first_setpoint_s: None,
+            warnings,
+            index: Some(Indexed {
+                bucket_s: overview.bucket_s,
+                file: Arc::new(file),
+                detail: None,
+                pending: None,
+            }),
+        }
     }
 
     pub fn from_recording(rec: &Recording) -> LoadedRecording {
@@ -91,35 +190,16 @@ impl LoadedRecording {
                 rec.status.undecodable_messages
             ));
         }
-        let mode = rec
-            .metadata
-            .get(loadrig_record::metadata_names::SESSION)
-            .and_then(|m| m.get("mode"))
-            .cloned()
-            .unwrap_or_default();
-        let mut metadata = Vec::new();
-        for (name, record) in &rec.metadata {
-            for (k, v) in record {
-                if k == "text" || v.len() > 200 {
-                    metadata.push((format!("{name}.{k}"), format!("({} bytes)", v.len())));
-                } else {
-                    metadata.push((format!("{name}.{k}"), v.clone()));
-                }
-            }
-        }
         let history = layout(rec);
         let first_setpoint_s = rec.setpoints.first().map(|s| s.value.t_s);
         let report = Report::from_recording(rec).map_err(|e| e.to_string());
         LoadedRecording {
-            name: rec
-                .path
-                .file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_else(|| rec.path.display().to_string()),
+            name: file_name(&rec.path),
             path: rec.path.clone(),
             history,
-            mode,
-            metadata,
+            index: None,
+            mode: session_mode(rec),
+            metadata: metadata_lines(rec),
             report,
             first_setpoint_s,
             warnings,
@@ -129,10 +209,157 @@ impl LoadedRecording {
     pub fn real_angle_legend(&self) -> &'static str {
         signals::real_angle_legend(&self.mode)
     }
+
+    /// What to plot for the visible range `[t0, t1]` (this recording's own
+    /// times): the samples read for it when they cover it, else
+    /// [`history`](LoadedRecording::history). True when that is an
+    /// overview's envelope rather than samples.
+    pub fn history_for(&self, t0: f64, t1: f64) -> (&History, bool) {
+        match &self.index {
+            None => (&self.history, false),
+            Some(ix) => match &ix.detail {
+                Some(d) if d.t0_s <= t0 && t1 <= d.t1_s => (&d.history, false),
+                _ => (&self.history, true),
+            },
+        }
+    }
+
+    /// For a long recording: starts reading every sample around `[t0, t1]`
+    /// when that range is short enough and not read yet, and takes a read
+    /// that finished. True while a read runs.
+    pub fn follow_view(&mut self, t0: f64, t1: f64) -> bool {
+        let Some(ix) = &mut self.index else {
+            return false;
+        };
+        if let Some(p) = &ix.pending {
+            match p.rx.try_recv() {
+                Ok(detail) => {
+                    ix.detail = Some(detail);
+                    ix.pending = None;
+                }
+                Err(TryRecvError::Empty) => {}
+                Err(TryRecvError::Disconnected) => ix.pending = None,
+            }
+        }
+        let span = t1 - t0;
+        if !(span.is_finite() && span > 0.0 && span <= DETAIL_MAX_S) {
+            return ix.pending.is_some();
+        }
+        let covers = |a: f64, b: f64| a <= t0 && t1 <= b;
+        let have = ix.detail.as_ref().is_some_and(|d| covers(d.t0_s, d.t1_s));
+        let coming = ix.pending.as_ref().is_some_and(|p| covers(p.t0_s, p.t1_s));
+        if !have && !coming {
+            // Half the span again on each side: a small pan needs no new read.
+            let (a, b) = (t0 - span / 2.0, t1 + span / 2.0);
+            ix.pending = Some(PendingDetail::start(ix.file.clone(), a, b));
+        }
+        ix.pending.is_some()
+    }
 }
 
-/// A value recorded at most this long before a telemetry frame belongs to it.
-const STALE_S: f64 = 0.02;
+impl PendingDetail {
+    fn start(file: Arc<IndexedRecording>, t0_s: f64, t1_s: f64) -> PendingDetail {
+        let (tx, rx) = channel();
+        std::thread::Builder::new()
+            .name("loadrig-review-range".into())
+            .spawn(move || {
+                let _ = tx.send(read_detail(&file, t0_s, t1_s));
+            })
+            .map(|_| ())
+            .unwrap_or_else(|e| tracing::error!("cannot start the range reader thread: {e}"));
+        PendingDetail { t0_s, t1_s, rx }
+    }
+}
+
+/// Every sample of `[t0_s, t1_s]`, laid out for the plots.
+pub fn read_detail(file: &IndexedRecording, t0_s: f64, t1_s: f64) -> Detail {
+    let rec = file.read_range(t0_s, t1_s, &PLOTTED);
+    Detail {
+        t0_s,
+        t1_s,
+        history: layout(&rec),
+        warning: rec.status.stopped_early.clone(),
+    }
+}
+
+/// The overview's envelope as history rows: per bucket, one row of the
+/// minima at its start and one of the maxima at its middle, so that the
+/// plots' min/max decimation draws the band the samples filled.
+pub fn overview_history(overview: &Overview) -> History {
+    use OverviewSignal as S;
+    let columns: [(S, usize, bool); col::COUNT] = [
+        (S::TargetAngle, col::TARGET_ANGLE, true),
+        (S::ShaftAngle, col::SHAFT_ANGLE, true),
+        (S::TargetTorque, col::TARGET_TORQUE, false),
+        (S::Torque, col::TORQUE, false),
+        (S::AngleError, col::ANGLE_ERROR, true),
+        (S::TorqueError, col::TORQUE_ERROR, false),
+        (S::Theta1Hat, col::THETA1, false),
+        (S::Theta2Hat, col::THETA2, false),
+        (S::E1, col::E1, false),
+        (S::ObserverInput, col::Q_C, true),
+        (S::Zeta1, col::ZETA1, true),
+        (S::MotorAngle, col::MOTOR_ANGLE, true),
+        (S::ShaftVelocity, col::SHAFT_VELOCITY, true),
+    ];
+    let buckets = overview.buckets();
+    let mut h = signals::new_history((2 * buckets).max(1));
+    for i in 0..buckets {
+        let mut lo = [f32::NAN; col::COUNT];
+        let mut hi = [f32::NAN; col::COUNT];
+        let mut any = false;
+        for (signal, c, degrees) in columns {
+            if let Some((a, b)) = overview.get(signal, i) {
+                let k = if degrees {
+                    180.0 / std::f32::consts::PI
+                } else {
+                    1.0
+                };
+                (lo[c], hi[c]) = (a * k, b * k);
+                any = true;
+            }
+        }
+        if any {
+            let t = i as f64 * overview.bucket_s;
+            h.push(t, &lo);
+            h.push(t + overview.bucket_s / 2.0, &hi);
+        }
+    }
+    h
+}
+
+fn file_name(path: &Path) -> String {
+    path.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| path.display().to_string())
+}
+
+fn session_mode(rec: &Recording) -> String {
+    rec.metadata
+        .get(loadrig_record::metadata_names::SESSION)
+        .and_then(|m| m.get("mode"))
+        .cloned()
+        .unwrap_or_default()
+}
+
+/// The metadata records as `record.key: value` lines, long values as their size.
+fn metadata_lines(rec: &Recording) -> Vec<(String, String)> {
+    let mut metadata = Vec::new();
+    for (name, record) in &rec.metadata {
+        for (k, v) in record {
+            if k == "text" || v.len() > 200 {
+                metadata.push((format!("{name}.{k}"), format!("({} bytes)", v.len())));
+            } else {
+                metadata.push((format!("{name}.{k}"), v.clone()));
+            }
+        }
+    }
+    metadata
+}
+
+/// A value recorded at most this long before a telemetry frame belongs to
+/// it (the overview's errors pair the same way).
+const STALE_S: f64 = loadrig_record::overview::STALE_S;
 
 /// The recording's channels on the telemetry's time axis: for each frame,
 /// the latest set point, ARC and observer record not older than [`STALE_S`].
@@ -189,13 +416,14 @@ pub struct PendingLoad {
 }
 
 impl PendingLoad {
-    pub fn start(path: PathBuf) -> PendingLoad {
+    /// Opens `path` on a thread ([`LoadedRecording::open_with`]).
+    pub fn start(path: PathBuf, full_read_max_frames: u64) -> PendingLoad {
         let (tx, rx) = channel();
         let p = path.clone();
         std::thread::Builder::new()
             .name("loadrig-review-load".into())
             .spawn(move || {
-                let _ = tx.send(LoadedRecording::open(&p));
+                let _ = tx.send(LoadedRecording::open_with(&p, full_read_max_frames));
             })
             .map(|_| ())
             .unwrap_or_else(|e| tracing::error!("cannot start the loader thread: {e}"));

@@ -203,12 +203,14 @@ fn save_report(st: &mut CharacterizeState, sim: &loadrig_sim::RigParams) {
 }
 
 pub fn show(ui: &mut Ui, app: &mut StationApp) {
-    egui::Panel::left("characterize_controls")
-        .default_size(380.0)
+    let shown = egui::Panel::left("characterize_controls")
+        .default_size(app.layout.panel("characterize_controls", 380.0))
         .resizable(true)
         .show(ui, |ui| {
             egui::ScrollArea::vertical().show(ui, |ui| controls(ui, app));
         });
+    app.layout
+        .note_panel("characterize_controls", shown.response.rect.width());
     egui::CentralPanel::default().show(ui, |ui| {
         egui::ScrollArea::vertical().show(ui, |ui| results(ui, app));
     });

@@ -77,6 +77,9 @@ pub struct Trace<'a> {
     pub real_angle: &'static str,
     /// Draw lighter / dashed (overlay).
     pub secondary: bool,
+    /// The history is an overview's envelope (min and max per bucket of a
+    /// long recording), not samples: no XY plot, readouts marked "≈".
+    pub envelope: bool,
 }
 
 fn color(def_index: usize, line_index: usize, secondary: bool) -> Color32 {
@@ -159,12 +162,13 @@ pub fn show(ui: &mut Ui, id: &str, view: &mut PlotView, traces: &[Trace<'_>]) {
     }
     let (x0, x1) = view.x_range;
     if view.xy.shown {
-        egui::Panel::right(format!("{id}/xy_panel"))
-            .default_size(420.0)
+        let shown = egui::Panel::right(format!("{id}/xy_panel"))
+            .default_size(view.xy.panel_width)
             .resizable(true)
             .show(ui, |ui| {
                 crate::panels::xy::show(ui, id, &mut view.xy, traces, x0, x1);
             });
+        view.xy.panel_width = shown.response.rect.width();
     }
     // The angle and torque plots always show; the others once a trace has
     // data for them (the ARC's and the observer's only in torque loading).
@@ -299,7 +303,11 @@ fn readout(ui: &mut Ui, view: &PlotView, traces: &[Trace<'_>]) {
                     if let Some((_, v)) = trace.history.value_near(*column, t - trace.x_offset)
                         && v.is_finite()
                     {
-                        ui.monospace(format!("{}={v:.3}", legend.unwrap_or(trace.real_angle)));
+                        let about = if trace.envelope { "≈" } else { "" };
+                        ui.monospace(format!(
+                            "{}={about}{v:.3}",
+                            legend.unwrap_or(trace.real_angle)
+                        ));
                     }
                 }
             }

@@ -42,6 +42,9 @@ pub struct ReviewState {
     whatif: Option<std::sync::mpsc::Receiver<Result<Replayed, String>>>,
     /// The last replay's notes (what it could not take from the recording).
     pub whatif_notes: Vec<String>,
+    /// Recordings with more telemetry frames open on their overview
+    /// ([`review::FULL_READ_MAX_FRAMES`]).
+    pub full_read_max_frames: u64,
     listed: bool,
 }
 
@@ -62,6 +65,7 @@ impl ReviewState {
             whatif_rig: String::new(),
             whatif: None,
             whatif_notes: Vec::new(),
+            full_read_max_frames: review::FULL_READ_MAX_FRAMES,
             listed: false,
         }
     }
@@ -78,7 +82,8 @@ impl ReviewState {
     pub fn open(&mut self, path: PathBuf, slot: Slot) {
         self.pending.retain(|(s, _)| *s != slot);
         self.message = Some(Ok(format!("loading {} …", path.display())));
-        self.pending.push((slot, PendingLoad::start(path)));
+        self.pending
+            .push((slot, PendingLoad::start(path, self.full_read_max_frames)));
     }
 
     /// Replay A's scenario in lockstep with the gains in `whatif_gains`
@@ -177,12 +182,14 @@ pub fn show(ui: &mut Ui, app: &mut StationApp) {
         ui.ctx()
             .request_repaint_after(std::time::Duration::from_millis(50));
     }
-    egui::Panel::left("review_files")
-        .default_size(380.0)
+    let layout = &mut app.layout;
+    let shown = egui::Panel::left("review_files")
+        .default_size(layout.panel("review_files", 380.0))
         .resizable(true)
         .show(ui, |ui| {
             egui::ScrollArea::vertical().show(ui, |ui| files(ui, r));
         });
+    layout.note_panel("review_files", shown.response.rect.width());
     egui::CentralPanel::default().show(ui, |ui| {
         if r.a.is_none() {
             ui.label("Open a recording (list on the left) to review it.");
@@ -191,23 +198,50 @@ pub fn show(ui: &mut Ui, app: &mut StationApp) {
         exports(ui, r, &app.options.export_dir);
         plots::toolbar(ui, &mut r.view, None, false);
         let b_off = r.b_offset();
+        // Long recordings: read every sample of a zoomed-in range.
+        let (x0, x1) = r.view.x_range;
+        let mut reading = false;
+        // Not while "zoom to all" is pending: the range is about to change.
+        if !r.view.zoom_all {
+            if let Some(a) = &mut r.a {
+                reading |= a.follow_view(x0, x1);
+            }
+            if let Some(b) = &mut r.b {
+                reading |= b.follow_view(x0 - b_off, x1 - b_off);
+            }
+        }
+        if reading {
+            ui.ctx()
+                .request_repaint_after(std::time::Duration::from_millis(100));
+        }
         let mut traces = Vec::new();
         if let Some(a) = &r.a {
+            let (history, envelope) = a.history_for(x0, x1);
             traces.push(Trace {
-                history: &a.history,
+                history,
                 x_offset: 0.0,
                 suffix: "",
                 real_angle: a.real_angle_legend(),
                 secondary: false,
+                envelope,
             });
         }
         if let Some(b) = &r.b {
+            let (history, envelope) = b.history_for(x0 - b_off, x1 - b_off);
             traces.push(Trace {
-                history: &b.history,
+                history,
                 x_offset: b_off,
                 suffix: " [B]",
                 real_angle: b.real_angle_legend(),
                 secondary: true,
+                envelope,
+            });
+        }
+        if traces.iter().any(|t| t.envelope) {
+            ui.weak(if reading {
+                "reading every sample of this range …"
+            } else {
+                "overview: minimum and maximum per bucket; zoom in to 60 s or less for every sample"
             });
         }
         // At least a quarter of the window: when the panel first showed
@@ -215,9 +249,9 @@ pub fn show(ui: &mut Ui, app: &mut StationApp) {
         // that moment (a snapshot test showed it in 1 run of 6). Larger by
         // hand, not smaller.
         let h = (ui.ctx().content_rect().height() * 0.25).max(160.0);
-        egui::Panel::bottom("review_tables")
+        let tables = egui::Panel::bottom("review_tables")
             .resizable(true)
-            .default_size(h)
+            .default_size(layout.panel("review_tables", h).max(h))
             .min_size(h)
             .show(ui, |ui| {
                 egui::ScrollArea::both().show(ui, |ui| {
@@ -230,6 +264,7 @@ pub fn show(ui: &mut Ui, app: &mut StationApp) {
                     }
                 });
             });
+        layout.note_panel("review_tables", tables.response.rect.height());
         plots::show(ui, "review", &mut r.view, &traces);
     });
 }
@@ -374,29 +409,33 @@ fn files(ui: &mut Ui, r: &mut ReviewState) {
 
 fn exports(ui: &mut Ui, r: &mut ReviewState, dir: &Path) {
     let (t0, t1) = r.view.x_range;
+    let off = r.b_offset();
     ui.horizontal(|ui| {
         ui.label(format!("visible {t0:.3} … {t1:.3} s"));
         if ui.button("Export CSV").clicked()
             && let Some(a) = &r.a
         {
-            r.message = Some(
-                review::export_csv(&a.history, &a.path, t0, t1, dir)
+            r.message = Some(match a.history_for(t0, t1) {
+                (history, false) => review::export_csv(history, &a.path, t0, t1, dir)
                     .map(|p| format!("wrote {}", p.display())),
-            );
+                (_, true) => Err(format!(
+                    "the CSV holds every sample: zoom in to {:.0} s or less and wait for them to be read",
+                    review::DETAIL_MAX_S
+                )),
+            });
         }
         if ui.button("Export PNG").clicked()
             && let Some(a) = &r.a
         {
             let mut traces = vec![review::PngTrace {
-                history: &a.history,
+                history: a.history_for(t0, t1).0,
                 x_offset: 0.0,
                 label_suffix: "",
                 real_angle: a.real_angle_legend(),
             }];
-            let off = r.b_offset();
             if let Some(b) = &r.b {
                 traces.push(review::PngTrace {
-                    history: &b.history,
+                    history: b.history_for(t0 - off, t1 - off).0,
                     x_offset: off,
                     label_suffix: " [B]",
                     real_angle: b.real_angle_legend(),

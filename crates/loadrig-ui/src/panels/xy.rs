@@ -39,6 +39,8 @@ pub struct XyView {
     pub x: XAxis,
     /// Points drawn in the last frame (all traces).
     pub last_points: usize,
+    /// The XY panel's width, points (as last drawn).
+    pub panel_width: f32,
 }
 
 impl Default for XyView {
@@ -47,6 +49,7 @@ impl Default for XyView {
             shown: false,
             x: XAxis::Twist,
             last_points: 0,
+            panel_width: 420.0,
         }
     }
 }
@@ -88,7 +91,7 @@ pub fn controls(ui: &mut Ui, view: &mut XyView) {
     ui.checkbox(&mut view.shown, "XY plot")
         .on_hover_text("torque against twist, shaft angle or velocity, beside the time plots");
     if view.shown {
-        egui::ComboBox::from_id_salt("xy_x")
+        egui::ComboBox::new("xy_x", "XY x axis")
             .selected_text(view.x.label())
             .show_ui(ui, |ui| {
                 for x in XAxis::ALL {
@@ -108,6 +111,10 @@ pub fn show(ui: &mut Ui, id: &str, view: &mut XyView, traces: &[Trace<'_>], x0: 
         .y_axis_label("torque (N·m)")
         .show(ui, |plot| {
             for (i, t) in traces.iter().enumerate() {
+                // An overview's minima and maxima are not pairs of samples.
+                if t.envelope {
+                    continue;
+                }
                 let p = points(t.history, view.x, x0 - t.x_offset, x1 - t.x_offset);
                 total += p.len();
                 let colour = if i == 0 {
