@@ -10,11 +10,10 @@ use std::sync::mpsc::{self, Receiver};
 use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use loadrig_link::{
-    ConnectOptions, Link, LinkError, SerialTransport, SimConfig, start_simulated_pty,
-};
+use loadrig_link::{ConnectOptions, Link, LinkError, SerialTransport};
 use loadrig_proto::{DeviceMsg, DriveState, PROTOCOL_VERSION, fault};
 use loadrig_record::Recording;
+use loadrig_sim::{SimConfig, start_simulated_pty};
 use loadrig_station::experiments::gains::GainSets;
 use loadrig_station::report::Report;
 use loadrig_station::session::{

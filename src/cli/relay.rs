@@ -12,8 +12,9 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use loadrig_link::{
     Corruption, CorruptionCounters, CorruptionHandle, PtyTransport, RelayCounters, SerialTransport,
-    SimConfig, Stall, StallBytes, Transport, start_simulated_pty,
+    Stall, StallBytes, Transport,
 };
+use loadrig_sim::{SimConfig, start_simulated_pty};
 
 #[derive(Debug, clap::Args)]
 #[command(group(clap::ArgGroup::new("device").required(true).args(["sim", "to"])))]

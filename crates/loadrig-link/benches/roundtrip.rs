@@ -19,11 +19,9 @@
 
 use std::time::{Duration, Instant};
 
-use loadrig_link::{
-    ConnectOptions, Link, LinkError, SerialTransport, SimConfig, percentile_sorted,
-    start_simulated_pty,
-};
+use loadrig_link::{ConnectOptions, Link, LinkError, SerialTransport, percentile_sorted};
 use loadrig_proto::{DeviceMsg, HostMsg};
+use loadrig_sim::{SimConfig, start_simulated_pty};
 
 fn main() {
     let benching = std::env::args().any(|a| a == "--bench");

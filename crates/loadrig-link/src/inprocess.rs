@@ -1,16 +1,11 @@
-//! An in-memory transport: a pair of byte pipes, and the simulated rig
-//! running in real time on its own thread behind one.
+//! An in-memory transport: a pair of byte pipes. The simulated rig runs
+//! behind one in `loadrig_sim::in_process`, on a [`DeviceEnd`].
 
 use std::collections::VecDeque;
 use std::io;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use loadrig_sim::{SimConfig, SimRig};
-
-use crate::error::LinkError;
 use crate::transport::{DEFAULT_READ_TIMEOUT, DEFAULT_WRITE_TIMEOUT, Transport};
 
 /// Bytes one direction of a pipe holds before writers wait (about the
@@ -154,8 +149,8 @@ impl Pipe {
 }
 
 /// An in-memory byte pipe end. [`InProcessTransport::pair`] gives two ends
-/// connected to each other; [`InProcessTransport::simulated`] gives one end
-/// with the simulated rig at the other.
+/// connected to each other; `loadrig_sim::in_process` gives one end with
+/// the simulated rig at the other.
 ///
 /// Dropping an end closes both directions for its peer: the peer's reads
 /// fail with `BrokenPipe` once the bytes in flight are read, as a serial
@@ -166,7 +161,9 @@ pub struct InProcessTransport {
     name: String,
     read_timeout: Duration,
     write_timeout: Duration,
-    sim: Option<SimThread>,
+    /// Kept alive as long as this end and dropped first (the thread of a
+    /// simulated device at the other end, which stops when dropped).
+    held: Option<Box<dyn Send>>,
 }
 
 impl InProcessTransport {
@@ -180,7 +177,7 @@ impl InProcessTransport {
             name: "in-process pipe (end A)".into(),
             read_timeout: DEFAULT_READ_TIMEOUT,
             write_timeout: DEFAULT_WRITE_TIMEOUT,
-            sim: None,
+            held: None,
         };
         let b = InProcessTransport {
             rx: a_to_b,
@@ -188,39 +185,9 @@ impl InProcessTransport {
             name: "in-process pipe (end B)".into(),
             read_timeout: DEFAULT_READ_TIMEOUT,
             write_timeout: DEFAULT_WRITE_TIMEOUT,
-            sim: None,
+            held: None,
         };
         (a, b)
-    }
-
-    /// The simulated rig, in real time on its own thread, at the other end
-    /// of an in-process pipe: the whole stack without a pty. The rig is
-    /// advanced to the wall clock as `loadrig_sim::serve` does on a pty;
-    /// host bytes reach it as soon as they are written.
-    ///
-    /// Dropping the transport stops the thread.
-    pub fn simulated(config: SimConfig, seed: u64) -> Result<Self, LinkError> {
-        let rig = SimRig::new(&config, seed).map_err(|e| LinkError::Simulator {
-            detail: e.to_string(),
-        })?;
-        let (mut host, device) = Self::pair();
-        let control = SimControl {
-            inner: Arc::new(SimShared::default()),
-        };
-        let thread_control = control.clone();
-        let DeviceEnd { rx, tx } = device.into_device_end();
-        let thread = std::thread::Builder::new()
-            .name("loadrig-sim-inprocess".into())
-            .spawn(move || run_sim(rig, rx, tx, thread_control))
-            .map_err(|e| LinkError::Simulator {
-                detail: format!("cannot spawn its thread: {e}"),
-            })?;
-        host.name = format!("in-process simulated rig (seed {seed})");
-        host.sim = Some(SimThread {
-            control,
-            thread: Some(thread),
-        });
-        Ok(host)
     }
 
     /// Change the read timeout (default 1 ms).
@@ -236,15 +203,22 @@ impl InProcessTransport {
         }
     }
 
-    /// Control of the simulated rig behind this transport, if it is one.
-    pub fn sim_control(&self) -> Option<SimControl> {
-        self.sim.as_ref().map(|s| s.control.clone())
+    /// Keeps `owner` alive as long as this end, and drops it first when
+    /// this end is dropped (before the pipe closes): for the thread of a
+    /// device simulated at the other end, which stops when dropped.
+    pub fn hold(&mut self, owner: Box<dyn Send>) {
+        self.held = Some(owner);
     }
 
-    /// Give up the ends without closing them (the simulator thread owns them
-    /// and never closes the pipe: silence is its failure mode, the host's
-    /// drop stops it).
-    fn into_device_end(mut self) -> DeviceEnd {
+    /// Names this end for [`Transport::describe`].
+    pub fn set_description(&mut self, name: impl Into<String>) {
+        self.name = name.into();
+    }
+
+    /// This end as a device's: it never closes the pipe when dropped
+    /// (silence is a device's failure mode; the host's end going away is
+    /// what [`DeviceEnd::peer_closed`] tells).
+    pub fn into_device_end(mut self) -> DeviceEnd {
         let end = DeviceEnd {
             rx: self.rx.clone(),
             tx: self.tx.clone(),
@@ -258,8 +232,8 @@ impl InProcessTransport {
 
 impl Drop for InProcessTransport {
     fn drop(&mut self) {
-        // Stop the simulator first so that it stops writing.
-        self.sim.take();
+        // Stop a simulator first so that it stops writing.
+        self.held.take();
         self.tx.close_writer();
         self.rx.close_reader();
     }
@@ -294,146 +268,34 @@ impl Injector {
     }
 }
 
-struct DeviceEnd {
+/// A device's end of an in-process pipe ([`InProcessTransport::into_device_end`]):
+/// non-blocking reads and whole-or-nothing writes, for a device loop that
+/// keeps its own time.
+pub struct DeviceEnd {
     rx: Arc<Pipe>,
     tx: Arc<Pipe>,
 }
 
-#[derive(Default)]
-struct SimShared {
-    /// Set by the host's drop: the thread exits.
-    exit: AtomicBool,
-    /// Set by [`SimControl::stop`]: the device goes silent.
-    silent: AtomicBool,
-    bytes_in: AtomicU64,
-    bytes_out: AtomicU64,
-    frames_dropped: AtomicU64,
-    slips: AtomicU64,
-    slipped_us: AtomicU64,
-}
-
-/// Controls the simulated rig behind an [`InProcessTransport::simulated`].
-#[derive(Clone)]
-pub struct SimControl {
-    inner: Arc<SimShared>,
-}
-
-/// Counters of the in-process simulated rig.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct SimCounters {
-    pub bytes_in: u64,
-    pub bytes_out: u64,
-    /// Frames not delivered because the host was not reading (pipe full).
-    pub frames_dropped: u64,
-    /// Times the thread was starved for more than 5 ms and the simulated
-    /// clock slipped behind the wall clock.
-    pub slips: u64,
-    /// Total slipped time.
-    pub slipped_us: u64,
-}
-
-impl SimControl {
-    /// Stop the simulated device: it stops reading and sending at once, as
-    /// a hung firmware would, but the pipe stays open (the host sees
-    /// silence, not a broken pipe).
-    pub fn stop(&self) {
-        self.inner.silent.store(true, Ordering::SeqCst);
+impl DeviceEnd {
+    /// Waits up to `timeout` for bytes from the host; false on timeout.
+    pub fn wait_readable(&self, timeout: Duration) -> bool {
+        self.rx.wait_readable(timeout)
     }
 
-    /// True until [`SimControl::stop`] or the transport's drop.
-    pub fn is_running(&self) -> bool {
-        !self.inner.silent.load(Ordering::SeqCst) && !self.inner.exit.load(Ordering::SeqCst)
+    /// The bytes there now, without waiting (0: none; an error once the
+    /// host's end is gone).
+    pub fn read_now(&self, buf: &mut [u8]) -> io::Result<usize> {
+        self.rx.read(buf, Duration::ZERO)
     }
 
-    pub fn counters(&self) -> SimCounters {
-        SimCounters {
-            bytes_in: self.inner.bytes_in.load(Ordering::Relaxed),
-            bytes_out: self.inner.bytes_out.load(Ordering::Relaxed),
-            frames_dropped: self.inner.frames_dropped.load(Ordering::Relaxed),
-            slips: self.inner.slips.load(Ordering::Relaxed),
-            slipped_us: self.inner.slipped_us.load(Ordering::Relaxed),
-        }
+    /// Writes all of `bytes` if they fit now; false (nothing written) when
+    /// the host is not reading (the pipe is full) or is gone.
+    pub fn try_write(&self, bytes: &[u8]) -> bool {
+        self.tx.try_write(bytes)
     }
-}
 
-struct SimThread {
-    control: SimControl,
-    thread: Option<JoinHandle<()>>,
-}
-
-impl Drop for SimThread {
-    fn drop(&mut self) {
-        self.control.inner.exit.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            // The thread wakes at least every millisecond.
-            let _ = t.join();
-        }
-    }
-}
-
-/// Longest the simulation may fall behind the wall clock before its clock
-/// slips instead of catching up in a burst (as `loadrig_sim::serve` does).
-const MAX_CATCH_UP_US: u64 = 5_000;
-
-/// The real-time loop, as `loadrig_sim::serve` runs it on a pty.
-fn run_sim(mut rig: SimRig, rx: Arc<Pipe>, tx: Arc<Pipe>, control: SimControl) {
-    let shared = &control.inner;
-    let start = Instant::now();
-    // Wall time (µs since start) that corresponds to the rig's clock at t0.
-    let mut origin_us: u64 = 0;
-    let t0_us = rig.now_us();
-    let period_us = rig.servo_period_us().max(1);
-    let mut buf = vec![0u8; 4096];
-    let mut out: Vec<u8> = Vec::with_capacity(4096);
-    while !shared.exit.load(Ordering::Relaxed) && !rx.lock().writer_closed {
-        if shared.silent.load(Ordering::Relaxed) {
-            // A hung device's UART still takes bytes off the wire: discard
-            // them so that the host never sees back-pressure.
-            if rx.wait_readable(Duration::from_millis(1)) {
-                while let Ok(n) = rx.read(&mut buf, Duration::ZERO) {
-                    if n == 0 {
-                        break;
-                    }
-                }
-            }
-            continue;
-        }
-        let sim_us = rig.now_us() - t0_us + origin_us;
-        let wall_us = start.elapsed().as_micros() as u64;
-        let wait_us = (sim_us + period_us).saturating_sub(wall_us);
-        if rx.wait_readable(Duration::from_micros(wait_us.min(1000))) {
-            loop {
-                match rx.read(&mut buf, Duration::ZERO) {
-                    Ok(0) | Err(_) => break,
-                    Ok(n) => {
-                        shared.bytes_in.fetch_add(n as u64, Ordering::Relaxed);
-                        rig.host_write(&buf[..n]);
-                    }
-                }
-            }
-        }
-        let wall_us = start.elapsed().as_micros() as u64;
-        let sim_us = rig.now_us() - t0_us + origin_us;
-        if wall_us > sim_us + MAX_CATCH_UP_US {
-            let slip = wall_us - sim_us - period_us;
-            origin_us += slip;
-            shared.slips.fetch_add(1, Ordering::Relaxed);
-            shared.slipped_us.fetch_add(slip, Ordering::Relaxed);
-        }
-        while rig.now_us() - t0_us + origin_us + period_us <= wall_us {
-            rig.step_servo();
-            rig.drain_output_into(&mut out);
-            if !out.is_empty() {
-                if tx.try_write(&out) {
-                    shared
-                        .bytes_out
-                        .fetch_add(out.len() as u64, Ordering::Relaxed);
-                } else {
-                    let frames = out.iter().filter(|&&b| b == 0).count() as u64;
-                    shared.frames_dropped.fetch_add(frames, Ordering::Relaxed);
-                }
-                out.clear();
-            }
-        }
+    /// True once the host's end was dropped.
+    pub fn peer_closed(&self) -> bool {
+        self.rx.lock().writer_closed
     }
 }

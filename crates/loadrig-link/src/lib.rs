@@ -2,10 +2,10 @@
 //!
 //! - [`Transport`]: a synchronous byte pipe with a short (~1 ms) read
 //!   timeout: [`SerialTransport`] (a serial port or the simulated rig's
-//!   pty) and [`InProcessTransport`] (an in-memory pipe pair, or the
-//!   simulated rig on its own thread without a pty).
-//! - [`list_ports`]: the ports to offer, the built-in simulated rig first;
-//!   [`start_simulated_pty`] starts that rig on a pseudo-terminal.
+//!   pty), [`PtyTransport`] (the master side of a [`pty::Pty`]) and
+//!   [`InProcessTransport`] (an in-memory pipe pair; `loadrig_sim` runs the
+//!   simulated rig behind one, and on a pty).
+//! - [`list_ports`]: the ports to offer, the built-in simulated rig first.
 //! - [`Link`]: handshake and version check, sequence numbers, heartbeats
 //!   for the device's watchdog, link-loss detection and [`LinkStats`].
 //! - [`Reconnector`]: retries an opener with exponential backoff.
@@ -34,7 +34,8 @@
 //! }
 //! # Ok::<(), LinkError>(())
 //! ```
-// Unsafe only in `priority` (two scheduling system calls).
+// Unsafe only in `priority` (two scheduling system calls) and `pty`
+// (opening a pseudo-terminal, polling it).
 #![deny(unsafe_code)]
 
 mod corrupt;
@@ -44,6 +45,8 @@ mod link;
 mod ports;
 #[allow(unsafe_code)]
 pub mod priority;
+#[allow(unsafe_code)]
+pub mod pty;
 mod reconnect;
 mod stats;
 mod transport;
@@ -54,12 +57,9 @@ pub use corrupt::{
     InvalidCorruption, MAX_HELD_BYTES, RelayCounters, Stall, StallBytes,
 };
 pub use error::LinkError;
-pub use inprocess::{InProcessTransport, Injector, PIPE_CAPACITY, SimControl, SimCounters};
+pub use inprocess::{DeviceEnd, InProcessTransport, Injector, PIPE_CAPACITY};
 pub use link::{ConnectOptions, Link, check_capabilities};
-pub use ports::{
-    CAN_FEED_CAPACITY, PortEntry, SimulatedPty, TRUTH_FEED_CAPACITY, TruthSample, list_ports,
-    start_simulated_pty,
-};
+pub use ports::{PortEntry, list_ports};
 pub use reconnect::{Attempt, Backoff, Reconnector, Retry};
 pub use stats::{
     LinkStats, RateMeter, SAMPLE_RING_LEN, SampleRing, SampleSummary, percentile_sorted,
@@ -67,9 +67,6 @@ pub use stats::{
 pub use transport::{
     DEFAULT_READ_TIMEOUT, DEFAULT_WRITE_TIMEOUT, PtyTransport, SerialTransport, Transport,
 };
-
-/// Re-exported so that users need not depend on `loadrig-sim` for these.
-pub use loadrig_sim::{BusFrame, ServeStats, SimConfig, Truth};
 
 #[cfg(test)]
 mod tests {
@@ -80,7 +77,6 @@ mod tests {
         send::<super::Link<super::SerialTransport>>();
         send::<super::Link<super::InProcessTransport>>();
         send::<super::Link<Box<dyn super::Transport>>>();
-        send::<super::SimulatedPty>();
         send::<super::LinkError>();
     }
 }

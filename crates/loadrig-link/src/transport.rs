@@ -184,7 +184,7 @@ impl Transport for SerialTransport {
 /// the device). The pty keeps its own handle on the slave side, so that a
 /// station closing and opening it again is no hang-up here.
 pub struct PtyTransport {
-    pty: loadrig_sim::Pty,
+    pty: crate::pty::Pty,
     read_timeout: Duration,
     write_timeout: Duration,
 }
@@ -192,7 +192,7 @@ pub struct PtyTransport {
 impl PtyTransport {
     /// Create the pty (raw mode) with the default timeouts.
     pub fn open() -> Result<Self, LinkError> {
-        let pty = loadrig_sim::Pty::open().map_err(|e| {
+        let pty = crate::pty::Pty::open().map_err(|e| {
             LinkError::io(
                 "creating a pseudo-terminal (is /dev/ptmx available and /dev/pts mounted?)",
                 e,

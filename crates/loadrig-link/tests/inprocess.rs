@@ -4,11 +4,12 @@
 use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use loadrig_link::{ConnectOptions, InProcessTransport, Link, LinkError, SimConfig, Transport};
+use loadrig_link::{ConnectOptions, InProcessTransport, Link, LinkError, Transport};
 use loadrig_proto::{
     Capabilities, Decoder, DeviceMsg, DriveMode, DriveState, FirmwareVersion, HandshakeReply,
     HostFrame, HostMsg, PROTOCOL_VERSION, Telemetry, encode_frame_vec,
 };
+use loadrig_sim::SimConfig;
 
 /// Tests that measure real time run one at a time (cargo runs tests on
 /// parallel threads, and each simulated rig keeps a core busy).
@@ -446,7 +447,7 @@ fn control_step_latency_percentiles() {
 #[test]
 fn simulated_rig_in_process_streams_telemetry_and_echoes_heartbeats() {
     let _rt = realtime();
-    let transport = InProcessTransport::simulated(SimConfig::ht04(), 3).expect("sim starts");
+    let transport = loadrig_sim::in_process_transport(SimConfig::ht04(), 3).expect("sim starts");
     let (mut link, reply) = Link::connect(transport, patient_sim()).expect("handshake");
     assert_eq!(reply.protocol_version, PROTOCOL_VERSION);
     assert_ne!(
@@ -479,7 +480,7 @@ fn simulated_rig_in_process_streams_telemetry_and_echoes_heartbeats() {
 #[test]
 fn telemetry_rate_change_updates_the_nominal_period() {
     let _rt = realtime();
-    let transport = InProcessTransport::simulated(SimConfig::ht04(), 4).expect("sim starts");
+    let transport = loadrig_sim::in_process_transport(SimConfig::ht04(), 4).expect("sim starts");
     let (mut link, _) = Link::connect(transport, patient_sim()).expect("handshake");
     assert_eq!(link.telemetry_period(), Duration::from_millis(1));
     let seq = link
@@ -501,8 +502,7 @@ fn telemetry_rate_change_updates_the_nominal_period() {
 #[test]
 fn stopped_simulated_rig_in_process_is_lost_within_100_ms() {
     let _rt = realtime();
-    let transport = InProcessTransport::simulated(SimConfig::ht04(), 5).expect("sim starts");
-    let control = transport.sim_control().expect("a simulated transport");
+    let (transport, control) = loadrig_sim::in_process(SimConfig::ht04(), 5).expect("sim starts");
     let (mut link, _) = Link::connect(transport, ConnectOptions::default()).expect("handshake");
     let t0 = Instant::now();
     while t0.elapsed() < Duration::from_millis(300) {
@@ -533,7 +533,7 @@ fn stopped_simulated_rig_in_process_is_lost_within_100_ms() {
 #[test]
 fn garbage_into_the_simulated_stream_is_counted_and_telemetry_goes_on() {
     let _rt = realtime();
-    let transport = InProcessTransport::simulated(SimConfig::ht04(), 6).expect("sim starts");
+    let transport = loadrig_sim::in_process_transport(SimConfig::ht04(), 6).expect("sim starts");
     let injector = transport.injector();
     let (mut link, _) = Link::connect(transport, patient_sim()).expect("handshake");
     let run = |link: &mut Link<InProcessTransport>, d: Duration| {

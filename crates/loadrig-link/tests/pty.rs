@@ -4,11 +4,9 @@
 use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use loadrig_link::{
-    ConnectOptions, Link, LinkError, PortEntry, SerialTransport, SimConfig, list_ports,
-    start_simulated_pty,
-};
+use loadrig_link::{ConnectOptions, Link, LinkError, PortEntry, SerialTransport, list_ports};
 use loadrig_proto::{DeviceMsg, PROTOCOL_VERSION, Telemetry};
+use loadrig_sim::{SimConfig, start_simulated_pty};
 
 /// One pty at a time: cargo runs the tests of this file on parallel
 /// threads, and each simulated rig keeps a core busy in real time.

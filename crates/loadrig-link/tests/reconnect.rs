@@ -7,9 +7,10 @@ use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use loadrig_link::{
-    Backoff, ConnectOptions, InProcessTransport, Link, LinkError, Reconnector, Retry, SimConfig,
+    Backoff, ConnectOptions, InProcessTransport, Link, LinkError, Reconnector, Retry,
 };
 use loadrig_proto::DeviceMsg;
+use loadrig_sim::SimConfig;
 
 /// Timing tests run one at a time.
 static REALTIME: Mutex<()> = Mutex::new(());
@@ -38,7 +39,7 @@ impl FlakyPort {
         if self.opens.len() as u32 <= self.failures {
             return Err(not_found());
         }
-        InProcessTransport::simulated(SimConfig::ht04(), 9)
+        loadrig_sim::in_process_transport(SimConfig::ht04(), 9)
     }
 }
 
@@ -133,7 +134,7 @@ fn a_silent_transport_times_out_the_handshake_n_times_then_the_rig_answers() {
                     keep_peers.borrow_mut().push(device);
                     host
                 } else {
-                    InProcessTransport::simulated(SimConfig::ht04(), 10)?
+                    loadrig_sim::in_process_transport(SimConfig::ht04(), 10)?
                 };
                 Link::connect(transport, options)
             },
@@ -164,7 +165,7 @@ fn a_version_mismatch_is_not_retried_when_the_callback_gives_up() {
         .run(
             || {
                 Link::connect(
-                    InProcessTransport::simulated(config.clone(), 1)?,
+                    loadrig_sim::in_process_transport(config.clone(), 1)?,
                     ConnectOptions::default(),
                 )
             },

@@ -11,10 +11,9 @@ use std::sync::mpsc::Receiver;
 use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use loadrig_link::{
-    Corruption, CorruptionHandle, Direction, InProcessTransport, SimConfig, Transport,
-};
+use loadrig_link::{Corruption, CorruptionHandle, Direction, Transport};
 use loadrig_proto::{DriveState, fault};
+use loadrig_sim::SimConfig;
 use loadrig_station::experiments::gains::GainSets;
 use loadrig_station::session::{
     Command, CommandError, ControlMode, EventKind, Opener, Port, Session, SessionConfig,
@@ -49,7 +48,7 @@ fn start(min_loss_timeout: Duration) -> (tempfile::TempDir, Session, Receiver<Se
 fn connect(session: &Session, handle: &CorruptionHandle) -> Result<(), CommandError> {
     let handle = handle.clone();
     let open: Opener = Box::new(move || {
-        let rig = InProcessTransport::simulated(SimConfig::ht04(), 5)?;
+        let rig = loadrig_sim::in_process_transport(SimConfig::ht04(), 5)?;
         Ok(Box::new(handle.wrap(rig)) as Box<dyn Transport>)
     });
     session.request(

@@ -11,7 +11,7 @@
 use std::path::PathBuf;
 
 use anyhow::Context as _;
-use loadrig_link::SimConfig;
+use loadrig_sim::SimConfig;
 use loadrig_station::experiments::gains::GainSets;
 use loadrig_station::experiments::paper::{self, run_jobs};
 use loadrig_station::experiments::record_trace;

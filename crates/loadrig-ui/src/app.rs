@@ -7,7 +7,8 @@ use std::sync::mpsc::Receiver;
 use std::time::{Duration, Instant};
 
 use egui::{Key, Ui};
-use loadrig_link::{PortEntry, SimConfig};
+use loadrig_link::PortEntry;
+use loadrig_sim::SimConfig;
 use loadrig_station::experiments::gains::GainSets;
 use loadrig_station::session::{
     ArcLower, Command, ControlMode, EventKind, LiveSample, Session, SessionConfig, SessionEvent,

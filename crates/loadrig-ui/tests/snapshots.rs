@@ -14,7 +14,7 @@ use std::time::Duration;
 
 use egui_kittest::SnapshotOptions;
 use egui_kittest::kittest::Queryable;
-use loadrig_link::SimConfig;
+use loadrig_sim::SimConfig;
 use loadrig_station::experiments::gains::GainSets;
 use loadrig_station::experiments::paper::{self, run_jobs};
 use loadrig_station::experiments::record_trace;

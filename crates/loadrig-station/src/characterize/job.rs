@@ -8,8 +8,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, Sender, channel};
 use std::thread::JoinHandle;
 
-use loadrig_link::{SerialTransport, start_simulated_pty};
+use loadrig_link::SerialTransport;
 use loadrig_sim::SimConfig;
+use loadrig_sim::start_simulated_pty;
 
 use super::io::{LinkIo, LockstepIo, RigIo};
 use super::report::KnownRig;

@@ -7,8 +7,9 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use loadrig_control::{ChainConfig, LowerConfig, MotionLimits, Quantity};
-use loadrig_link::{Backoff, ConnectOptions, LinkError, SimConfig, Transport};
+use loadrig_link::{Backoff, ConnectOptions, LinkError, Transport};
 use loadrig_record::RecorderOptions;
+use loadrig_sim::SimConfig;
 
 use crate::experiments::gains::{GainSets, ServoGainsToml};
 use crate::experiments::paper;

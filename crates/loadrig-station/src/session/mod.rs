@@ -604,8 +604,7 @@ mod tests {
         let mut session = Session::start(config).expect("start");
         let events = session.take_events().expect("events");
         let open: Opener = Box::new(|| {
-            let t =
-                loadrig_link::InProcessTransport::simulated(loadrig_link::SimConfig::ht04(), 3)?;
+            let t = loadrig_sim::in_process_transport(loadrig_sim::SimConfig::ht04(), 3)?;
             Ok(Box::new(t) as Box<dyn loadrig_link::Transport>)
         });
         let wait = Duration::from_secs(5);

@@ -1,9 +1,9 @@
 //! The session's data as recording records (`loadrig-record` types).
 
 use loadrig_control::{ChainMode, Internals, LowerConfig, Target};
-use loadrig_link::{Truth, TruthSample};
 use loadrig_proto::{SetPoint, Telemetry};
 use loadrig_record as rec;
+use loadrig_sim::{Truth, TruthSample};
 
 /// A telemetry frame received at session time `t_s`.
 pub(crate) fn telemetry(t_s: f64, t: &Telemetry) -> rec::TelemetrySample {
@@ -161,7 +161,7 @@ pub(crate) fn link(t_s: f64, s: &loadrig_link::LinkStats, dropped: u64) -> rec::
 
 /// The simulator's ground truth at the instant of a telemetry frame.
 /// One frame of the simulated rig's motor bus at session time `t_s`.
-pub(crate) fn sim_can(t_s: f64, f: &loadrig_link::BusFrame) -> rec::SimCan {
+pub(crate) fn sim_can(t_s: f64, f: &loadrig_sim::BusFrame) -> rec::SimCan {
     rec::SimCan {
         t_s,
         id: f.frame.id,

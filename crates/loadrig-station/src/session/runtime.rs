@@ -15,13 +15,13 @@ use loadrig_control::{
     Chain, ChainConfig, Controller, MotionLimits, PositionFeedback, Quantity, Reference, Target,
 };
 use loadrig_link::{
-    Backoff, ConnectOptions, Link, LinkError, LinkStats, SerialTransport, SimulatedPty, Transport,
-    TruthSample, start_simulated_pty,
+    Backoff, ConnectOptions, Link, LinkError, LinkStats, SerialTransport, Transport,
 };
 use loadrig_proto::{
     DeviceMsg, DriveState, HandshakeReply, HostMsg, SetPoint, Telemetry, capability, fault, status,
 };
 use loadrig_record::{GainChange, OperatorCommand, RecorderHandle, RecordingSummary};
+use loadrig_sim::{SimulatedPty, TruthSample, start_simulated_pty};
 use serde_json::json;
 
 use super::command::{Command, CommandError, Envelope, reject_hint};
@@ -220,7 +220,7 @@ pub(crate) struct Runtime {
     port: Option<PortSlot>,
     port_name: Option<Arc<str>>,
     truth_rx: Option<Receiver<TruthSample>>,
-    can_rx: Option<Receiver<loadrig_link::BusFrame>>,
+    can_rx: Option<Receiver<loadrig_sim::BusFrame>>,
     handshake: Option<HandshakeReply>,
     limits: Option<RigLimits>,
     reconnect: Option<ReconnectPlan>,
