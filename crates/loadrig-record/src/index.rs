@@ -105,16 +105,8 @@ impl IndexedRecording {
             ) {
                 continue;
             }
-            let record = mcap::parse_record(opcode, body).map_err(|e| {
-                damaged(
-                    path,
-                    Damage::Malformed {
-                        what: format!("{} record of the summary", reader::record_name(opcode)),
-                        at_byte: here as u64,
-                        reason: e.to_string(),
-                    },
-                )
-            })?;
+            let what = format!("{} record of the summary", reader::record_name(opcode));
+            let record = parse(path, opcode, body, here as u64, &what)?;
             match record {
                 McapRecord::Schema { .. } | McapRecord::Channel(_) => {
                     reading.apply(record);
@@ -132,17 +124,7 @@ impl IndexedRecording {
             let at = offset_in(bytes, offset).map_err(|d| damaged(path, d))?;
             match reader::frame(bytes, at).map_err(|d| damaged(path, d))? {
                 (op::METADATA, body) => {
-                    let record = mcap::parse_record(op::METADATA, body).map_err(|e| {
-                        damaged(
-                            path,
-                            Damage::Malformed {
-                                what: "metadata record".into(),
-                                at_byte: offset,
-                                reason: e.to_string(),
-                            },
-                        )
-                    })?;
-                    reading.apply(record);
+                    reading.apply(parse(path, op::METADATA, body, offset, "metadata record")?);
                 }
                 _ => return Err(damaged(path, not_at(offset, "metadata record"))),
             }
@@ -222,15 +204,6 @@ impl IndexedRecording {
         (log_time_ns as f64 - self.start_log_time_ns as f64) * 1e-9
     }
 
-    fn log_time_ns(&self, t_s: f64) -> u64 {
-        let ns = self.start_log_time_ns as f64 + t_s * 1e9;
-        if ns.is_nan() || ns <= 0.0 {
-            0
-        } else {
-            ns as u64
-        }
-    }
-
     /// The overview the recorder attached when it finished, if it did
     /// (files written before overviews have none).
     pub fn overview(&self) -> Result<Option<Overview>, RecordError> {
@@ -261,7 +234,8 @@ impl IndexedRecording {
     }
 
     fn chunks_in(&self, t0_s: f64, t1_s: f64) -> impl Iterator<Item = &ChunkIndex> {
-        let (a, b) = (self.log_time_ns(t0_s), self.log_time_ns(t1_s));
+        let log_time = |t_s| crate::writer::log_time_ns(self.start_log_time_ns, t_s);
+        let (a, b) = (log_time(t0_s), log_time(t1_s));
         self.chunks
             .iter()
             .filter(move |c| c.message_start_time <= b && c.message_end_time >= a)
@@ -316,6 +290,27 @@ impl IndexedRecording {
         }
         reading.recording
     }
+}
+
+/// `body` parsed as an MCAP record of type `opcode`; a failure is damage
+/// to `what` at `at_byte`.
+fn parse<'a>(
+    path: &Path,
+    opcode: u8,
+    body: &'a [u8],
+    at_byte: u64,
+    what: &str,
+) -> Result<McapRecord<'a>, RecordError> {
+    mcap::parse_record(opcode, body).map_err(|e| {
+        damaged(
+            path,
+            Damage::Malformed {
+                what: what.to_string(),
+                at_byte,
+                reason: e.to_string(),
+            },
+        )
+    })
 }
 
 fn damaged(path: &Path, damage: Damage) -> RecordError {

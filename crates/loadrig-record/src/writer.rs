@@ -486,7 +486,8 @@ impl Mirror {
 }
 
 /// The MCAP log time of session time `t_s`: the session's start plus it.
-fn log_time_ns(start_ns: u64, t_s: f64) -> u64 {
+/// The MCAP log time of session time `t_s` in a file started at `start_ns`.
+pub(crate) fn log_time_ns(start_ns: u64, t_s: f64) -> u64 {
     // NaN -> 0 offset, huge values saturate: both are safe casts.
     let offset_ns = (t_s * 1e9).round() as i64;
     let start = i64::try_from(start_ns).unwrap_or(i64::MAX);

@@ -594,8 +594,6 @@ impl StationApp {
                     };
                     panels::plots::show(ui, "live", &mut self.live_view, &[trace]);
                 });
-                self.layout
-                    .note_panel("live/xy_panel", self.live_view.xy.panel_width);
             }
             View::Review => panels::review::show(ui, self),
             View::Characterize => panels::characterize::show(ui, self),

@@ -129,10 +129,14 @@ impl Remembered {
                 }
                 .to_string(),
             ),
-            layout: Layout {
-                live_plots: Some(app.live_view.visible.clone()),
-                live_xy: Some(app.live_view.xy.shown),
-                ..app.layout.clone()
+            layout: {
+                let mut layout = Layout {
+                    live_plots: Some(app.live_view.visible.clone()),
+                    live_xy: Some(app.live_view.xy.shown),
+                    ..app.layout.clone()
+                };
+                layout.note_panel("live/xy_panel", app.live_view.xy.panel_width);
+                layout
             },
         }
     }

@@ -310,12 +310,11 @@ pub fn overview_history(overview: &Overview) -> History {
         let mut any = false;
         for (signal, c, degrees) in columns {
             if let Some((a, b)) = overview.get(signal, i) {
-                let k = if degrees {
-                    180.0 / std::f32::consts::PI
+                (lo[c], hi[c]) = if degrees {
+                    (a.to_degrees(), b.to_degrees())
                 } else {
-                    1.0
+                    (a, b)
                 };
-                (lo[c], hi[c]) = (a * k, b * k);
                 any = true;
             }
         }
