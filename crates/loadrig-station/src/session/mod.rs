@@ -39,6 +39,7 @@
 
 mod command;
 mod config;
+pub(crate) mod core;
 mod limits;
 pub(crate) mod records;
 mod reference;

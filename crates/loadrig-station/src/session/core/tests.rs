@@ -1,0 +1,1 @@
+//! The core's rules with a clock advanced by hand.
