@@ -40,6 +40,16 @@ pub struct ServoGainsToml {
 }
 
 impl ServoGainsToml {
+    /// From the wire form.
+    pub fn from_wire(g: &ServoGains) -> Self {
+        ServoGainsToml {
+            pos_kp_per_s: f64::from(g.pos_kp_per_s),
+            vel_kp_nm_s_per_rad: f64::from(g.vel_kp_nm_s_per_rad),
+            vel_ki_nm_per_rad: f64::from(g.vel_ki_nm_per_rad),
+            inertia_ff_kg_m2: f64::from(g.inertia_ff_kg_m2),
+        }
+    }
+
     /// The wire form.
     pub fn to_wire(&self) -> ServoGains {
         ServoGains {
@@ -85,6 +95,21 @@ pub enum GainsError {
 }
 
 impl GainSets {
+    /// Every controller slot holding `chain`, the device servo loops
+    /// `servo`: the gains of a session that runs one chain and never
+    /// changes its mode (the lockstep harness).
+    pub fn one_chain(chain: ChainConfig, servo: ServoGainsToml) -> Self {
+        GainSets {
+            pd: chain,
+            vs_pid: chain,
+            arc: chain,
+            device: servo,
+            device_cascade: servo,
+            arc_pd: chain,
+            arc_vs_pid: chain,
+        }
+    }
+
     /// The shipped gain sets.
     pub fn shipped() -> Result<Self, GainsError> {
         Self::from_texts(

@@ -1,17 +1,28 @@
 //! Closed-loop runs on the simulated rig in virtual time.
 //!
-//! A [`LockstepHost`] plays the station against a [`SimRig`]: real frames
-//! both ways, one control step per telemetry frame, exactly the path the
-//! live session takes, with the device clock instead of the wall clock.
+//! [`run`] plays the live station's own [`SessionCore`] against a
+//! [`SimRig`]: real frames both ways, the same handshake consequences,
+//! clutch, tare and arming checks, one control step per telemetry frame,
+//! the rig's limits on every set point; the core is fed the device's clock
+//! instead of the wall clock. A [`LockstepHost`] is the simulated link
+//! (characterization drives it directly).
 
-use loadrig_control::{Chain, ChainConfig, Controller, Internals, Target};
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use loadrig_control::{Chain, ChainConfig, Internals, Target};
+use loadrig_link::{LinkError, LinkStats};
 use loadrig_proto::{
     Decoder, DeviceMsg, DriveState, HostFrame, HostMsg, MAX_FRAME_LEN, PROTOCOL_VERSION,
     RejectReason, Telemetry, encode_frame,
 };
+use loadrig_record::{FileAttachment, Record};
 use loadrig_sim::{SimConfig, SimRig, Truth};
 
-use crate::control_io;
+use super::gains::{GainSets, ServoGainsToml};
+use crate::session::core::{CoreConfig, Input, Io, SessionCore};
+use crate::session::{Command, CommandError, ControlMode, LiveSample, SessionEvent};
 
 /// What a run needs besides the controller.
 #[derive(Debug, Clone)]
@@ -144,6 +155,12 @@ pub enum RunError {
     Target(String),
     #[error("the simulated device sent no telemetry for 10 ms")]
     NoTelemetry,
+    #[error("the session refused to {command}: {source}")]
+    Refused {
+        command: &'static str,
+        #[source]
+        source: CommandError,
+    },
     #[error(
         "the device answered the handshake with protocol {0}, the station speaks {PROTOCOL_VERSION}"
     )]
@@ -158,7 +175,7 @@ pub enum RunError {
     },
 }
 
-/// The station's side of a lockstep run.
+/// The station's side of a lockstep run: the simulated link.
 pub struct LockstepHost {
     rig: SimRig,
     seq: u32,
@@ -171,6 +188,8 @@ pub struct LockstepHost {
     /// The device's bytes since the last telemetry (kept, so that the loop
     /// does not allocate per frame).
     rx_bytes: Vec<u8>,
+    /// Every message of the last [`LockstepHost::next_telemetry`], in order.
+    inbox: Vec<DeviceMsg>,
 }
 
 impl LockstepHost {
@@ -185,6 +204,7 @@ impl LockstepHost {
             gaps: 0,
             handshake_reply: None,
             rx_bytes: Vec::with_capacity(4096),
+            inbox: Vec::with_capacity(8),
         })
     }
 
@@ -197,7 +217,8 @@ impl LockstepHost {
         &self.rig
     }
 
-    pub fn send(&mut self, msg: HostMsg) {
+    /// Frame and write `msg`; its sequence number.
+    pub fn send(&mut self, msg: HostMsg) -> u32 {
         self.seq = self.seq.wrapping_add(1);
         // HostFrame always fits the payload limit (a proto test checks the
         // worst case), so this cannot fail.
@@ -205,6 +226,7 @@ impl LockstepHost {
         if let Ok(bytes) = encode_frame(&HostFrame { seq: self.seq, msg }, &mut buf) {
             self.rig.host_write(bytes);
         }
+        self.seq
     }
 
     /// Advance to the next telemetry frame.
@@ -214,16 +236,22 @@ impl LockstepHost {
         }
         self.rx_bytes.clear();
         self.rig.drain_output_into(&mut self.rx_bytes);
-        let mut fresh = None;
-        let mut hello = None;
-        let rejects = &mut self.rejects;
-        self.rx.feed(&self.rx_bytes, |m| match m {
-            Ok(DeviceMsg::Telemetry(t)) => fresh = Some(t),
-            Ok(DeviceMsg::Reject { reason, .. }) => rejects.push(reason),
-            Ok(DeviceMsg::HelloReply(r)) => hello = Some(r),
-            _ => {}
+        self.inbox.clear();
+        let inbox = &mut self.inbox;
+        self.rx.feed(&self.rx_bytes, |m| {
+            if let Ok(m) = m {
+                inbox.push(m);
+            }
         });
-        self.handshake_reply = hello.or(self.handshake_reply);
+        let mut fresh = None;
+        for m in &self.inbox {
+            match m {
+                DeviceMsg::Telemetry(t) => fresh = Some(*t),
+                DeviceMsg::Reject { reason, .. } => self.rejects.push(*reason),
+                DeviceMsg::HelloReply(r) => self.handshake_reply = Some(*r),
+                _ => {}
+            }
+        }
         let t = fresh.ok_or(RunError::NoTelemetry)?;
         if let Some(prev) = self.last_seq {
             self.gaps += u64::from(t.seq.wrapping_sub(prev).saturating_sub(1));
@@ -249,107 +277,305 @@ impl LockstepHost {
     }
 }
 
+/// The session core's world in a lockstep run: frames go to the simulated
+/// rig; nothing is recorded; the last live sample is kept for the trace.
+struct LockstepIo<'a> {
+    host: &'a mut LockstepHost,
+    live: Option<LiveSample>,
+}
+
+impl Io for LockstepIo<'_> {
+    fn send(&mut self, msg: HostMsg) -> Result<u32, LinkError> {
+        Ok(self.host.send(msg))
+    }
+
+    fn link_stats(&mut self) -> Option<LinkStats> {
+        None
+    }
+
+    fn recording(&self) -> bool {
+        false
+    }
+
+    fn record(&mut self, _record: Record) {}
+
+    fn metadata(&mut self, _name: &str, _meta: BTreeMap<String, String>) {}
+
+    fn attach(&mut self, _attachment: FileAttachment) -> Result<(), String> {
+        Err("a lockstep run records nothing".into())
+    }
+
+    fn event(&mut self, _event: SessionEvent) -> bool {
+        true
+    }
+
+    fn live(&mut self, sample: LiveSample) -> bool {
+        self.live = Some(sample);
+        true
+    }
+
+    fn split_recording(
+        &mut self,
+        _reason: &str,
+        _mode: ControlMode,
+        _chain: &ChainConfig,
+        _servo: &ServoGainsToml,
+    ) -> Result<(), String> {
+        Ok(())
+    }
+}
+
+/// The session core with the simulated link, on the device's clock.
+struct Lockstep<'f> {
+    core: SessionCore,
+    host: LockstepHost,
+    /// The run's target, handed to the core with every frame.
+    target: &'f dyn Fn(f64) -> Target,
+    /// Session time zero: device time 0.
+    epoch: Instant,
+    /// Device time of the last telemetry frame.
+    now: Instant,
+    /// The live sample of the last control step not yet taken.
+    last_live: Option<LiveSample>,
+    /// Frames since the host last sent anything (a heartbeat goes out
+    /// after 10, as the live link's does when it is idle).
+    idle_frames: u32,
+    seq_seen: u32,
+}
+
+impl Lockstep<'_> {
+    fn at(&self, time_us: u64) -> Instant {
+        self.epoch + Duration::from_micros(time_us)
+    }
+
+    /// Hand `input` to the core at the present device time.
+    fn feed(&mut self, input: Input<'_>) {
+        let mut io = LockstepIo {
+            host: &mut self.host,
+            live: None,
+        };
+        self.core.handle(self.now, input, &mut io);
+        if let Some(l) = io.live {
+            self.last_live = Some(l);
+        }
+    }
+
+    fn command(&mut self, command: Command) -> Result<(), RunError> {
+        let name = command.name();
+        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        self.feed(Input::Command(command, Some(tx)));
+        // Commands the device acknowledges are answered when the ack comes.
+        for _ in 0..1000 {
+            if let Ok(result) = rx.try_recv() {
+                return result.map_err(|source| RunError::Refused {
+                    command: name,
+                    source,
+                });
+            }
+            self.step(&[])?;
+        }
+        Err(RunError::NoTelemetry)
+    }
+
+    /// Take the next telemetry frame from the rig (and the messages that
+    /// came with it: those go to the core at once); the frame.
+    fn receive(&mut self) -> Result<Telemetry, RunError> {
+        let t = self.host.next_telemetry()?;
+        self.now = self.at(t.time_us);
+        let inbox = std::mem::take(&mut self.host.inbox);
+        for m in &inbox {
+            if !matches!(m, DeviceMsg::Telemetry(_)) {
+                self.feed(Input::Device(*m));
+            }
+        }
+        self.host.inbox = inbox;
+        Ok(t)
+    }
+
+    /// The next telemetry frame handed to the core, with `stale` (frames
+    /// that queued up behind it during a stall); the frame.
+    fn step(&mut self, stale: &[Telemetry]) -> Result<Telemetry, RunError> {
+        let t = self.receive()?;
+        let external = self.target;
+        self.feed(Input::Telemetry {
+            newest: t,
+            stale,
+            external: Some(external),
+        });
+        self.feed(Input::Tick);
+        if self.host.seq == self.seq_seen {
+            self.idle_frames += 1;
+        } else {
+            self.idle_frames = 0;
+            self.seq_seen = self.host.seq;
+        }
+        if self.idle_frames >= 10 {
+            self.seq_seen = self.host.send(HostMsg::Heartbeat {
+                host_time_us: t.time_us,
+            });
+            self.idle_frames = 0;
+        }
+        Ok(t)
+    }
+
+    fn idle(&mut self, seconds: f64) -> Result<(), RunError> {
+        let frames = (seconds * 1000.0).ceil().max(1.0) as usize;
+        for _ in 0..frames {
+            self.step(&[])?;
+        }
+        Ok(())
+    }
+}
+
 /// Run `config` against the simulated rig, the target a function of the
-/// time since enabling.
+/// time since the first armed step, through the live station's session
+/// core: handshake, drive mode, clutch and servo gains, settle, tare at
+/// rest, arm, then one control step per telemetry frame.
 pub fn run(
     setup: &RunSetup,
     config: &ChainConfig,
     target: impl Fn(f64) -> Target,
 ) -> Result<Trace, RunError> {
-    let mut chain = Chain::new(config)?;
-    let mut host = LockstepHost::new(&setup.sim, setup.seed)?;
-    host.send(HostMsg::Hello {
+    let chain = Chain::new(config)?;
+    let mode = ControlMode::of_chain(config);
+    let servo = setup
+        .servo_gains
+        .as_ref()
+        .map_or(ServoGainsToml::from_wire(&DEFAULT_SERVO), ServoGainsToml::from_wire);
+    let session = crate::session::SessionConfig::new(mode, GainSets::one_chain(*config, servo));
+    let core_config = CoreConfig {
+        mode,
+        gains: session.gains,
+        backoff: session.backoff,
+        auto_reconnect: false,
+        angle_motion: session.angle_motion,
+        torque_slew_nm_per_s: session.torque_slew_nm_per_s,
+        ack_timeout: session.ack_timeout,
+        require_recording: false,
+        catch_up: setup.host_stalls.is_some_and(|s| s.catch_up),
+        external_target: true,
+    };
+    let epoch = Instant::now();
+    let mut ls = Lockstep {
+        core: SessionCore::new(epoch, core_config, *config, chain),
+        host: LockstepHost::new(&setup.sim, setup.seed)?,
+        target: &target,
+        epoch,
+        now: epoch,
+        last_live: None,
+        idle_frames: 0,
+        seq_seen: 0,
+    };
+    ls.host.send(HostMsg::Hello {
         protocol_version: PROTOCOL_VERSION,
     });
-    host.next_telemetry()?;
-    if let Some(v) = host.handshake_reply.map(|r| r.protocol_version)
-        && v != PROTOCOL_VERSION
-    {
-        return Err(RunError::Version(v));
+    let first = ls.host.next_telemetry()?;
+    ls.now = ls.at(first.time_us);
+    let handshake = ls.host.handshake_reply.ok_or(RunError::NoTelemetry)?;
+    if handshake.protocol_version != PROTOCOL_VERSION {
+        return Err(RunError::Version(handshake.protocol_version));
     }
-    host.send(HostMsg::SetDriveMode(control_io::drive_mode(
-        chain.drive_kind(),
-    )));
+    ls.feed(Input::Connected {
+        handshake,
+        port: Arc::from("the lockstep rig"),
+        reconnect: false,
+        reply: None,
+        note: String::new(),
+    });
     if let Some(clutch_nm) = setup.clutch_nm {
-        host.send(HostMsg::SetClutch {
+        ls.command(Command::SetClutch {
             engaged: true,
-            torque_nm: clutch_nm as f32,
-        });
-    }
-    if let Some(g) = setup.servo_gains {
-        host.send(HostMsg::SetServoGains(g));
+            torque_nm: clutch_nm,
+        })?;
     }
     // Let the clutch excite and the transducer settle, then tare at rest,
     // as an operator does before a run.
-    host.idle(setup.settle_s)?;
-    host.send(HostMsg::TareTorque);
-    host.idle(0.05)?;
-    host.send(HostMsg::Enable);
-    let first = host.next_telemetry()?;
-    let t0_s = first.time_us as f64 * 1e-6;
-    chain.reset(&control_io::measurement(&first));
+    ls.idle(setup.settle_s)?;
+    ls.command(Command::Tare)?;
+    ls.idle(0.05)?;
+    ls.last_live = None;
+    ls.command(Command::Arm)?;
 
     let frames = (setup.duration_s * 1000.0).round() as usize;
     let mut trace = Trace {
         samples: Vec::with_capacity(frames),
         ..Trace::default()
     };
-    let mut telemetry = first;
-    let mut prev_time_s = t0_s - 1e-3;
     let mut stalls = setup.host_stalls.as_ref().map(StallDraws::new);
     // Frames still to miss, the present one included.
     let mut stalled = 0usize;
-    let catch_up = setup.host_stalls.is_some_and(|s| s.catch_up);
     let mut missed: Vec<Telemetry> = Vec::new();
-    for _ in 0..frames {
-        let m = control_io::measurement(&telemetry);
-        let t_s = m.time_s - t0_s;
-        if telemetry.state != DriveState::Enabled {
-            return Err(RunError::DriveLost {
-                t_s,
-                state: telemetry.state,
-                faults: telemetry.faults,
-            });
-        }
-        let tgt = target(t_s);
-        if stalled == 0
-            && let Some(d) = stalls.as_mut()
-        {
-            stalled = d.stall_frames();
-        }
-        if stalled > 0 {
-            // Late: this frame waits in the port; the device keeps the
-            // last set point.
-            stalled -= 1;
-            if catch_up {
-                missed.push(telemetry);
-            }
+    let mut t0_us: Option<u64> = None;
+    let mut internals = Internals::default();
+    // The frame the arm's acknowledgement came with was the first step.
+    let mut carried = ls.host.latest.filter(|_| ls.last_live.is_some());
+    while trace.samples.len() < frames {
+        let telemetry = if let Some(t) = carried.take() {
+            t
         } else {
-            for old in missed.drain(..) {
-                let mo = control_io::measurement(&old);
-                let dt_s = mo.time_s - prev_time_s;
-                prev_time_s = mo.time_s;
-                let _stale = chain.step(&mo, &target(mo.time_s - t0_s), dt_s);
+            if stalled == 0
+                && let Some(d) = stalls.as_mut()
+            {
+                stalled = d.stall_frames();
             }
-            let dt_s = m.time_s - prev_time_s;
-            prev_time_s = m.time_s;
-            let cmd = chain.step(&m, &tgt, dt_s);
-            host.send(HostMsg::SetPoint(control_io::setpoint(&cmd)));
+            if stalled > 0 {
+                // Late: this frame waits in the port; the device keeps the
+                // last set point.
+                stalled -= 1;
+                let t = ls.receive()?;
+                missed.push(t);
+                t
+            } else {
+                let t = ls.step(&missed)?;
+                missed.clear();
+                t
+            }
+        };
+        let live = ls.last_live.take();
+        if let Some(l) = live.filter(|l| l.target.is_some()) {
+            t0_us.get_or_insert(telemetry.time_us);
+            if let Some(i) = l.internals {
+                internals = i;
+            }
+        }
+        // From whole microseconds: a frame 3 s after the first is at
+        // exactly 3.0 s.
+        let t_s = t0_us.map_or(0.0, |t0| telemetry.time_us.saturating_sub(t0) as f64 / 1e6);
+        if !ls.core.is_armed() || t0_us.is_none() {
+            return Err(drive_lost(t_s, &telemetry));
         }
         trace.samples.push(Sample {
             t_s,
-            target: tgt,
+            target: live.and_then(|l| l.target).unwrap_or_else(|| target(t_s)),
             telemetry,
-            truth: host
+            truth: ls
+                .host
                 .rig()
                 .truth_at_telemetry()
-                .unwrap_or_else(|| host.rig().truth()),
-            internals: chain.internals(),
+                .unwrap_or_else(|| ls.host.rig().truth()),
+            internals,
         });
-        telemetry = host.next_telemetry()?;
     }
-    host.send(HostMsg::Disable);
-    trace.rejects = std::mem::take(&mut host.rejects);
-    trace.telemetry_gaps = host.gaps;
+    ls.feed(Input::Command(Command::Disarm, None));
+    trace.rejects = std::mem::take(&mut ls.host.rejects);
+    trace.telemetry_gaps = ls.host.gaps;
     Ok(trace)
 }
+
+/// The drive is no longer under control at `t_s`.
+fn drive_lost(t_s: f64, t: &Telemetry) -> RunError {
+    RunError::DriveLost {
+        t_s,
+        state: t.state,
+        faults: t.faults,
+    }
+}
+
+/// Servo gains for a run that names none: never sent (its chain does not
+/// use the device's servo loops).
+const DEFAULT_SERVO: loadrig_proto::ServoGains = loadrig_proto::ServoGains {
+    pos_kp_per_s: 0.0,
+    vel_kp_nm_s_per_rad: 0.0,
+    vel_ki_nm_per_rad: 0.0,
+    inertia_ff_kg_m2: 0.0,
+};

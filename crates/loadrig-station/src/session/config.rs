@@ -108,6 +108,26 @@ impl ControlMode {
         }
     }
 
+    /// The mode that runs `chain` (an ARC on top: torque loading over its
+    /// lower loop; none: position loading with the lower loop's
+    /// controller; a bare device servo loop counts as PD on the device).
+    pub fn of_chain(chain: &ChainConfig) -> ControlMode {
+        use loadrig_control::LowerConfig;
+        match (chain.upper.is_some(), chain.lower) {
+            (true, LowerConfig::Device(_)) => ControlMode::TorqueArc {
+                lower: ArcLower::Device,
+            },
+            (true, LowerConfig::Pd(_)) => ControlMode::TorqueArc {
+                lower: ArcLower::Pd,
+            },
+            (true, LowerConfig::VsPid(_)) => ControlMode::TorqueArc {
+                lower: ArcLower::VsPid,
+            },
+            (false, LowerConfig::VsPid(_)) => ControlMode::PositionVsPid,
+            (false, LowerConfig::Pd(_) | LowerConfig::Device(_)) => ControlMode::PositionPd,
+        }
+    }
+
     /// The controller chain for this mode from the gain sets.
     pub fn chain_config(self, gains: &GainSets) -> ChainConfig {
         match self {

@@ -21,7 +21,21 @@ enum Source {
         name: Arc<str>,
         t0_s: Option<f64>,
     },
+    /// A function of the time since the first step, given with each step
+    /// (the lockstep harness's experiments); `last` holds when none is.
+    External { t0_s: Option<f64>, last: Target },
 }
+
+/// The angle (rad) or torque (N·m) of a target.
+fn target_value(t: &Target) -> f64 {
+    match *t {
+        Target::Angle { angle_rad, .. } => angle_rad,
+        Target::Torque { torque_nm } => torque_nm,
+    }
+}
+
+/// A target as a function of the time since the first armed step, s.
+pub(crate) type ExternalTarget<'a> = &'a dyn Fn(f64) -> Target;
 
 /// A profile that is running: for the published state.
 #[derive(Debug, Clone, PartialEq)]
@@ -68,6 +82,9 @@ impl TargetGen {
 
     /// The present reference value (torque: after the slew limiter).
     pub fn value(&self) -> f64 {
+        if let Source::External { last, .. } = &self.source {
+            return target_value(last);
+        }
         match self.quantity {
             Quantity::Angle => self.last.value,
             Quantity::Torque => self.output,
@@ -128,12 +145,37 @@ impl TargetGen {
         }
     }
 
-    /// The target at device time `time_s`, `dt_s` after the previous step.
-    pub fn sample(&mut self, time_s: f64, dt_s: f64) -> (Target, SampleNote) {
+    /// Follow an [`ExternalTarget`] from the next step on, starting at
+    /// the present value.
+    pub fn follow_external(&mut self) {
+        let last = match self.quantity {
+            Quantity::Angle => Target::from_angle_sample(ProfileSample::constant(self.value())),
+            Quantity::Torque => Target::torque(self.output),
+        };
+        self.source = Source::External { t0_s: None, last };
+    }
+
+    /// The target at device time `time_s`, `dt_s` after the previous step;
+    /// `external` is the function an external source follows (ignored by
+    /// the others). An external target is passed as it is: no slew limit.
+    pub fn sample(
+        &mut self,
+        time_s: f64,
+        dt_s: f64,
+        external: Option<ExternalTarget<'_>>,
+    ) -> (Target, SampleNote) {
         self.last_time_s = Some(time_s);
+        if let Source::External { t0_s, last } = &mut self.source {
+            let t0 = *t0_s.get_or_insert(time_s);
+            if let Some(f) = external {
+                *last = f(time_s - t0);
+            }
+            return (*last, SampleNote::None);
+        }
         let mut note = SampleNote::None;
         let sample = match &mut self.source {
             Source::Hold(v) => ProfileSample::constant(*v),
+            Source::External { last, .. } => ProfileSample::constant(target_value(last)),
             Source::Move { plan, t0_s } => {
                 let t0 = *t0_s.get_or_insert(time_s);
                 let s = plan.sample(time_s - t0);
@@ -178,7 +220,7 @@ mod tests {
         g.set_hold(2.5);
         let mut last = 0.0;
         for i in 0..100 {
-            let (t, _) = g.sample(f64::from(i) * 1e-3, 1e-3);
+            let (t, _) = g.sample(f64::from(i) * 1e-3, 1e-3, None);
             let Target::Torque { torque_nm } = t else {
                 panic!("torque")
             };
@@ -195,7 +237,7 @@ mod tests {
             .expect("plan");
         let mut t = Target::angle(0.0);
         for i in 0..1000 {
-            t = g.sample(f64::from(i) * 1e-3, 1e-3).0;
+            t = g.sample(f64::from(i) * 1e-3, 1e-3, None).0;
         }
         assert_eq!(t, Target::angle(1.0));
     }
@@ -220,7 +262,7 @@ mod tests {
         g.start_profile(Box::new(profile), "p".into());
         let mut finished = 0;
         for i in 0..100 {
-            if g.sample(f64::from(i) * 1e-3, 1e-3).1 == SampleNote::ProfileFinished {
+            if g.sample(f64::from(i) * 1e-3, 1e-3, None).1 == SampleNote::ProfileFinished {
                 finished += 1;
             }
         }

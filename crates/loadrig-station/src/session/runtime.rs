@@ -310,6 +310,7 @@ impl Runtime {
             ack_timeout: c.ack_timeout,
             require_recording: true,
             catch_up: false,
+            external_target: false,
         };
         let mut core = SessionCore::new(p.epoch, core_config, p.chain_config, p.chain);
         core.set_recording(p.recorder.is_some(), false);
@@ -971,6 +972,7 @@ impl Runtime {
                             Input::Telemetry {
                                 newest,
                                 stale: &stale,
+                                external: None,
                             },
                             io,
                         )

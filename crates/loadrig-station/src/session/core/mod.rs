@@ -36,7 +36,7 @@ use loadrig_record::{FileAttachment, Record};
 use super::command::{Command, CommandError};
 use super::config::{ControlMode, uses_device_servo};
 use super::limits::RigLimits;
-use super::reference::{SampleNote, TargetGen};
+use super::reference::{ExternalTarget, SampleNote, TargetGen};
 use super::state::{
     ClutchStatus, Counters, EventKind, Latest, LiveSample, RecordingStatus, SessionEvent,
     SessionState, Snapshot,
@@ -140,6 +140,9 @@ pub(crate) enum Input<'a> {
     Telemetry {
         newest: Telemetry,
         stale: &'a [Telemetry],
+        /// The target while armed, for a core configured to follow one
+        /// (the lockstep harness's experiments); None otherwise.
+        external: Option<ExternalTarget<'a>>,
     },
     /// The recording stopped (disk full, folder gone): the message.
     RecordingFailed(String),
@@ -200,6 +203,9 @@ pub(crate) struct CoreConfig {
     /// instead of one step with the whole gap (the live station's choice:
     /// see `examples/stall_policy.rs`).
     pub catch_up: bool,
+    /// Once armed, follow the target given with each telemetry input
+    /// (`external` of [`Input::Telemetry`]) instead of the operator's.
+    pub external_target: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -366,7 +372,11 @@ impl SessionCore {
             Input::Disconnect { why } => self.disconnect(now, &why, io),
             Input::Abandon => self.abandon(now, io),
             Input::Device(msg) => self.on_device_msg(now, msg, io),
-            Input::Telemetry { newest, stale } => self.on_telemetry(now, newest, stale, io),
+            Input::Telemetry {
+                newest,
+                stale,
+                external,
+            } => self.on_telemetry(now, newest, stale, external, io),
             Input::RecordingFailed(message) => self.recording_failed(now, message, io),
             Input::Tick => self.tick(now, io),
         }

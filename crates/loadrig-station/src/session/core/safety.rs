@@ -169,6 +169,9 @@ impl SessionCore {
                 format!("torque target {v:.3} N·m")
             }
         };
+        if self.config.external_target {
+            target.follow_external();
+        }
         self.phase = Phase::Linked(Drive::Armed(Box::new(target)));
         self.clamping = false;
         self.event(

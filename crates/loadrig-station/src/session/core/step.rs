@@ -8,7 +8,7 @@ use loadrig_proto::{DeviceMsg, DriveState, HostMsg, Telemetry, fault};
 
 use super::super::command::{CommandError, reject_hint};
 use super::super::records;
-use super::super::reference::SampleNote;
+use super::super::reference::{ExternalTarget, SampleNote};
 use super::super::state::{EventKind, LiveSample};
 use super::{DISABLE_RETRY, Drive, EStopLatch, Io, PendingKind, Phase, SessionCore, StepOut};
 use crate::control_io;
@@ -56,7 +56,7 @@ impl SessionCore {
                     io,
                 );
             }
-            DeviceMsg::Telemetry(t) => self.on_telemetry(now, t, &[], io),
+            DeviceMsg::Telemetry(t) => self.on_telemetry(now, t, &[], None, io),
             DeviceMsg::HelloReply(_) | DeviceMsg::HeartbeatEcho { .. } => {}
         }
     }
@@ -153,6 +153,7 @@ impl SessionCore {
         now: Instant,
         t: Telemetry,
         stale: &[Telemetry],
+        external: Option<ExternalTarget<'_>>,
         io: &mut dyn Io,
     ) {
         let t_s = self.t_s(now);
@@ -198,7 +199,7 @@ impl SessionCore {
                 let dt_s = self.prev_time_s.map_or(1e-3, |p| mo.time_s - p).max(1e-6);
                 self.prev_time_s = Some(mo.time_s);
                 if let Some(g) = self.target_mut() {
-                    let (target, _) = g.sample(mo.time_s, dt_s);
+                    let (target, _) = g.sample(mo.time_s, dt_s, external);
                     // Stale: the command is not sent.
                     let _ = self.chain.step(&mo, &target, dt_s);
                 }
@@ -208,7 +209,7 @@ impl SessionCore {
         let dt_s = self.prev_time_s.map_or(1e-3, |p| m.time_s - p).max(1e-6);
         self.prev_time_s = Some(m.time_s);
         let mut step = None;
-        let sampled = self.target_mut().map(|g| g.sample(m.time_s, dt_s));
+        let sampled = self.target_mut().map(|g| g.sample(m.time_s, dt_s, external));
         if let Some((target, note)) = sampled {
             let command = self.chain.step(&m, &target, dt_s);
             let setpoint = control_io::setpoint(&command);
