@@ -169,7 +169,7 @@ impl RateMeter {
 
 /// A snapshot of the link's statistics (see [`Link::stats`](crate::Link::stats)).
 /// Durations in milliseconds.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct LinkStats {
     /// Since the link was created.
     pub uptime: Duration,

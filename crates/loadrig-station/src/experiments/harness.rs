@@ -21,7 +21,7 @@ use loadrig_record::{FileAttachment, Record};
 use loadrig_sim::{SimConfig, SimRig, Truth};
 
 use super::gains::{GainSets, ServoGainsToml};
-use crate::session::core::{CoreConfig, Input, Io, SessionCore};
+use crate::session::core::{Connected, CoreConfig, Input, Io, SessionCore};
 use crate::session::{Command, CommandError, ControlMode, LiveSample, SessionEvent};
 
 /// What a run needs besides the controller.
@@ -438,10 +438,10 @@ pub fn run(
 ) -> Result<Trace, RunError> {
     let chain = Chain::new(config)?;
     let mode = ControlMode::of_chain(config);
-    let servo = setup
-        .servo_gains
-        .as_ref()
-        .map_or(ServoGainsToml::from_wire(&DEFAULT_SERVO), ServoGainsToml::from_wire);
+    let servo = setup.servo_gains.as_ref().map_or(
+        ServoGainsToml::from_wire(&DEFAULT_SERVO),
+        ServoGainsToml::from_wire,
+    );
     let session = crate::session::SessionConfig::new(mode, GainSets::one_chain(*config, servo));
     let core_config = CoreConfig {
         mode,
@@ -475,13 +475,13 @@ pub fn run(
     if handshake.protocol_version != PROTOCOL_VERSION {
         return Err(RunError::Version(handshake.protocol_version));
     }
-    ls.feed(Input::Connected {
+    ls.feed(Input::Connected(Connected {
         handshake,
         port: Arc::from("the lockstep rig"),
         reconnect: false,
         reply: None,
         note: String::new(),
-    });
+    }));
     if let Some(clutch_nm) = setup.clutch_nm {
         ls.command(Command::SetClutch {
             engaged: true,

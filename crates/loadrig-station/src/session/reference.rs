@@ -23,7 +23,10 @@ enum Source {
     },
     /// A function of the time since the first step, given with each step
     /// (the lockstep harness's experiments); `last` holds when none is.
-    External { t0_s: Option<f64>, last: Target },
+    External {
+        t0_s: Option<f64>,
+        last: Target,
+    },
 }
 
 /// The angle (rad) or torque (N·m) of a target.

@@ -21,7 +21,7 @@ use serde_json::json;
 
 use super::command::{Command, CommandError, Envelope};
 use super::config::{ControlMode, DEFAULT_BAUD, Opener, Port};
-use super::core::{CoreConfig, Input, Io, Reply, SessionCore, command_args};
+use super::core::{Connected, CoreConfig, Input, Io, Reply, SessionCore, command_args};
 use super::records;
 use super::state::{Counters, EventKind, LiveSample, RecordingStatus, SessionEvent, Shared};
 use crate::experiments::gains::ServoGainsToml;
@@ -529,7 +529,9 @@ impl Runtime {
             return;
         }
         let args = command_args(&command);
-        self.with_core(None, |core, now, io| core.record_command(now, name, args, io));
+        self.with_core(None, |core, now, io| {
+            core.record_command(now, name, args, io)
+        });
         let result = match command {
             Command::Connect(port) => self.connect(port, &mut reply),
             Command::Reconnect => self.reconnect_now(&mut reply),
@@ -686,13 +688,13 @@ impl Runtime {
                 let port: Arc<str> = link.describe().into();
                 self.link = Some(link);
                 let note = format!("; control thread {}", self.priority);
-                self.feed(Input::Connected {
+                self.feed(Input::Connected(Connected {
                     handshake,
                     port,
                     reconnect,
                     reply,
                     note,
-                });
+                }));
                 Ok(())
             }
             Err(error) => {
@@ -846,8 +848,7 @@ impl Runtime {
         self.files.size_bytes = 0;
         self.files.started_s = self.now_s();
         self.core.recording_started();
-        self.core
-            .set_recording(true, self.files.opening.is_some());
+        self.core.set_recording(true, self.files.opening.is_some());
         (previous_path, old)
     }
 
@@ -940,10 +941,7 @@ impl Runtime {
                 stale.clear();
                 // After a stall the link holds a backlog: step on the newest only.
                 let mut failed = None;
-                loop {
-                    let Some(link) = self.link.as_mut() else {
-                        break;
-                    };
+                while let Some(link) = self.link.as_mut() {
                     if link.pending() == 0 {
                         break;
                     }

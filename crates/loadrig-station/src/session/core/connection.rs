@@ -1,23 +1,28 @@
 //! Connecting, the handshake's consequences, link loss and reconnecting.
 
 use std::collections::BTreeMap;
-use std::sync::Arc;
 use std::time::Instant;
 
-use loadrig_link::LinkError;
 use loadrig_control::Controller;
-use loadrig_proto::{HandshakeReply, HostMsg, capability};
+use loadrig_link::LinkError;
+use loadrig_proto::{HostMsg, capability};
 
 use super::super::command::CommandError;
 use super::super::config::uses_device_servo;
 use super::super::limits::RigLimits;
 use super::super::state::{ClutchStatus, EventKind};
-use super::{Drive, EStopLatch, Io, Pending, PendingKind, Phase, Reply, SessionCore};
+use super::{Connected, Drive, EStopLatch, Io, Pending, PendingKind, Phase, Reply, SessionCore};
 use crate::control_io;
 
 impl SessionCore {
     /// A connect attempt starts.
-    pub(super) fn connecting(&mut self, now: Instant, reconnect: bool, port: &str, io: &mut dyn Io) {
+    pub(super) fn connecting(
+        &mut self,
+        now: Instant,
+        reconnect: bool,
+        port: &str,
+        io: &mut dyn Io,
+    ) {
         if reconnect {
             let attempt = self.next_attempt();
             self.event(
@@ -36,16 +41,14 @@ impl SessionCore {
 
     /// The handshake succeeded: disarmed, with the device configured as
     /// the session wants it.
-    pub(super) fn connected(
-        &mut self,
-        now: Instant,
-        reply: HandshakeReply,
-        port: Arc<str>,
-        reconnect: bool,
-        connect_reply: Option<Reply>,
-        note: &str,
-        io: &mut dyn Io,
-    ) {
+    pub(super) fn connected(&mut self, now: Instant, c: Connected, io: &mut dyn Io) {
+        let Connected {
+            handshake: reply,
+            port,
+            reconnect,
+            reply: connect_reply,
+            note,
+        } = c;
         self.port_name = Some(port.clone());
         self.phase = Phase::Linked(Drive::Disarmed);
         self.link_quality.clear();

@@ -28,7 +28,7 @@ use std::sync::Arc;
 use std::sync::mpsc::SyncSender;
 use std::time::{Duration, Instant};
 
-use loadrig_control::{Chain, ChainConfig, Controller, MotionLimits, PositionFeedback, Target};
+use loadrig_control::{Chain, ChainConfig, MotionLimits, PositionFeedback, Target};
 use loadrig_link::{Backoff, LinkError, LinkStats};
 use loadrig_proto::{DeviceMsg, DriveState, HandshakeReply, HostMsg, SetPoint, Telemetry};
 use loadrig_record::{FileAttachment, Record};
@@ -111,17 +111,8 @@ pub(crate) enum Input<'a> {
     Command(Command, Option<Reply>),
     /// A connect attempt starts (`port` as shown to people).
     Connecting { reconnect: bool, port: String },
-    /// The handshake succeeded; `reply` answers the operator's Connect once
-    /// the device has acknowledged the drive mode.
-    Connected {
-        handshake: HandshakeReply,
-        port: Arc<str>,
-        reconnect: bool,
-        reply: Option<Reply>,
-        /// Appended to the connect event (e.g. the control thread's
-        /// scheduling).
-        note: String,
-    },
+    /// The handshake succeeded.
+    Connected(Connected),
     /// The connect attempt failed.
     ConnectFailed {
         error: &'a LinkError,
@@ -150,6 +141,20 @@ pub(crate) enum Input<'a> {
     Tick,
 }
 
+/// A handshake that succeeded.
+pub(crate) struct Connected {
+    pub handshake: HandshakeReply,
+    /// The link as shown to people.
+    pub port: Arc<str>,
+    pub reconnect: bool,
+    /// Answers the operator's Connect once the device has acknowledged the
+    /// drive mode.
+    pub reply: Option<Reply>,
+    /// Appended to the connect event (e.g. the control thread's
+    /// scheduling).
+    pub note: String,
+}
+
 /// Where the session is: one state instead of flags.
 #[derive(Debug)]
 pub(crate) enum Phase {
@@ -168,8 +173,8 @@ pub(crate) enum Phase {
 #[derive(Debug)]
 pub(crate) enum Drive {
     Disarmed,
-    /// `Enable` sent (sequence number `seq`), not acknowledged yet.
-    Arming { seq: u32 },
+    /// `Enable` sent, not acknowledged yet.
+    Arming,
     /// Under control, tracking the target.
     Armed(Box<TargetGen>),
 }
@@ -358,13 +363,7 @@ impl SessionCore {
         match input {
             Input::Command(command, reply) => self.command(now, command, reply, io),
             Input::Connecting { reconnect, port } => self.connecting(now, reconnect, &port, io),
-            Input::Connected {
-                handshake,
-                port,
-                reconnect,
-                reply,
-                note,
-            } => self.connected(now, handshake, port, reconnect, reply, &note, io),
+            Input::Connected(c) => self.connected(now, c, io),
             Input::ConnectFailed { error, reconnect } => {
                 self.connect_failed(now, error, reconnect, io)
             }
@@ -384,6 +383,7 @@ impl SessionCore {
 
     // ------------------------------------------------------------ queries
 
+    #[cfg(test)]
     pub(crate) fn phase(&self) -> &Phase {
         &self.phase
     }
@@ -398,7 +398,7 @@ impl SessionCore {
     }
 
     pub(crate) fn is_arming(&self) -> bool {
-        matches!(self.phase, Phase::Linked(Drive::Arming { .. }))
+        matches!(self.phase, Phase::Linked(Drive::Arming))
     }
 
     /// Armed or arming: the drive is, or is about to be, enabled.
@@ -435,20 +435,8 @@ impl SessionCore {
         &self.chain_config
     }
 
-    pub(crate) fn chain(&self) -> &Chain {
-        &self.chain
-    }
-
     pub(crate) fn servo_gains(&self) -> ServoGainsToml {
         self.servo_gains
-    }
-
-    pub(crate) fn handshake(&self) -> Option<&HandshakeReply> {
-        self.handshake.as_ref()
-    }
-
-    pub(crate) fn latest(&self) -> Option<&Telemetry> {
-        self.latest.as_ref()
     }
 
     pub(crate) fn counters(&self) -> Counters {
@@ -467,6 +455,7 @@ impl SessionCore {
         self.link_stats
     }
 
+    #[cfg(test)]
     pub(crate) fn estop_latched(&self) -> bool {
         self.estop.is_some()
     }
@@ -713,13 +702,7 @@ impl SessionCore {
 
     // ------------------------------------------------------------ commands
 
-    fn command(
-        &mut self,
-        now: Instant,
-        command: Command,
-        reply: Option<Reply>,
-        io: &mut dyn Io,
-    ) {
+    fn command(&mut self, now: Instant, command: Command, reply: Option<Reply>, io: &mut dyn Io) {
         let name = command.name();
         self.record_command(now, name, command_args(&command), io);
         let mut reply = reply;
@@ -910,10 +893,6 @@ impl SessionCore {
         }
         self.control_failed = true;
         self.is_linked() && io.send(HostMsg::EStop).is_ok()
-    }
-
-    pub(crate) fn set_last_error(&mut self, message: Arc<str>) {
-        self.last_error = Some(message);
     }
 }
 

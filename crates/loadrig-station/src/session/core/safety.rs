@@ -100,7 +100,7 @@ impl SessionCore {
                 });
             }
         }
-        let seq = self.send_pending(
+        self.send_pending(
             now,
             HostMsg::Enable,
             PendingKind::Arm,
@@ -109,7 +109,7 @@ impl SessionCore {
             io,
         )?;
         if let Phase::Linked(drive) = &mut self.phase {
-            *drive = Drive::Arming { seq };
+            *drive = Drive::Arming;
         }
         Ok(())
     }

@@ -209,7 +209,9 @@ impl SessionCore {
         let dt_s = self.prev_time_s.map_or(1e-3, |p| m.time_s - p).max(1e-6);
         self.prev_time_s = Some(m.time_s);
         let mut step = None;
-        let sampled = self.target_mut().map(|g| g.sample(m.time_s, dt_s, external));
+        let sampled = self
+            .target_mut()
+            .map(|g| g.sample(m.time_s, dt_s, external));
         if let Some((target, note)) = sampled {
             let command = self.chain.step(&m, &target, dt_s);
             let setpoint = control_io::setpoint(&command);

@@ -45,7 +45,11 @@ impl SessionCore {
                 &self.servo_gains,
             )
         {
-            self.error(now, format!("{e}; the recording goes on in the same file"), io);
+            self.error(
+                now,
+                format!("{e}; the recording goes on in the same file"),
+                io,
+            );
         }
         if self.is_linked() {
             self.configure_device(now, reply.take(), io);
@@ -229,8 +233,7 @@ impl SessionCore {
                 .retune(&config)
                 .map_err(|e| CommandError::Gains(e.to_string()))?;
             self.chain_config = config;
-            self.mode
-                .store_chain_config(&mut self.config.gains, config);
+            self.mode.store_chain_config(&mut self.config.gains, config);
             self.bound_arc_to_rig(now, io);
             if io.recording() {
                 io.record(
@@ -308,7 +311,9 @@ impl SessionCore {
             Ok(()) => self.chain_config = config,
             Err(e) => self.error(
                 now,
-                format!("cannot bound the ARC's q_c to the rig's angle range [{lo}, {hi}] rad: {e}"),
+                format!(
+                    "cannot bound the ARC's q_c to the rig's angle range [{lo}, {hi}] rad: {e}"
+                ),
                 io,
             ),
         }
