@@ -49,6 +49,13 @@ fn lockstep_recordings(dir: &std::path::Path) -> anyhow::Result<(PathBuf, PathBu
     Ok((a, b))
 }
 
+/// Send the angle typed in the operate panel, as its Go button does.
+fn go_angle(a: &mut StationApp) {
+    if let Some(command) = a.panels.operate.angle_command() {
+        a.send(command);
+    }
+}
+
 fn main() -> anyhow::Result<()> {
     let what = std::env::args().nth(1).unwrap_or_else(|| "operate".into());
     let logs = logs_dir()?;
@@ -77,16 +84,16 @@ fn main() -> anyhow::Result<()> {
                     match plan[step].1 {
                         0 => a.send(Command::Arm),
                         1 => {
-                            a.operate.target_deg = "100".into();
-                            loadrig_ui::panels::operate::go_angle(a);
+                            a.panels.operate.target_deg = "100".into();
+                            go_angle(a);
                         }
                         2 => {
-                            a.operate.target_deg = "200".into();
-                            loadrig_ui::panels::operate::go_angle(a);
+                            a.panels.operate.target_deg = "200".into();
+                            go_angle(a);
                         }
                         _ => {
-                            a.operate.target_deg = "300".into();
-                            loadrig_ui::panels::operate::go_angle(a);
+                            a.panels.operate.target_deg = "300".into();
+                            go_angle(a);
                         }
                     }
                     step += 1;
@@ -115,9 +122,9 @@ fn main() -> anyhow::Result<()> {
                         1 => a.send(Command::Tare),
                         2 => a.send(Command::Arm),
                         _ => {
-                            if let Ok(definition) = a.profile.definition() {
-                                let name = a.profile.name.clone();
-                                let text = a.profile.to_toml().unwrap_or_default();
+                            if let Ok(definition) = a.panels.profile.editor.definition() {
+                                let name = a.panels.profile.editor.name.clone();
+                                let text = a.panels.profile.editor.to_toml().unwrap_or_default();
                                 a.send(Command::StartProfile {
                                     name,
                                     definition,
@@ -138,9 +145,9 @@ fn main() -> anyhow::Result<()> {
                 if !done {
                     done = true;
                     a.view = View::Review;
-                    a.review.refresh();
-                    a.review.open(a_path.clone(), Slot::A);
-                    a.review.open(b_path.clone(), Slot::B);
+                    a.panels.review.refresh();
+                    a.panels.review.open(a_path.clone(), Slot::A);
+                    a.panels.review.open(b_path.clone(), Slot::B);
                 }
             })
         }

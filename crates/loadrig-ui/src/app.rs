@@ -1,5 +1,7 @@
 //! The station's state: one [`StationApp`] owns the session handle, the
-//! live history, and the state of every panel. `StationApp::ui` draws one
+//! live history, the messages and the other state the panels share, and
+//! the panels ([`Panels`], each with its own state). `StationApp::ui`
+//! polls the session, builds the panels' [`PanelContext`] and draws one
 //! frame; the panels live in `panels/`, one file each.
 
 use std::path::PathBuf;
@@ -7,7 +9,6 @@ use std::sync::mpsc::Receiver;
 use std::time::{Duration, Instant};
 
 use egui::{Key, Ui};
-use loadrig_link::PortEntry;
 use loadrig_sim::SimConfig;
 use loadrig_station::experiments::gains::GainSets;
 use loadrig_station::session::{
@@ -16,12 +17,8 @@ use loadrig_station::session::{
 };
 
 use crate::history::History;
-use crate::panels;
-use crate::panels::characterize::CharacterizeState;
-use crate::panels::gains::{Gains, GainsState};
-use crate::panels::plots::PlotView;
-use crate::panels::review::ReviewState;
-use crate::profile_edit::ProfileEditor;
+use crate::panels::connection::ConnectionState;
+use crate::panels::{AppRequest, PanelContext, PanelView, Panels};
 use crate::signals::{self, Row};
 
 /// How the station starts.
@@ -155,42 +152,52 @@ pub struct Message {
     pub text: String,
 }
 
-/// The connection panel's state.
-#[derive(Debug, Clone)]
-pub struct ConnectionState {
-    pub ports: Vec<PortEntry>,
-    /// Index into `ports`, or `ports.len()` for a typed path.
-    pub selected: usize,
-    pub custom_path: String,
-    pub baud: String,
-    /// When `ports` was listed (listed again every
-    /// [`crate::panels::connection::RELIST_EVERY`] while disconnected, so
-    /// that a device plugged in appears).
-    pub listed_at: Instant,
+/// The message log shown in the window (the newest 150 to 200).
+#[derive(Debug, Clone, Default)]
+pub struct Messages {
+    list: Vec<Message>,
 }
 
-impl ConnectionState {
-    /// The serial port selected, listed or typed (trimmed; maybe empty),
-    /// or None for the simulated rig.
-    pub fn selected_path(&self) -> Option<String> {
-        match self.ports.get(self.selected) {
-            Some(PortEntry::Simulated) => None,
-            Some(PortEntry::Serial { path, .. }) => Some(path.clone()),
-            None => Some(self.custom_path.trim().to_string()),
+impl Messages {
+    pub fn push(&mut self, level: Level, text: String) {
+        self.list.push(Message {
+            at: Instant::now(),
+            level,
+            text,
+        });
+        if self.list.len() > 200 {
+            self.list.drain(..50);
         }
     }
-}
 
-/// The operate panel's typed fields.
-#[derive(Debug, Clone)]
-pub struct OperateState {
-    /// The mode picked in the selector (applied with SetMode while disarmed).
-    pub mode: ControlMode,
-    pub target_deg: String,
-    pub target_nm: String,
-    pub clutch_nm: String,
-    /// A typed value that did not parse, shown under its field.
-    pub field_error: Option<String>,
+    pub fn info(&mut self, text: impl Into<String>) {
+        self.push(Level::Info, text.into());
+    }
+
+    /// An error, also logged (from this module: the window's messages
+    /// layer leaves out what `loadrig_ui::app` logs, it is shown already).
+    pub fn error(&mut self, text: impl Into<String>) {
+        let text = text.into();
+        tracing::warn!("{text}");
+        self.push(Level::Error, text);
+    }
+
+    /// Oldest first.
+    pub fn iter(&self) -> std::slice::Iter<'_, Message> {
+        self.list.iter()
+    }
+
+    pub fn last(&self) -> Option<&Message> {
+        self.list.last()
+    }
+
+    pub fn len(&self) -> usize {
+        self.list.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.list.is_empty()
+    }
 }
 
 /// The station window.
@@ -206,17 +213,11 @@ pub struct StationApp {
     pub snapshot: Option<Snapshot>,
     /// Live history (display units, see [`signals`]).
     pub history: History,
-    pub live_view: PlotView,
+    /// The port chosen in the connection panel (also the one to
+    /// characterize, connect to at the start, and remember).
     pub connection: ConnectionState,
-    pub operate: OperateState,
-    pub profile: ProfileEditor,
-    /// An open file dialog of the profile editor.
-    pub profile_pick: Option<crate::dialog::PendingPick>,
-    pub gains: GainsState,
-    pub review: ReviewState,
-    pub characterize: CharacterizeState,
     /// Messages for people: errors and what happened.
-    pub messages: Vec<Message>,
+    pub messages: Messages,
     /// The last session error already shown.
     last_error_seen: Option<String>,
     /// Frame timing for the status bar.
@@ -228,8 +229,10 @@ pub struct StationApp {
     logged_rx: Receiver<crate::logging::LoggedMessage>,
     /// The window renders on a software rasterizer.
     pub software_rendering: bool,
-    /// The Foxglove bridge (switch in the connection panel).
-    pub foxglove: crate::panels::foxglove::FoxgloveState,
+    /// What the panels asked the app to do once the frame is drawn.
+    requests: Vec<AppRequest>,
+    /// Every panel, with its own state.
+    pub panels: Panels,
 }
 
 /// UI frame timing.
@@ -242,6 +245,8 @@ pub struct FrameStats {
     pub ui_ms: f64,
     /// Live samples per second into the history (smoothed).
     pub samples_per_s: f64,
+    /// Points the live plots drew in the last frame they showed.
+    pub plot_points: usize,
 }
 
 impl StationApp {
@@ -249,7 +254,7 @@ impl StationApp {
     /// `options.auto_connect`). A session that cannot start is an error
     /// message in the window, not a crash.
     pub fn new(options: AppOptions) -> Self {
-        let mut messages = Vec::new();
+        let mut messages = Messages::default();
         let shipped =
             || GainSets::shipped().unwrap_or_else(|e| panic!("the shipped gains are broken: {e}"));
         let gain_sets = match &options.gains_dir {
@@ -257,38 +262,14 @@ impl StationApp {
             Some(dir) => match GainSets::load_dir(dir) {
                 Ok(g) => g,
                 Err(e) => {
-                    messages.push(Message {
-                        at: Instant::now(),
-                        level: Level::Error,
-                        text: format!("using the shipped gains: {e}"),
-                    });
+                    messages.push(Level::Error, format!("using the shipped gains: {e}"));
                     shipped()
                 }
             },
         };
         for text in &options.startup_messages {
-            messages.push(Message {
-                at: Instant::now(),
-                level: Level::Warning,
-                text: text.clone(),
-            });
+            messages.push(Level::Warning, text.clone());
         }
-        let ports = loadrig_link::list_ports();
-        let (selected, custom_path, baud) = match &options.serial_port {
-            Some((path, baud)) => (
-                ports
-                    .iter()
-                    .position(|p| matches!(p, PortEntry::Serial { path: q, .. } if q == path))
-                    .unwrap_or(ports.len()),
-                path.clone(),
-                baud.to_string(),
-            ),
-            None => (
-                0,
-                String::new(),
-                loadrig_station::session::DEFAULT_BAUD.to_string(),
-            ),
-        };
         let capacity = (options.history_s.max(1.0) * 1000.0) as usize;
         let mut app = StationApp {
             view: options.start_view,
@@ -297,61 +278,23 @@ impl StationApp {
             events_rx: None,
             snapshot: None,
             history: signals::new_history(capacity),
-            live_view: {
-                let mut v = PlotView::live();
-                if let Some(shown) = &options.layout.live_plots
-                    && shown.len() == v.visible.len()
-                {
-                    v.visible = shown.clone();
-                }
-                v.xy.shown = options.layout.live_xy.unwrap_or(false);
-                v.xy.panel_width = options.layout.panel("live/xy_panel", v.xy.panel_width);
-                v
-            },
             layout: options.layout.clone(),
-            connection: ConnectionState {
-                ports,
-                selected,
-                custom_path,
-                baud,
-                listed_at: Instant::now(),
-            },
-            operate: OperateState {
-                mode: options.mode,
-                target_deg: "100".into(),
-                target_nm: "5".into(),
-                clutch_nm: "15".into(),
-                field_error: None,
-            },
-            profile: if options.mode.is_torque() {
-                ProfileEditor::staircase()
-            } else {
-                ProfileEditor::angle_steps()
-            },
-            profile_pick: None,
-            gains: GainsState::new(options.mode, &gain_sets),
-            review: {
-                let mut r = ReviewState::new(&options.logs_dir);
-                r.whatif_gains = options
-                    .gains_dir
-                    .as_ref()
-                    .map_or_else(|| "configs/gains".into(), |d| d.display().to_string());
-                r
-            },
-            characterize: CharacterizeState::new(&options.logs_dir),
+            connection: ConnectionState::new(options.serial_port.as_ref()),
             messages,
             last_error_seen: None,
             frame_stats: FrameStats::default(),
             live_samples: 0,
-            gain_sets,
             logged_rx: crate::logging::connect_messages(),
             software_rendering: false,
-            foxglove: crate::panels::foxglove::FoxgloveState::new(&options.foxglove_addr),
+            requests: Vec::new(),
+            panels: Panels::new(&options, &gain_sets),
+            gain_sets,
             options,
         };
         if app.options.foxglove_at_start {
-            app.foxglove.start();
-            if let Some(e) = app.foxglove.error.clone() {
+            let foxglove = &mut app.panels.foxglove;
+            foxglove.start();
+            if let Some(e) = foxglove.error.clone() {
                 app.error(e);
             }
         }
@@ -363,10 +306,10 @@ impl StationApp {
     }
 
     fn start_session(&mut self) {
-        let mut config = SessionConfig::new(self.operate.mode, self.gain_sets);
+        let mut config = SessionConfig::new(self.panels.operate.mode, self.gain_sets);
         config.recording.log_dir = self.options.logs_dir.clone();
         config.recording.from_connect = true;
-        config.recording.options.mirror = Some(self.foxglove.mirror.clone());
+        config.recording.options.mirror = Some(self.panels.foxglove.mirror.clone());
         config.recording.options.sync_to_disk = self.options.sync_recordings;
         config.live_capacity = 1 << 15;
         match Session::start(config) {
@@ -383,30 +326,43 @@ impl StationApp {
         }
     }
 
+    /// The panels and their context for this frame (the context borrows
+    /// everything of the app but the panels).
+    fn split(&mut self) -> (&mut Panels, PanelContext<'_>) {
+        let mode = self.mode();
+        let ctx = PanelContext {
+            snapshot: self.snapshot.as_ref(),
+            history: &self.history,
+            options: &self.options,
+            gain_sets: &self.gain_sets,
+            frame_stats: &self.frame_stats,
+            mode,
+            view: &mut self.view,
+            layout: &mut self.layout,
+            connection: &mut self.connection,
+            messages: &mut self.messages,
+            session: &mut self.session,
+            requests: &mut self.requests,
+        };
+        (&mut self.panels, ctx)
+    }
+
+    /// The panels' context, for what the app does as a panel would.
+    fn context(&mut self) -> PanelContext<'_> {
+        self.split().1
+    }
+
     /// The session, if it started.
     pub fn session(&self) -> Option<&Session> {
         self.session.as_ref()
     }
 
     pub fn info(&mut self, text: impl Into<String>) {
-        self.push_message(Level::Info, text.into());
+        self.messages.info(text);
     }
 
     pub fn error(&mut self, text: impl Into<String>) {
-        let text = text.into();
-        tracing::warn!("{text}");
-        self.push_message(Level::Error, text);
-    }
-
-    fn push_message(&mut self, level: Level, text: String) {
-        self.messages.push(Message {
-            at: Instant::now(),
-            level,
-            text,
-        });
-        if self.messages.len() > 200 {
-            self.messages.drain(..50);
-        }
+        self.messages.error(text);
     }
 
     /// The latest error, if the newest message is one.
@@ -420,42 +376,18 @@ impl StationApp {
 
     /// Queue a command; a stopped session is an error message.
     pub fn send(&mut self, command: Command) {
-        let name = command.name();
-        let result = match &self.session {
-            Some(s) => s.send(command),
-            None => Err(loadrig_station::session::CommandError::Stopped),
-        };
-        if let Err(e) = result {
-            self.error(format!("{name}: {e}"));
-        }
+        self.context().send(command);
     }
 
     /// Emergency stop: works in every state (also with no session: then
     /// there is no drive to stop, and it says so).
     pub fn estop(&mut self) {
-        match &self.session {
-            Some(s) => {
-                let running = s.estop();
-                let _ = s.send(Command::EStop);
-                if running {
-                    self.error("E-STOP pressed: sent to the device, latched until you clear it (the top bar says when the device confirms it)");
-                } else {
-                    self.error("E-STOP could NOT be sent: the control thread has stopped. The device's watchdog disables the drive within its period; cut the motor's power if unsure, then restart the station");
-                }
-            }
-            None => self.error("E-STOP: no session is running, nothing is driven"),
-        }
+        self.context().estop();
     }
 
     /// Connect to the port selected in the connection panel.
     pub fn connect(&mut self) {
-        match panels::connection::selected_port(self) {
-            Ok(port) => {
-                self.info(format!("connecting to {}", port.describe()));
-                self.send(Command::Connect(port));
-            }
-            Err(e) => self.error(e),
-        }
+        self.context().connect();
     }
 
     /// Whether the drive is armed, as of this frame.
@@ -465,7 +397,9 @@ impl StationApp {
 
     /// The mode the session runs (as of this frame), else the selected one.
     pub fn mode(&self) -> ControlMode {
-        self.snapshot.as_ref().map_or(self.operate.mode, |s| s.mode)
+        self.snapshot
+            .as_ref()
+            .map_or(self.panels.operate.mode, |s| s.mode)
     }
 
     /// Take what the session published since the last frame.
@@ -477,7 +411,7 @@ impl StationApp {
             } else {
                 Level::Warning
             };
-            self.push_message(level, m.text);
+            self.messages.push(level, m.text);
         }
         let Some(session) = &self.session else {
             return;
@@ -505,7 +439,7 @@ impl StationApp {
             }
         }
         for (level, text) in new_messages {
-            self.push_message(level, text);
+            self.messages.push(level, text);
         }
         if let Some(err) = snapshot.last_error.as_deref()
             && self.last_error_seen.as_deref() != Some(err)
@@ -521,13 +455,6 @@ impl StationApp {
             {
                 self.error(err.to_string());
             }
-        }
-        if snapshot.mode != self.gains.mode {
-            let running = Gains {
-                chain: snapshot.chain_config,
-                servo: snapshot.servo_gains,
-            };
-            self.gains.set_mode(snapshot.mode, running);
         }
         self.snapshot = Some(snapshot);
         let stats = &mut self.frame_stats;
@@ -549,54 +476,27 @@ impl StationApp {
             self.estop();
         }
         self.poll_session();
-        panels::characterize::poll(self);
-        panels::status::top_bar(ui, self);
-        panels::status::status_bar(ui, self);
+        let (panels, mut ctx) = self.split();
+        panels.poll(&mut ctx);
+        panels.top_bar.ui(ui, &mut ctx);
+        panels.status_bar.ui(ui, &mut ctx);
         let window = ui.ctx().content_rect().size();
-        self.layout.window = Some([window.x, window.y]);
-        match self.view {
-            View::Operate => {
-                let shown = egui::Panel::left("controls")
-                    .default_size(self.layout.panel("controls", 360.0))
-                    .resizable(true)
-                    .show(ui, |ui| {
-                        egui::ScrollArea::vertical().show(ui, |ui| {
-                            panels::connection::ui(ui, self);
-                            ui.separator();
-                            panels::foxglove::ui(ui, self);
-                            ui.separator();
-                            panels::operate::ui(ui, self);
-                            ui.separator();
-                            panels::gains::ui(ui, self);
-                        });
-                    });
-                self.layout
-                    .note_panel("controls", shown.response.rect.width());
-                let shown = egui::Panel::right("profile")
-                    .default_size(self.layout.panel("profile", 420.0))
-                    .resizable(true)
-                    .show(ui, |ui| {
-                        egui::ScrollArea::vertical().show(ui, |ui| panels::profile::ui(ui, self));
-                    });
-                self.layout
-                    .note_panel("profile", shown.response.rect.width());
-                egui::CentralPanel::default().show(ui, |ui| {
-                    let latest = self.history.time_span().map(|s| s.1);
-                    panels::plots::toolbar(ui, &mut self.live_view, latest, true);
-                    let legend = signals::real_angle_legend(self.mode().name());
-                    let trace = panels::plots::Trace {
-                        history: &self.history,
-                        x_offset: 0.0,
-                        suffix: "",
-                        real_angle: legend,
-                        secondary: false,
-                        envelope: false,
-                    };
-                    panels::plots::show(ui, "live", &mut self.live_view, &[trace]);
-                });
+        ctx.layout.window = Some([window.x, window.y]);
+        match *ctx.view {
+            View::Operate => operate_view(ui, panels, &mut ctx),
+            View::Review => panels.review.ui(ui, &mut ctx),
+            View::Characterize => panels.characterize.ui(ui, &mut ctx),
+        }
+        self.frame_stats.plot_points = self.panels.live_plots.view.last_points;
+        for request in std::mem::take(&mut self.requests) {
+            match request {
+                AppRequest::RestartSession { connect } => {
+                    self.restart_session();
+                    if connect {
+                        self.connect();
+                    }
+                }
             }
-            View::Review => panels::review::show(ui, self),
-            View::Characterize => panels::characterize::show(ui, self),
         }
         // Live data keeps coming: draw again soon, at the rate its state
         // calls for (input redraws at once regardless).
@@ -621,7 +521,7 @@ impl StationApp {
                 FPS_HARDWARE
             })
             .clamp(1.0, 240.0);
-        if self.characterize.running() || self.armed() {
+        if self.panels.characterize.running() || self.armed() {
             return Some(full);
         }
         self.session.as_ref()?;
@@ -658,12 +558,7 @@ impl StationApp {
     /// the recording, if it recorded anything (it records from its first
     /// connect).
     pub fn shutdown(&mut self) -> Option<PathBuf> {
-        let s = self.session.take()?;
-        let path = s.recording_path().to_path_buf();
-        if let Err(e) = s.shutdown() {
-            self.error(format!("the session did not end cleanly: {e}"));
-        }
-        (!path.as_os_str().is_empty()).then_some(path)
+        self.context().end_session()
     }
 
     /// Start a new session (a new recording) after [`Self::shutdown`].
@@ -679,6 +574,51 @@ impl Drop for StationApp {
     fn drop(&mut self) {
         let _ = self.shutdown();
     }
+}
+
+/// The operate view: the controls on the left (connection, Foxglove,
+/// operate, gains), the profile editor on the right, the live plots between.
+fn operate_view(ui: &mut Ui, panels: &mut Panels, ctx: &mut PanelContext<'_>) {
+    let shown = egui::Panel::left("controls")
+        .default_size(ctx.layout.panel("controls", 360.0))
+        .resizable(true)
+        .show(ui, |ui| {
+            egui::ScrollArea::vertical().show(ui, |ui| {
+                panels.connection.ui(ui, ctx);
+                ui.separator();
+                panels.foxglove.ui(ui, ctx);
+                ui.separator();
+                panels.operate.ui(ui, ctx);
+                ui.separator();
+                panels.gains.ui(ui, ctx);
+            });
+        });
+    ctx.layout
+        .note_panel("controls", shown.response.rect.width());
+    let shown = egui::Panel::right("profile")
+        .default_size(ctx.layout.panel("profile", 420.0))
+        .resizable(true)
+        .show(ui, |ui| {
+            egui::ScrollArea::vertical().show(ui, |ui| panels.profile.ui(ui, ctx));
+        });
+    ctx.layout
+        .note_panel("profile", shown.response.rect.width());
+    egui::CentralPanel::default().show(ui, |ui| panels.live_plots.ui(ui, ctx));
+}
+
+/// End `session` (drive disabled, recording finished); the path of its
+/// recording, if it recorded anything. A session that does not end
+/// cleanly is an error message.
+pub(crate) fn end_session(
+    session: &mut Option<Session>,
+    messages: &mut Messages,
+) -> Option<PathBuf> {
+    let s = session.take()?;
+    let path = s.recording_path().to_path_buf();
+    if let Err(e) = s.shutdown() {
+        messages.error(format!("the session did not end cleanly: {e}"));
+    }
+    (!path.as_os_str().is_empty()).then_some(path)
 }
 
 /// A live sample in the plots' layout.

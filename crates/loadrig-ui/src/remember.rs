@@ -112,7 +112,7 @@ impl Remembered {
             None => Some(SIMULATED.to_string()),
             Some(path) => Some(path).filter(|p| !p.is_empty()),
         };
-        let mode = app.operate.mode;
+        let mode = app.panels.operate.mode;
         Remembered {
             port,
             baud: c.baud.trim().parse().ok(),
@@ -130,12 +130,13 @@ impl Remembered {
                 .to_string(),
             ),
             layout: {
+                let live = &app.panels.live_plots.view;
                 let mut layout = Layout {
-                    live_plots: Some(app.live_view.visible.clone()),
-                    live_xy: Some(app.live_view.xy.shown),
+                    live_plots: Some(live.visible.clone()),
+                    live_xy: Some(live.xy.shown),
                     ..app.layout.clone()
                 };
-                layout.note_panel("live/xy_panel", app.live_view.xy.panel_width);
+                layout.note_panel("live/xy_panel", live.xy.panel_width);
                 layout
             },
         }

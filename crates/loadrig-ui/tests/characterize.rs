@@ -25,22 +25,28 @@ fn characterize_from_the_window_and_save_the_report() {
     assert!(shows(&h, "No characterization yet"));
 
     // A typed value that is not a number: refused, nothing runs.
-    h.state_mut().characterize.max_torque_nm = "lots".into();
+    h.state_mut().panels.characterize.max_torque_nm = "lots".into();
     h.get_by_label("Start characterization").click();
     h.run();
     assert!(shows(&h, "\"lots\" is not a number"));
-    assert!(!h.state().characterize.running());
+    assert!(!h.state().panels.characterize.running());
 
-    h.state_mut().characterize.max_torque_nm = "15".into();
+    h.state_mut().panels.characterize.max_torque_nm = "15".into();
     h.get_by_label("Start characterization").click();
     wait_until(
         &mut h,
         Duration::from_secs(120),
         "the sequence to end",
-        |a| a.characterize.result.is_some(),
+        |a| a.panels.characterize.result.is_some(),
     );
     h.run();
-    let c = h.state().characterize.result.as_deref().expect("result");
+    let c = h
+        .state()
+        .panels
+        .characterize
+        .result
+        .as_deref()
+        .expect("result");
     assert!(c.stopped.is_none(), "{:?}", c.stopped);
     assert_eq!(c.completed.len(), 7);
     assert!(shows(&h, "characterization finished"));
@@ -66,7 +72,7 @@ fn characterize_from_the_window_and_save_the_report() {
     }
 
     let report = dir.path().join("report");
-    h.state_mut().characterize.report_dir = report.display().to_string();
+    h.state_mut().panels.characterize.report_dir = report.display().to_string();
     h.get_by_label("Save report").click();
     h.run();
     assert!(shows(&h, "report written to"));
@@ -120,14 +126,14 @@ fn what_if_replays_a_with_other_gains_as_b() {
     let mut h = harness(app);
     h.state_mut().view = View::Review;
     h.run();
-    h.state_mut().review.open(rec.clone(), Slot::A);
+    h.state_mut().panels.review.open(rec.clone(), Slot::A);
     wait_until(&mut h, Duration::from_secs(30), "A to load", |a| {
-        a.review.a.is_some()
+        a.panels.review.a.is_some()
     });
-    h.state_mut().review.whatif_gains = soft_dir.display().to_string();
+    h.state_mut().panels.review.whatif_gains = soft_dir.display().to_string();
     h.get_by_label("Replay A with these gains").click();
     wait_until(&mut h, Duration::from_secs(60), "the replay as B", |a| {
-        a.review.b.is_some()
+        a.panels.review.b.is_some()
     });
     h.run();
     assert!(shows(
@@ -135,6 +141,6 @@ fn what_if_replays_a_with_other_gains_as_b() {
         "replay: replayed on the rig file recorded with the session"
     ));
     assert!(dir.path().join("a-replay.mcap").exists());
-    let b = h.state().review.b.as_ref().expect("B");
+    let b = h.state().panels.review.b.as_ref().expect("B");
     assert!(b.name.contains("a-replay"), "{}", b.name);
 }

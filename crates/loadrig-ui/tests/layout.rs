@@ -43,10 +43,10 @@ fn the_window_opens_with_the_remembered_panel_sizes_and_plots() {
         drawn("profile")
     );
     assert_eq!(
-        app.live_view.visible,
+        app.panels.live_plots.view.visible,
         [true, true, false, false, false, false]
     );
-    assert!(app.live_view.xy.shown);
+    assert!(app.panels.live_plots.view.xy.shown);
     let remembered = loadrig_ui::remember::Remembered::of(app);
     assert_eq!(remembered.layout.live_xy, Some(true));
     assert!(remembered.layout.window.is_some());

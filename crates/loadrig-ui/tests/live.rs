@@ -44,7 +44,7 @@ fn position_session_from_connect_to_review() {
     wait_until(&mut h, Duration::from_secs(5), "armed", |a| a.armed());
 
     // Type a target in degrees and Go.
-    h.state_mut().operate.target_deg.clear();
+    h.state_mut().panels.operate.target_deg.clear();
     let field = h.get_by_label("Target angle");
     field.focus();
     field.type_text("100");
@@ -62,12 +62,12 @@ fn position_session_from_connect_to_review() {
     // Hold it (the report's segments need a second or more), then check
     // the plots drew it, decimated, with the paper's legends.
     run_for(&mut h, Duration::from_millis(2000));
-    assert!(h.state().live_view.last_points > 0);
+    assert!(h.state().panels.live_plots.view.last_points > 0);
     assert!(shows(&h, "TargetAngle"), "shows {}", "TargetAngle");
     assert!(shows(&h, "RealAngle_PID"), "shows {}", "RealAngle_PID");
 
     // A bad number is an error in the window, not a crash.
-    h.state_mut().operate.target_deg = "ten".into();
+    h.state_mut().panels.operate.target_deg = "ten".into();
     h.get_by_label("Go").click();
     h.run();
     assert!(
@@ -77,7 +77,7 @@ fn position_session_from_connect_to_review() {
     );
 
     // Raise Kp1 with its slider: applied live.
-    let kp_before = match h.state().gains.gains.chain.lower {
+    let kp_before = match h.state().panels.gains.gains.chain.lower {
         LowerConfig::Pd(c) => c.kp_nm_per_rad,
         _ => panic!("PD gains"),
     };
@@ -87,7 +87,7 @@ fn position_session_from_connect_to_review() {
     wait_until(&mut h, Duration::from_secs(3), "the gain event", |a| {
         a.messages.iter().any(|m| m.text.starts_with("gains"))
     });
-    let kp_applied = match h.state().gains.applied.chain.lower {
+    let kp_applied = match h.state().panels.gains.applied.chain.lower {
         LowerConfig::Pd(c) => c.kp_nm_per_rad,
         _ => panic!("PD gains"),
     };
@@ -153,13 +153,14 @@ fn position_session_from_connect_to_review() {
         &mut h,
         Duration::from_secs(20),
         "the recording loaded",
-        |a| a.review.a.is_some(),
+        |a| a.panels.review.a.is_some(),
     );
     h.run();
     assert!(shows(&h, "Error table A"), "shows {}", "Error table A");
     assert!(shows(&h, "mean error"), "shows {}", "mean error");
     let report = h
         .state()
+        .panels
         .review
         .a
         .as_ref()
@@ -338,10 +339,14 @@ fn the_xy_plot_draws_torque_against_twist_live() {
     h.run();
     connect_and_arm(&mut h);
     run_for(&mut h, Duration::from_millis(500));
-    assert_eq!(h.state().live_view.xy.last_points, 0, "hidden at first");
+    assert_eq!(
+        h.state().panels.live_plots.view.xy.last_points,
+        0,
+        "hidden at first"
+    );
     h.get_by_label("XY plot").click();
     run_for(&mut h, Duration::from_millis(500));
-    let drawn = h.state().live_view.xy.last_points;
+    let drawn = h.state().panels.live_plots.view.xy.last_points;
     assert!(drawn > 100, "{drawn} points");
 }
 
@@ -358,12 +363,13 @@ fn the_foxglove_switch_starts_and_stops_the_bridge() {
     h.get_by_label("Foxglove bridge").click();
     h.run();
     assert!(
-        h.state().foxglove.running(),
+        h.state().panels.foxglove.running(),
         "{:?}",
-        h.state().foxglove.error
+        h.state().panels.foxglove.error
     );
     let addr = h
         .state()
+        .panels
         .foxglove
         .bridge
         .as_ref()
@@ -372,8 +378,8 @@ fn the_foxglove_switch_starts_and_stops_the_bridge() {
     assert!(std::net::TcpStream::connect(addr).is_ok(), "{addr} accepts");
     h.get_by_label("Foxglove bridge").click();
     h.run();
-    assert!(!h.state().foxglove.running());
+    assert!(!h.state().panels.foxglove.running());
     h.get_by_label("Foxglove bridge").click();
     h.run();
-    assert!(h.state().foxglove.running(), "starts again");
+    assert!(h.state().panels.foxglove.running(), "starts again");
 }

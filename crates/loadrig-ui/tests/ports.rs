@@ -7,7 +7,6 @@ mod common;
 use loadrig_link::PortEntry;
 use loadrig_station::session::ControlMode;
 use loadrig_ui::StationApp;
-use loadrig_ui::panels::connection::relist_ports;
 
 use common::*;
 
@@ -17,7 +16,7 @@ fn relisting_keeps_the_selection_on_the_same_port() {
     let mut app = StationApp::new(options(dir.path(), ControlMode::PositionPd));
     // The simulated rig stays selected.
     app.connection.selected = 0;
-    relist_ports(&mut app);
+    app.connection.relist();
     assert_eq!(app.connection.selected, 0);
     assert_eq!(app.connection.ports[0], PortEntry::Simulated);
 
@@ -29,7 +28,7 @@ fn relisting_keeps_the_selection_on_the_same_port() {
         usb: None,
     });
     app.connection.selected = app.connection.ports.len() - 1;
-    relist_ports(&mut app);
+    app.connection.relist();
     assert_eq!(app.connection.selected, app.connection.ports.len());
     assert_eq!(app.connection.custom_path, gone);
     assert!(

@@ -61,7 +61,7 @@ fn a_long_recording_opens_on_its_overview_and_reads_samples_when_zoomed() {
     write_recording(&path);
 
     let mut app = StationApp::new(options(dir.path(), ControlMode::PositionPd));
-    app.review.full_read_max_frames = 10_000;
+    app.panels.review.full_read_max_frames = 10_000;
     let mut h = harness(app);
     h.get_by_label("Review").click();
     h.run();
@@ -74,20 +74,20 @@ fn a_long_recording_opens_on_its_overview_and_reads_samples_when_zoomed() {
         &mut h,
         Duration::from_secs(20),
         "the recording opened",
-        |a| a.review.a.is_some() || matches!(a.review.message, Some(Err(_))),
+        |a| a.panels.review.a.is_some() || matches!(a.panels.review.message, Some(Err(_))),
     );
     h.run();
     assert!(
-        h.state().review.a.is_some(),
+        h.state().panels.review.a.is_some(),
         "{:?} (path field {:?})",
-        h.state().review.message,
-        h.state().review.path_field
+        h.state().panels.review.message,
+        h.state().panels.review.path_field
     );
     assert!(shows(&h, "a long recording (90000 telemetry frames"));
     assert!(shows(&h, "no report: not computed in review"));
     assert!(shows(&h, "overview: minimum and maximum per bucket"));
     {
-        let a = h.state().review.a.as_ref().expect("opened");
+        let a = h.state().panels.review.a.as_ref().expect("opened");
         let index = a.index.as_ref().expect("opened by its index");
         // The envelope: a few rows per bucket, not every sample.
         assert!(a.history.len() < 20_000, "{} rows", a.history.len());
@@ -104,24 +104,25 @@ fn a_long_recording_opens_on_its_overview_and_reads_samples_when_zoomed() {
     assert!(shows(&h, "the CSV holds every sample: zoom in"));
 
     // Zoom in to 10 s: every sample of it is read.
-    h.state_mut().review.view.x_range = (40.0, 50.0);
+    h.state_mut().panels.review.view.x_range = (40.0, 50.0);
     h.step();
     wait_until(
         &mut h,
         Duration::from_secs(20),
         "the range's samples read",
         |a| {
-            a.review
+            a.panels
+                .review
                 .a
                 .as_ref()
                 .is_some_and(|a| !a.history_for(40.0, 50.0).1)
         },
     );
-    h.state_mut().review.view.x_range = (40.0, 50.0);
+    h.state_mut().panels.review.view.x_range = (40.0, 50.0);
     h.run();
     assert!(!shows(&h, "overview: minimum and maximum per bucket"));
     {
-        let a = h.state().review.a.as_ref().expect("opened");
+        let a = h.state().panels.review.a.as_ref().expect("opened");
         let (history, envelope) = a.history_for(40.0, 50.0);
         assert!(!envelope);
         let samples = history.samples(col::TORQUE, 40.0, 50.0);
@@ -138,7 +139,7 @@ fn a_long_recording_opens_on_its_overview_and_reads_samples_when_zoomed() {
         );
         assert!(history.len() < 45_000, "only the range around the view");
     }
-    h.state_mut().review.view.x_range = (40.0, 50.0);
+    h.state_mut().panels.review.view.x_range = (40.0, 50.0);
     h.get_by_label("Export CSV").click();
     h.run();
     let csv = std::fs::read_dir(dir.path().join("exports"))

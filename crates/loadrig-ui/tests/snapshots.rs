@@ -86,15 +86,15 @@ fn review_pd_against_vs_pid() {
     h.state_mut().view = View::Review;
     h.run();
     assert!(shows(&h, "lockstep-position-pd.mcap"));
-    h.state_mut().review.open(a, Slot::A);
-    h.state_mut().review.open(b, Slot::B);
+    h.state_mut().panels.review.open(a, Slot::A);
+    h.state_mut().panels.review.open(b, Slot::B);
     wait_until(&mut h, Duration::from_secs(30), "both loaded", |app| {
-        app.review.a.is_some() && app.review.b.is_some()
+        app.panels.review.a.is_some() && app.panels.review.b.is_some()
     });
     h.run();
     assert!(shows(&h, "Error table A"));
     assert!(shows(&h, "Error table B"));
-    let a = h.state().review.a.as_ref().expect("a");
+    let a = h.state().panels.review.a.as_ref().expect("a");
     let report = a.report.as_ref().expect("report");
     assert_eq!(report.segments.len(), 1, "{:?}", report.segments);
     assert!((report.segments[0].target - 100.0).abs() < 1e-6);

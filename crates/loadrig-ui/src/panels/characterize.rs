@@ -17,10 +17,11 @@ use loadrig_station::characterize::report::{KnownRig, rows, write_report};
 use loadrig_station::characterize::{Characterization, Options, PHASES, Progress, fragment};
 use loadrig_station::session::Port;
 
-use crate::app::StationApp;
+use crate::panels::{PanelContext, PanelView};
 
-/// The panel's state.
-pub struct CharacterizeState {
+/// The characterize view: the maxima typed, the sequence running, its
+/// results and the report's folder.
+pub struct CharacterizePanel {
     pub max_torque_nm: String,
     pub max_velocity_deg_s: String,
     pub clutch_nm: String,
@@ -38,9 +39,9 @@ pub struct CharacterizeState {
     reconnect: bool,
 }
 
-impl CharacterizeState {
+impl CharacterizePanel {
     pub fn new(logs_dir: &std::path::Path) -> Self {
-        CharacterizeState {
+        CharacterizePanel {
             max_torque_nm: "15".into(),
             max_velocity_deg_s: format!("{:.0}", 6f64.to_degrees()),
             clutch_nm: "25".into(),
@@ -71,389 +72,384 @@ fn parse(field: &str, what: &str) -> Result<f64, String> {
         .ok_or_else(|| format!("{what}: {field:?} is not a number"))
 }
 
-/// Start the sequence on the port chosen in the connection panel.
-pub fn start(app: &mut StationApp) {
-    let st = &app.characterize;
-    let opts = (|| -> Result<(f64, f64, f64), String> {
-        Ok((
-            parse(&st.max_torque_nm, "maximum torque")?,
-            parse(&st.max_velocity_deg_s, "maximum velocity")?.to_radians(),
-            parse(&st.clutch_nm, "clutch torque")?,
-        ))
-    })();
-    let (max_torque_nm, max_velocity_rad_s, clutch_hold_nm) = match opts {
-        Ok(v) => v,
-        Err(e) => {
-            app.characterize.message = Some(Err(e));
+impl PanelView for CharacterizePanel {
+    /// Take the job's updates.
+    fn poll(&mut self, ctx: &mut PanelContext<'_>) {
+        let Some(job) = self.job.as_mut() else {
             return;
-        }
-    };
-    let port = match crate::panels::connection::selected_port(app) {
-        Ok(p) => p,
-        Err(e) => {
-            app.characterize.message = Some(Err(e));
-            return;
-        }
-    };
-    let rig = match port {
-        Port::Simulated { config, seed } if app.characterize.real_time => {
-            JobRig::SimulatedPty { sim: config, seed }
-        }
-        Port::Simulated { config, seed } => JobRig::Lockstep { sim: config, seed },
-        Port::Serial { path, baud } => JobRig::Serial { path, baud },
-        Port::Opener { name, .. } => {
-            app.characterize.message = Some(Err(format!("cannot characterize over {name}")));
-            return;
-        }
-    };
-    let sim = app.options.sim_config.rig.clone();
-    let options = Options {
-        max_torque_nm,
-        max_velocity_rad_s,
-        clutch_hold_nm,
-        ..Options::for_rig(&sim, app.gain_sets)
-    };
-    // The drive is the sequence's now: end the live session first.
-    let was_connected = app.snapshot.as_ref().is_some_and(|s| {
-        !matches!(
-            s.state,
-            loadrig_station::session::SessionState::Disconnected
-        )
-    });
-    match app.shutdown() {
-        Some(path) => app.info(format!(
-            "live session ended for characterization (recorded to {})",
-            path.display()
-        )),
-        None if was_connected => app.info("live session ended for characterization"),
-        None => {}
-    }
-    let rig_toml = sim.to_toml_string();
-    let job = Job::start(rig, options, app.options.logs_dir.clone(), rig_toml);
-    let st = &mut app.characterize;
-    st.source = job.source.clone();
-    st.known = job.known;
-    st.progress = None;
-    st.result = None;
-    st.recording = None;
-    st.message = Some(Ok(format!("characterizing {}", job.source)));
-    st.reconnect = was_connected;
-    if job.failed_to_start() {
-        st.message = Some(Err("the characterization thread could not start".into()));
-    } else {
-        st.job = Some(job);
-    }
-}
-
-/// Take the job's updates (call once per frame).
-pub fn poll(app: &mut StationApp) {
-    let Some(job) = app.characterize.job.as_mut() else {
-        return;
-    };
-    let mut done = None;
-    for u in job.poll() {
-        match u {
-            JobUpdate::Progress(p) => app.characterize.progress = Some(p),
-            JobUpdate::Done { result, recording } => done = Some((result, recording)),
-        }
-    }
-    if let Some((result, recording)) = done {
-        app.characterize.job = None;
-        let text = match &result.stopped {
-            None => Ok(format!(
-                "characterization finished: {:.1} s of rig time",
-                result.rig_time_s
-            )),
-            Some(why) => Err(format!("characterization stopped: {why}")),
         };
-        match &text {
-            Ok(t) => app.info(t.clone()),
-            Err(t) => app.error(t.clone()),
+        let mut done = None;
+        for u in job.poll() {
+            match u {
+                JobUpdate::Progress(p) => self.progress = Some(p),
+                JobUpdate::Done { result, recording } => done = Some((result, recording)),
+            }
         }
-        if let Err(e) = &recording {
-            app.error(e.clone());
-        }
-        app.characterize.message = Some(text);
-        app.characterize.result = Some(result);
-        app.characterize.recording = Some(recording);
-        // Back to live operation (on the same port, if it was connected).
-        app.restart_session();
-        if app.characterize.reconnect {
-            app.connect();
+        if let Some((result, recording)) = done {
+            self.job = None;
+            let text = match &result.stopped {
+                None => Ok(format!(
+                    "characterization finished: {:.1} s of rig time",
+                    result.rig_time_s
+                )),
+                Some(why) => Err(format!("characterization stopped: {why}")),
+            };
+            match &text {
+                Ok(t) => ctx.info(t.clone()),
+                Err(t) => ctx.error(t.clone()),
+            }
+            if let Err(e) = &recording {
+                ctx.error(e.clone());
+            }
+            self.message = Some(text);
+            self.result = Some(result);
+            self.recording = Some(recording);
+            // Back to live operation (on the same port, if it was connected).
+            ctx.restart_session(self.reconnect);
         }
     }
-}
 
-/// Write the report into the folder typed in the panel.
-fn save_report(st: &mut CharacterizeState, sim: &loadrig_sim::RigParams) {
-    let Some(c) = st.result.as_deref() else {
-        return;
-    };
-    let dir = PathBuf::from(st.report_dir.trim());
-    let write = || -> Result<PathBuf, String> {
-        let json = serde_json::to_string_pretty(c).map_err(|e| e.to_string())?;
-        let frag = fragment::rig_fragment(c, sim, "ht04");
-        write_report(&dir, c, st.known.as_ref(), &st.source, &json, &frag)
-            .map_err(|e| e.to_string())
-    };
-    st.message = Some(match write() {
-        Ok(page) => Ok(format!("report written to {}", page.display())),
-        Err(e) => Err(format!("the report could not be written: {e}")),
-    });
-}
-
-pub fn show(ui: &mut Ui, app: &mut StationApp) {
-    let shown = egui::Panel::left("characterize_controls")
-        .default_size(app.layout.panel("characterize_controls", 380.0))
-        .resizable(true)
-        .show(ui, |ui| {
-            egui::ScrollArea::vertical().show(ui, |ui| controls(ui, app));
-        });
-    app.layout
-        .note_panel("characterize_controls", shown.response.rect.width());
-    egui::CentralPanel::default().show(ui, |ui| {
-        egui::ScrollArea::vertical().show(ui, |ui| results(ui, app));
-    });
-}
-
-fn controls(ui: &mut Ui, app: &mut StationApp) {
-    ui.heading("Characterize the rig");
-    ui.label(
-        "A fixed sequence within the device's limits and the maxima below: transducer zero \
-         and noise, friction (clutch released), stiction, the position loop's response, \
-         stiffness and backlash (clutch holding), the torsional mode, the torque loop's \
-         response. About 90 s of rig time. The live session ends while it runs.",
-    );
-    let running = app.characterize.running();
-    ui.add_enabled_ui(!running, |ui| {
-        egui::Grid::new("characterize_fields")
-            .num_columns(2)
+    fn ui(&mut self, ui: &mut Ui, ctx: &mut PanelContext<'_>) {
+        let shown = egui::Panel::left("characterize_controls")
+            .default_size(ctx.layout.panel("characterize_controls", 380.0))
+            .resizable(true)
             .show(ui, |ui| {
-                let st = &mut app.characterize;
-                let l = ui.label("maximum torque (N·m)");
-                ui.text_edit_singleline(&mut st.max_torque_nm)
-                    .labelled_by(l.id);
-                ui.end_row();
-                let l = ui.label("maximum velocity (°/s)");
-                ui.text_edit_singleline(&mut st.max_velocity_deg_s)
-                    .labelled_by(l.id);
-                ui.end_row();
-                let l = ui.label("clutch while holding (N·m)");
-                ui.text_edit_singleline(&mut st.clutch_nm).labelled_by(l.id);
-                ui.end_row();
+                egui::ScrollArea::vertical().show(ui, |ui| self.controls(ui, ctx));
             });
-        ui.checkbox(
-            &mut app.characterize.real_time,
-            "simulated rig: in real time over its pty (else in virtual time)",
-        );
-        ui.label(format!(
-            "port: {}",
-            crate::panels::connection::selected_port(app).map_or_else(|e| e, |p| p.describe())
-        ));
-    });
-    ui.horizontal(|ui| {
-        if ui
-            .add_enabled(!running, egui::Button::new("Start characterization"))
-            .clicked()
-        {
-            start(app);
-        }
-        if ui
-            .add_enabled(running, egui::Button::new("Abort"))
-            .on_hover_text("Drive off, clutch released; the phases finished so far are kept")
-            .clicked()
-            && let Some(j) = &app.characterize.job
-        {
-            j.abort();
-        }
-    });
-    let st = &app.characterize;
-    if let Some(p) = st.progress {
-        let frac = (p.index as f32 / p.count.max(1) as f32).min(1.0);
-        let label = if p.index < p.count {
-            format!(
-                "phase {}/{}: {} (rig time {:.1} s)",
-                p.index + 1,
-                p.count,
-                p.phase,
-                p.rig_time_s
-            )
-        } else {
-            format!("done (rig time {:.1} s)", p.rig_time_s)
-        };
-        ui.add(egui::ProgressBar::new(frac).text(label));
-    } else if running {
-        ui.add(egui::ProgressBar::new(0.0).text("connecting"));
-    }
-    match &st.message {
-        Some(Ok(m)) => {
-            ui.label(m);
-        }
-        Some(Err(m)) => {
-            ui.label(RichText::new(m).color(Color32::RED));
-        }
-        None => {}
-    }
-    if let Some(rec) = &st.recording {
-        match rec {
-            Ok(p) => ui.label(format!("recorded to {}", p.display())),
-            Err(e) => ui.label(RichText::new(e).color(Color32::RED)),
-        };
-    }
-    let has_result = st.result.is_some();
-    if has_result {
-        ui.separator();
-        ui.horizontal(|ui| {
-            let l = ui.label("report folder");
-            ui.text_edit_singleline(&mut app.characterize.report_dir)
-                .labelled_by(l.id);
+        ctx.layout
+            .note_panel("characterize_controls", shown.response.rect.width());
+        egui::CentralPanel::default().show(ui, |ui| {
+            egui::ScrollArea::vertical().show(ui, |ui| self.results(ui));
         });
-        if ui.button("Save report").clicked() {
-            let rig = app.options.sim_config.rig.clone();
-            save_report(&mut app.characterize, &rig);
-        }
-    }
-    ui.separator();
-    ui.label(RichText::new("Phases").strong());
-    let st = &app.characterize;
-    let done = st.result.as_ref().map_or(&[][..], |r| &r.completed[..]);
-    for (i, name) in PHASES.iter().enumerate() {
-        let mark = if done.contains(name) {
-            "done"
-        } else if st.progress.is_some_and(|p| p.index == i) && running {
-            "running"
-        } else {
-            "to do"
-        };
-        ui.label(format!("{name}: {mark}"));
     }
 }
 
-fn results(ui: &mut Ui, app: &mut StationApp) {
-    let st = &app.characterize;
-    let Some(c) = st.result.as_deref() else {
-        ui.label("No characterization yet: start one on the left.");
-        return;
-    };
-    ui.heading(format!("Results: {}", st.source));
-    if let Some(why) = &c.stopped {
-        ui.label(
-            RichText::new(format!("Stopped early, results partial: {why}")).color(Color32::RED),
-        );
-    }
-    egui::Grid::new("characterize_results")
-        .striped(true)
-        .num_columns(5)
-        .show(ui, |ui| {
-            for h in ["quantity", "identified", "unit", "rig file", "error"] {
-                ui.label(RichText::new(h).strong());
+impl CharacterizePanel {
+    /// Start the sequence on the port chosen in the connection panel.
+    pub fn start(&mut self, ctx: &mut PanelContext<'_>) {
+        let opts = (|| -> Result<(f64, f64, f64), String> {
+            Ok((
+                parse(&self.max_torque_nm, "maximum torque")?,
+                parse(&self.max_velocity_deg_s, "maximum velocity")?.to_radians(),
+                parse(&self.clutch_nm, "clutch torque")?,
+            ))
+        })();
+        let (max_torque_nm, max_velocity_rad_s, clutch_hold_nm) = match opts {
+            Ok(v) => v,
+            Err(e) => {
+                self.message = Some(Err(e));
+                return;
             }
-            ui.end_row();
-            for r in rows(c, st.known.as_ref()) {
-                ui.label(r.name);
-                ui.label(r.estimate.map_or("—".into(), |e| {
-                    format!("{:.4} ± {:.4}", e.value * r.scale, e.std * r.scale)
-                }));
-                ui.label(r.unit);
-                ui.label(
-                    r.truth
-                        .map_or(String::new(), |t| format!("{:.4}", t * r.scale)),
-                );
-                ui.label(match (r.estimate, r.truth) {
-                    (Some(e), Some(t)) => format!("{:+.1} %", 100.0 * (e.value - t) / t),
-                    _ => String::new(),
+        };
+        let port = match ctx.selected_port() {
+            Ok(p) => p,
+            Err(e) => {
+                self.message = Some(Err(e));
+                return;
+            }
+        };
+        let rig = match port {
+            Port::Simulated { config, seed } if self.real_time => {
+                JobRig::SimulatedPty { sim: config, seed }
+            }
+            Port::Simulated { config, seed } => JobRig::Lockstep { sim: config, seed },
+            Port::Serial { path, baud } => JobRig::Serial { path, baud },
+            Port::Opener { name, .. } => {
+                self.message = Some(Err(format!("cannot characterize over {name}")));
+                return;
+            }
+        };
+        let sim = ctx.options.sim_config.rig.clone();
+        let options = Options {
+            max_torque_nm,
+            max_velocity_rad_s,
+            clutch_hold_nm,
+            ..Options::for_rig(&sim, *ctx.gain_sets)
+        };
+        // The drive is the sequence's now: end the live session first.
+        let was_connected = ctx.snapshot.is_some_and(|s| {
+            !matches!(
+                s.state,
+                loadrig_station::session::SessionState::Disconnected
+            )
+        });
+        match ctx.end_session() {
+            Some(path) => ctx.info(format!(
+                "live session ended for characterization (recorded to {})",
+                path.display()
+            )),
+            None if was_connected => ctx.info("live session ended for characterization"),
+            None => {}
+        }
+        let rig_toml = sim.to_toml_string();
+        let job = Job::start(rig, options, ctx.options.logs_dir.clone(), rig_toml);
+        self.source = job.source.clone();
+        self.known = job.known;
+        self.progress = None;
+        self.result = None;
+        self.recording = None;
+        self.message = Some(Ok(format!("characterizing {}", job.source)));
+        self.reconnect = was_connected;
+        if job.failed_to_start() {
+            self.message = Some(Err("the characterization thread could not start".into()));
+        } else {
+            self.job = Some(job);
+        }
+    }
+
+    /// Write the report into the folder typed in the panel.
+    fn save_report(&mut self, sim: &loadrig_sim::RigParams) {
+        let Some(c) = self.result.as_deref() else {
+            return;
+        };
+        let dir = PathBuf::from(self.report_dir.trim());
+        let write = || -> Result<PathBuf, String> {
+            let json = serde_json::to_string_pretty(c).map_err(|e| e.to_string())?;
+            let frag = fragment::rig_fragment(c, sim, "ht04");
+            write_report(&dir, c, self.known.as_ref(), &self.source, &json, &frag)
+                .map_err(|e| e.to_string())
+        };
+        self.message = Some(match write() {
+            Ok(page) => Ok(format!("report written to {}", page.display())),
+            Err(e) => Err(format!("the report could not be written: {e}")),
+        });
+    }
+
+    fn controls(&mut self, ui: &mut Ui, ctx: &mut PanelContext<'_>) {
+        ui.heading("Characterize the rig");
+        ui.label(
+            "A fixed sequence within the device's limits and the maxima below: transducer zero \
+             and noise, friction (clutch released), stiction, the position loop's response, \
+             stiffness and backlash (clutch holding), the torsional mode, the torque loop's \
+             response. About 90 s of rig time. The live session ends while it runs.",
+        );
+        let running = self.running();
+        ui.add_enabled_ui(!running, |ui| {
+            egui::Grid::new("characterize_fields")
+                .num_columns(2)
+                .show(ui, |ui| {
+                    let l = ui.label("maximum torque (N·m)");
+                    ui.text_edit_singleline(&mut self.max_torque_nm)
+                        .labelled_by(l.id);
+                    ui.end_row();
+                    let l = ui.label("maximum velocity (°/s)");
+                    ui.text_edit_singleline(&mut self.max_velocity_deg_s)
+                        .labelled_by(l.id);
+                    ui.end_row();
+                    let l = ui.label("clutch while holding (N·m)");
+                    ui.text_edit_singleline(&mut self.clutch_nm)
+                        .labelled_by(l.id);
+                    ui.end_row();
                 });
-                ui.end_row();
+            ui.checkbox(
+                &mut self.real_time,
+                "simulated rig: in real time over its pty (else in virtual time)",
+            );
+            ui.label(format!(
+                "port: {}",
+                ctx.selected_port().map_or_else(|e| e, |p| p.describe())
+            ));
+        });
+        ui.horizontal(|ui| {
+            if ui
+                .add_enabled(!running, egui::Button::new("Start characterization"))
+                .clicked()
+            {
+                self.start(ctx);
+            }
+            if ui
+                .add_enabled(running, egui::Button::new("Abort"))
+                .on_hover_text("Drive off, clutch released; the phases finished so far are kept")
+                .clicked()
+                && let Some(j) = &self.job
+            {
+                j.abort();
             }
         });
-    if let Some(b) = c.arc_bounds {
-        ui.label(format!(
-            "ARC bounds from these: θ1 {:.0} to {:.0} N·m/rad, θ2 {:.2} to {:.2} N·m",
-            b.theta1_min_nm_per_rad, b.theta1_max_nm_per_rad, b.theta2_min_nm, b.theta2_max_nm
-        ));
+        if let Some(p) = self.progress {
+            let frac = (p.index as f32 / p.count.max(1) as f32).min(1.0);
+            let label = if p.index < p.count {
+                format!(
+                    "phase {}/{}: {} (rig time {:.1} s)",
+                    p.index + 1,
+                    p.count,
+                    p.phase,
+                    p.rig_time_s
+                )
+            } else {
+                format!("done (rig time {:.1} s)", p.rig_time_s)
+            };
+            ui.add(egui::ProgressBar::new(frac).text(label));
+        } else if running {
+            ui.add(egui::ProgressBar::new(0.0).text("connecting"));
+        }
+        match &self.message {
+            Some(Ok(m)) => {
+                ui.label(m);
+            }
+            Some(Err(m)) => {
+                ui.label(RichText::new(m).color(Color32::RED));
+            }
+            None => {}
+        }
+        if let Some(rec) = &self.recording {
+            match rec {
+                Ok(p) => ui.label(format!("recorded to {}", p.display())),
+                Err(e) => ui.label(RichText::new(e).color(Color32::RED)),
+            };
+        }
+        let has_result = self.result.is_some();
+        if has_result {
+            ui.separator();
+            ui.horizontal(|ui| {
+                let l = ui.label("report folder");
+                ui.text_edit_singleline(&mut self.report_dir)
+                    .labelled_by(l.id);
+            });
+            if ui.button("Save report").clicked() {
+                self.save_report(&ctx.options.sim_config.rig);
+            }
+        }
+        ui.separator();
+        ui.label(RichText::new("Phases").strong());
+        let done = self.result.as_ref().map_or(&[][..], |r| &r.completed[..]);
+        for (i, name) in PHASES.iter().enumerate() {
+            let mark = if done.contains(name) {
+                "done"
+            } else if self.progress.is_some_and(|p| p.index == i) && running {
+                "running"
+            } else {
+                "to do"
+            };
+            ui.label(format!("{name}: {mark}"));
+        }
     }
-    for f in &c.fit_failures {
-        ui.label(RichText::new(format!("fit failed: {f}")).color(Color32::RED));
-    }
-    ui.separator();
-    let h = 260.0;
-    ui.label(RichText::new("Torque against twist (shaft held)").strong());
-    Plot::new("characterize_twist")
-        .height(h)
-        .legend(Legend::default())
-        .x_axis_label("twist (°)")
-        .y_axis_label("torque (N·m)")
-        .show(ui, |p| {
-            let twist: Vec<[f64; 2]> = c
-                .raw
-                .ramp
-                .iter()
-                .map(|s| {
-                    [
-                        (s.motor_angle_rad - s.shaft_angle_rad).to_degrees(),
-                        s.torque_nm,
-                    ]
-                })
-                .collect();
-            p.points(
-                Points::new("reported twist (quantized)", PlotPoints::new(twist))
-                    .radius(1.0)
-                    .color(Color32::GRAY),
+
+    fn results(&self, ui: &mut Ui) {
+        let Some(c) = self.result.as_deref() else {
+            ui.label("No characterization yet: start one on the left.");
+            return;
+        };
+        ui.heading(format!("Results: {}", self.source));
+        if let Some(why) = &c.stopped {
+            ui.label(
+                RichText::new(format!("Stopped early, results partial: {why}")).color(Color32::RED),
             );
-            if let Some(f) = &c.raw.spring {
-                let cross: Vec<[f64; 2]> = f
-                    .crossings
-                    .iter()
-                    .map(|x| [x.twist_rad.to_degrees(), x.torque_nm])
-                    .collect();
-                p.points(
-                    Points::new("level crossings", PlotPoints::new(cross))
-                        .radius(3.0)
-                        .color(Color32::RED),
-                );
-                // The fitted flanks, from contact to the largest torque.
-                let k = f.stiffness_nm_per_rad.value;
-                let t_max = c
+        }
+        egui::Grid::new("characterize_results")
+            .striped(true)
+            .num_columns(5)
+            .show(ui, |ui| {
+                for h in ["quantity", "identified", "unit", "rig file", "error"] {
+                    ui.label(RichText::new(h).strong());
+                }
+                ui.end_row();
+                for r in rows(c, self.known.as_ref()) {
+                    ui.label(r.name);
+                    ui.label(r.estimate.map_or("—".into(), |e| {
+                        format!("{:.4} ± {:.4}", e.value * r.scale, e.std * r.scale)
+                    }));
+                    ui.label(r.unit);
+                    ui.label(
+                        r.truth
+                            .map_or(String::new(), |t| format!("{:.4}", t * r.scale)),
+                    );
+                    ui.label(match (r.estimate, r.truth) {
+                        (Some(e), Some(t)) => format!("{:+.1} %", 100.0 * (e.value - t) / t),
+                        _ => String::new(),
+                    });
+                    ui.end_row();
+                }
+            });
+        if let Some(b) = c.arc_bounds {
+            ui.label(format!(
+                "ARC bounds from these: θ1 {:.0} to {:.0} N·m/rad, θ2 {:.2} to {:.2} N·m",
+                b.theta1_min_nm_per_rad, b.theta1_max_nm_per_rad, b.theta2_min_nm, b.theta2_max_nm
+            ));
+        }
+        for f in &c.fit_failures {
+            ui.label(RichText::new(format!("fit failed: {f}")).color(Color32::RED));
+        }
+        ui.separator();
+        let h = 260.0;
+        ui.label(RichText::new("Torque against twist (shaft held)").strong());
+        Plot::new("characterize_twist")
+            .height(h)
+            .legend(Legend::default())
+            .x_axis_label("twist (°)")
+            .y_axis_label("torque (N·m)")
+            .show(ui, |p| {
+                let twist: Vec<[f64; 2]> = c
                     .raw
                     .ramp
                     .iter()
-                    .map(|s| s.torque_nm.abs())
-                    .fold(0.0, f64::max);
-                for (name, contact, sign) in [
-                    ("fit, positive flank", f.contact_positive_rad.value, 1.0),
-                    ("fit, negative flank", f.contact_negative_rad.value, -1.0),
-                ] {
-                    let pts = vec![
-                        [contact.to_degrees(), 0.0],
-                        [(contact + sign * t_max / k).to_degrees(), sign * t_max],
-                    ];
-                    p.line(Line::new(name, PlotPoints::new(pts)).width(2.0));
+                    .map(|s| {
+                        [
+                            (s.motor_angle_rad - s.shaft_angle_rad).to_degrees(),
+                            s.torque_nm,
+                        ]
+                    })
+                    .collect();
+                p.points(
+                    Points::new("reported twist (quantized)", PlotPoints::new(twist))
+                        .radius(1.0)
+                        .color(Color32::GRAY),
+                );
+                if let Some(f) = &c.raw.spring {
+                    let cross: Vec<[f64; 2]> = f
+                        .crossings
+                        .iter()
+                        .map(|x| [x.twist_rad.to_degrees(), x.torque_nm])
+                        .collect();
+                    p.points(
+                        Points::new("level crossings", PlotPoints::new(cross))
+                            .radius(3.0)
+                            .color(Color32::RED),
+                    );
+                    // The fitted flanks, from contact to the largest torque.
+                    let k = f.stiffness_nm_per_rad.value;
+                    let t_max = c
+                        .raw
+                        .ramp
+                        .iter()
+                        .map(|s| s.torque_nm.abs())
+                        .fold(0.0, f64::max);
+                    for (name, contact, sign) in [
+                        ("fit, positive flank", f.contact_positive_rad.value, 1.0),
+                        ("fit, negative flank", f.contact_negative_rad.value, -1.0),
+                    ] {
+                        let pts = vec![
+                            [contact.to_degrees(), 0.0],
+                            [(contact + sign * t_max / k).to_degrees(), sign * t_max],
+                        ];
+                        p.line(Line::new(name, PlotPoints::new(pts)).width(2.0));
+                    }
                 }
-            }
-        });
-    ui.label(RichText::new("Gain against frequency").strong());
-    Plot::new("characterize_bode")
-        .height(h)
-        .legend(Legend::default())
-        .x_axis_label("log10 frequency (Hz)")
-        .y_axis_label("gain (dB)")
-        .show(ui, |p| {
-            let line = |frf: &[loadrig_ident::FrfPoint]| -> Vec<[f64; 2]> {
-                frf.iter()
-                    .map(|q| [q.frequency_hz.log10(), q.gain_db])
-                    .collect()
-            };
-            if !c.raw.torsional_frf.is_empty() {
-                p.line(Line::new(
-                    "torque command to transducer (clutch held)",
-                    PlotPoints::new(line(&c.raw.torsional_frf)),
-                ));
-            }
-            if let Some(l) = &c.torque_loop {
-                p.line(Line::new("torque loop T", PlotPoints::new(line(&l.frf))));
-            }
-            if let Some(l) = &c.position_loop {
-                p.line(Line::new("position loop T", PlotPoints::new(line(&l.frf))));
-            }
-        });
+            });
+        ui.label(RichText::new("Gain against frequency").strong());
+        Plot::new("characterize_bode")
+            .height(h)
+            .legend(Legend::default())
+            .x_axis_label("log10 frequency (Hz)")
+            .y_axis_label("gain (dB)")
+            .show(ui, |p| {
+                let line = |frf: &[loadrig_ident::FrfPoint]| -> Vec<[f64; 2]> {
+                    frf.iter()
+                        .map(|q| [q.frequency_hz.log10(), q.gain_db])
+                        .collect()
+                };
+                if !c.raw.torsional_frf.is_empty() {
+                    p.line(Line::new(
+                        "torque command to transducer (clutch held)",
+                        PlotPoints::new(line(&c.raw.torsional_frf)),
+                    ));
+                }
+                if let Some(l) = &c.torque_loop {
+                    p.line(Line::new("torque loop T", PlotPoints::new(line(&l.frf))));
+                }
+                if let Some(l) = &c.position_loop {
+                    p.line(Line::new("position loop T", PlotPoints::new(line(&l.frf))));
+                }
+            });
+    }
 }

@@ -2,199 +2,264 @@
 //! serial ports, or a typed path), a baud rate, connect and disconnect, and
 //! the device's handshake once connected.
 
+use std::time::{Duration, Instant};
+
 use egui::{RichText, Ui};
 use loadrig_link::PortEntry;
 use loadrig_station::session::{Command, Port, SessionState};
 
-use crate::app::StationApp;
-
-/// The port the panel's fields describe, or what is wrong with them.
-pub fn selected_port(app: &StationApp) -> Result<Port, String> {
-    let c = &app.connection;
-    let baud = c.baud.trim();
-    let baud: u32 = baud.parse().ok().filter(|b| *b > 0).ok_or_else(|| {
-        format!("the baud rate {baud:?} is not a whole number above 0: type e.g. 921600")
-    })?;
-    match c.selected_path() {
-        None => Ok(Port::Simulated {
-            config: Box::new(app.options.sim_config.clone()),
-            seed: app.options.sim_seed,
-        }),
-        Some(path) if path.is_empty() => {
-            Err("type the path of the serial port (e.g. /dev/ttyACM0 or /dev/pts/3)".into())
-        }
-        Some(path) => Ok(Port::Serial { path, baud }),
-    }
-}
-
-fn port_label(app: &StationApp, i: usize) -> String {
-    app.connection
-        .ports
-        .get(i)
-        .map_or_else(|| "Other path…".to_string(), PortEntry::label)
-}
+use crate::app::AppOptions;
+use crate::panels::{PanelContext, PanelView};
 
 /// How often the port list is read again while disconnected.
-pub const RELIST_EVERY: std::time::Duration = std::time::Duration::from_secs(2);
+pub const RELIST_EVERY: Duration = Duration::from_secs(2);
 
-/// List the ports again, keeping the selection on the same port (by path),
-/// and selecting a listed port whose path was typed.
-pub fn relist_ports(app: &mut StationApp) {
-    let c = &mut app.connection;
-    let kept = c.selected_path();
-    let was_listed = c.selected < c.ports.len();
-    let ports = loadrig_link::list_ports();
-    c.selected = match kept {
-        None => 0,
-        Some(want) => ports
-            .iter()
-            .position(|p| matches!(p, PortEntry::Serial { path, .. } if *path == want))
-            .unwrap_or_else(|| {
-                // A listed port that is gone stays as a typed path, so that
-                // it is not silently swapped for another port (a typed
-                // path stays as typed).
-                if was_listed {
-                    c.custom_path = want;
-                }
-                ports.len()
-            }),
-    };
-    c.ports = ports;
-    c.listed_at = std::time::Instant::now();
+/// The port chosen: the list offered, the selection in it, the typed path
+/// and the baud rate. The app holds it (the connection panel edits it;
+/// characterization runs on it; the window remembers it).
+#[derive(Debug, Clone)]
+pub struct ConnectionState {
+    pub ports: Vec<PortEntry>,
+    /// Index into `ports`, or `ports.len()` for a typed path.
+    pub selected: usize,
+    pub custom_path: String,
+    pub baud: String,
+    /// When `ports` was listed (listed again every [`RELIST_EVERY`] while
+    /// disconnected, so that a device plugged in appears).
+    pub listed_at: Instant,
 }
 
-pub fn ui(ui: &mut Ui, app: &mut StationApp) {
-    ui.heading("Connection");
-    let state = app
-        .snapshot
-        .as_ref()
-        .map_or(SessionState::Disconnected, |s| s.state);
-    let linked = !matches!(state, SessionState::Disconnected);
-    if !linked && app.connection.listed_at.elapsed() >= RELIST_EVERY {
-        relist_ports(app);
+impl ConnectionState {
+    /// This machine's ports, with `serial_port` (path, baud) selected (or
+    /// typed, if it is not listed), else the simulated rig.
+    pub fn new(serial_port: Option<&(String, u32)>) -> Self {
+        let ports = loadrig_link::list_ports();
+        let (selected, custom_path, baud) = match serial_port {
+            Some((path, baud)) => (
+                ports
+                    .iter()
+                    .position(|p| matches!(p, PortEntry::Serial { path: q, .. } if q == path))
+                    .unwrap_or(ports.len()),
+                path.clone(),
+                baud.to_string(),
+            ),
+            None => (
+                0,
+                String::new(),
+                loadrig_station::session::DEFAULT_BAUD.to_string(),
+            ),
+        };
+        ConnectionState {
+            ports,
+            selected,
+            custom_path,
+            baud,
+            listed_at: Instant::now(),
+        }
     }
-    ui.add_enabled_ui(!linked, |ui| {
-        ui.horizontal(|ui| {
-            let l = ui.label("Port");
-            let n = app.connection.ports.len();
-            let current = port_label(app, app.connection.selected);
-            egui::ComboBox::from_id_salt("port")
-                .selected_text(current)
-                .width(230.0)
-                .show_ui(ui, |ui| {
-                    for i in 0..=n {
-                        let label = port_label(app, i);
-                        ui.selectable_value(&mut app.connection.selected, i, label);
+
+    /// The serial port selected, listed or typed (trimmed; maybe empty),
+    /// or None for the simulated rig.
+    pub fn selected_path(&self) -> Option<String> {
+        match self.ports.get(self.selected) {
+            Some(PortEntry::Simulated) => None,
+            Some(PortEntry::Serial { path, .. }) => Some(path.clone()),
+            None => Some(self.custom_path.trim().to_string()),
+        }
+    }
+
+    /// The port the fields describe (the simulated rig as `options` set
+    /// it), or what is wrong with them.
+    pub fn selected_port(&self, options: &AppOptions) -> Result<Port, String> {
+        let baud = self.baud.trim();
+        let baud: u32 = baud.parse().ok().filter(|b| *b > 0).ok_or_else(|| {
+            format!("the baud rate {baud:?} is not a whole number above 0: type e.g. 921600")
+        })?;
+        match self.selected_path() {
+            None => Ok(Port::Simulated {
+                config: Box::new(options.sim_config.clone()),
+                seed: options.sim_seed,
+            }),
+            Some(path) if path.is_empty() => {
+                Err("type the path of the serial port (e.g. /dev/ttyACM0 or /dev/pts/3)".into())
+            }
+            Some(path) => Ok(Port::Serial { path, baud }),
+        }
+    }
+
+    fn port_label(&self, i: usize) -> String {
+        self.ports
+            .get(i)
+            .map_or_else(|| "Other path…".to_string(), PortEntry::label)
+    }
+
+    /// List the ports again, keeping the selection on the same port (by
+    /// path), and selecting a listed port whose path was typed.
+    pub fn relist(&mut self) {
+        let kept = self.selected_path();
+        let was_listed = self.selected < self.ports.len();
+        let ports = loadrig_link::list_ports();
+        self.selected = match kept {
+            None => 0,
+            Some(want) => ports
+                .iter()
+                .position(|p| matches!(p, PortEntry::Serial { path, .. } if *path == want))
+                .unwrap_or_else(|| {
+                    // A listed port that is gone stays as a typed path, so
+                    // that it is not silently swapped for another port (a
+                    // typed path stays as typed).
+                    if was_listed {
+                        self.custom_path = want;
                     }
-                })
-                .response
-                .labelled_by(l.id);
-            if ui
-                .button("Refresh")
-                .on_hover_text("List the serial ports again")
-                .clicked()
-            {
-                relist_ports(app);
-            }
-        });
-        if app.connection.selected >= app.connection.ports.len() {
+                    ports.len()
+                }),
+        };
+        self.ports = ports;
+        self.listed_at = Instant::now();
+    }
+}
+
+/// The connection panel: it edits the app's [`ConnectionState`]
+/// (`PanelContext::connection`) and has no state of its own.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ConnectionPanel;
+
+impl PanelView for ConnectionPanel {
+    fn ui(&mut self, ui: &mut Ui, ctx: &mut PanelContext<'_>) {
+        ui.heading("Connection");
+        let state = ctx.snapshot.map_or(SessionState::Disconnected, |s| s.state);
+        let linked = !matches!(state, SessionState::Disconnected);
+        if !linked && ctx.connection.listed_at.elapsed() >= RELIST_EVERY {
+            ctx.connection.relist();
+        }
+        ui.add_enabled_ui(!linked, |ui| {
+            let c = &mut *ctx.connection;
             ui.horizontal(|ui| {
-                let l = ui.label("Path");
-                ui.add(
-                    egui::TextEdit::singleline(&mut app.connection.custom_path)
-                        .hint_text("/dev/ttyACM0"),
-                )
-                .labelled_by(l.id);
+                let l = ui.label("Port");
+                let n = c.ports.len();
+                let current = c.port_label(c.selected);
+                egui::ComboBox::from_id_salt("port")
+                    .selected_text(current)
+                    .width(230.0)
+                    .show_ui(ui, |ui| {
+                        for i in 0..=n {
+                            let label = c.port_label(i);
+                            ui.selectable_value(&mut c.selected, i, label);
+                        }
+                    })
+                    .response
+                    .labelled_by(l.id);
+                if ui
+                    .button("Refresh")
+                    .on_hover_text("List the serial ports again")
+                    .clicked()
+                {
+                    c.relist();
+                }
             });
-        }
-        ui.horizontal(|ui| {
-            let l = ui.label("Baud");
-            ui.add(egui::TextEdit::singleline(&mut app.connection.baud).desired_width(90.0))
-                .labelled_by(l.id);
-            if app.connection.ports.get(app.connection.selected) == Some(&PortEntry::Simulated) {
-                ui.weak("(the simulated rig's pty ignores it)");
+            if c.selected >= c.ports.len() {
+                ui.horizontal(|ui| {
+                    let l = ui.label("Path");
+                    ui.add(
+                        egui::TextEdit::singleline(&mut c.custom_path).hint_text("/dev/ttyACM0"),
+                    )
+                    .labelled_by(l.id);
+                });
             }
+            ui.horizontal(|ui| {
+                let l = ui.label("Baud");
+                ui.add(egui::TextEdit::singleline(&mut c.baud).desired_width(90.0))
+                    .labelled_by(l.id);
+                if c.ports.get(c.selected) == Some(&PortEntry::Simulated) {
+                    ui.weak("(the simulated rig's pty ignores it)");
+                }
+            });
         });
-    });
-    ui.horizontal(|ui| {
-        if !linked {
-            if ui.button("Connect").clicked() {
-                app.connect();
+        ui.horizontal(|ui| {
+            if !linked {
+                if ui.button("Connect").clicked() {
+                    ctx.connect();
+                }
+            } else {
+                if ui.button("Disconnect").clicked() {
+                    ctx.send(Command::Disconnect);
+                }
+                if matches!(
+                    state,
+                    SessionState::LinkLost | SessionState::Reconnecting { .. }
+                ) && ui.button("Reconnect now").clicked()
+                {
+                    ctx.send(Command::Reconnect);
+                }
             }
-        } else {
-            if ui.button("Disconnect").clicked() {
-                app.send(Command::Disconnect);
-            }
-            if matches!(
-                state,
-                SessionState::LinkLost | SessionState::Reconnecting { .. }
-            ) && ui.button("Reconnect now").clicked()
-            {
-                app.send(Command::Reconnect);
-            }
+            ui.label(RichText::new(state.label()).strong());
+        });
+        if let Some(s) = ctx.snapshot {
+            handshake(ui, s);
         }
-        ui.label(RichText::new(state.label()).strong());
-    });
-    if let Some(s) = &app.snapshot {
-        if let Some(port) = &s.port {
-            ui.weak(port.to_string());
-        }
-        if let Some(h) = &s.handshake {
-            let c = &h.capabilities;
-            egui::Grid::new("handshake").num_columns(2).show(ui, |ui| {
-                ui.label("Protocol");
-                ui.label(format!(
-                    "v{} (station v{})",
-                    h.protocol_version,
-                    loadrig_proto::PROTOCOL_VERSION
-                ));
-                ui.end_row();
-                ui.label("Firmware");
-                ui.label(format!(
-                    "{}.{}.{}",
-                    h.firmware.major, h.firmware.minor, h.firmware.patch
-                ));
-                ui.end_row();
-                ui.label("Device id");
-                let sim = c.flags & loadrig_proto::capability::SIMULATED != 0;
-                ui.label(format!(
-                    "{:#010x}{}",
-                    h.device_id,
-                    if sim { " (simulated)" } else { "" }
-                ));
-                ui.end_row();
-                ui.label("Telemetry");
-                ui.label(format!(
-                    "{} Hz (max {}), servo {} Hz",
-                    c.telemetry_rate_hz, c.max_telemetry_rate_hz, c.servo_rate_hz
-                ));
-                ui.end_row();
-                ui.label("Watchdog");
-                ui.label(format!("{} ms", c.watchdog_ms));
-                ui.end_row();
-                ui.label("Torque limit");
-                ui.label(format!(
-                    "±{:.1} N·m (trip {:.1} N·m)",
-                    c.torque_limit_nm, c.torque_trip_nm
-                ));
-                ui.end_row();
-                ui.label("Angle range");
-                ui.label(format!(
-                    "{:.1}° … {:.1}°",
-                    f64::from(c.angle_min_rad).to_degrees(),
-                    f64::from(c.angle_max_rad).to_degrees()
-                ));
-                ui.end_row();
-                ui.label("Velocity limit");
-                ui.label(format!(
-                    "{:.0} °/s",
-                    f64::from(c.velocity_limit_rad_s).to_degrees()
-                ));
-                ui.end_row();
-                ui.label("Clutch");
-                ui.label(format!("up to {:.1} N·m", c.clutch_max_nm));
-                ui.end_row();
-            });
-        }
+    }
+}
+
+/// The port and the device's handshake, once connected.
+fn handshake(ui: &mut Ui, s: &loadrig_station::session::Snapshot) {
+    if let Some(port) = &s.port {
+        ui.weak(port.to_string());
+    }
+    if let Some(h) = &s.handshake {
+        let c = &h.capabilities;
+        egui::Grid::new("handshake").num_columns(2).show(ui, |ui| {
+            ui.label("Protocol");
+            ui.label(format!(
+                "v{} (station v{})",
+                h.protocol_version,
+                loadrig_proto::PROTOCOL_VERSION
+            ));
+            ui.end_row();
+            ui.label("Firmware");
+            ui.label(format!(
+                "{}.{}.{}",
+                h.firmware.major, h.firmware.minor, h.firmware.patch
+            ));
+            ui.end_row();
+            ui.label("Device id");
+            let sim = c.flags & loadrig_proto::capability::SIMULATED != 0;
+            ui.label(format!(
+                "{:#010x}{}",
+                h.device_id,
+                if sim { " (simulated)" } else { "" }
+            ));
+            ui.end_row();
+            ui.label("Telemetry");
+            ui.label(format!(
+                "{} Hz (max {}), servo {} Hz",
+                c.telemetry_rate_hz, c.max_telemetry_rate_hz, c.servo_rate_hz
+            ));
+            ui.end_row();
+            ui.label("Watchdog");
+            ui.label(format!("{} ms", c.watchdog_ms));
+            ui.end_row();
+            ui.label("Torque limit");
+            ui.label(format!(
+                "±{:.1} N·m (trip {:.1} N·m)",
+                c.torque_limit_nm, c.torque_trip_nm
+            ));
+            ui.end_row();
+            ui.label("Angle range");
+            ui.label(format!(
+                "{:.1}° … {:.1}°",
+                f64::from(c.angle_min_rad).to_degrees(),
+                f64::from(c.angle_max_rad).to_degrees()
+            ));
+            ui.end_row();
+            ui.label("Velocity limit");
+            ui.label(format!(
+                "{:.0} °/s",
+                f64::from(c.velocity_limit_rad_s).to_degrees()
+            ));
+            ui.end_row();
+            ui.label("Clutch");
+            ui.label(format!("up to {:.1} N·m", c.clutch_max_nm));
+            ui.end_row();
+        });
     }
 }

@@ -9,10 +9,10 @@ use egui::Ui;
 use loadrig_record::{Mirror, Record};
 use loadrig_station::foxglove::{Bridge, MIRROR_CAPACITY};
 
-use crate::app::StationApp;
+use crate::panels::{PanelContext, PanelView};
 
-/// The bridge's state in the window.
-pub struct FoxgloveState {
+/// The Foxglove switch and the bridge it runs.
+pub struct FoxglovePanel {
     /// Where it listens (typed).
     pub addr: String,
     /// Given to every recording the session opens.
@@ -23,10 +23,10 @@ pub struct FoxgloveState {
     pub error: Option<String>,
 }
 
-impl FoxgloveState {
+impl FoxglovePanel {
     pub fn new(addr: &str) -> Self {
         let (mirror, rx) = Mirror::new(MIRROR_CAPACITY);
-        FoxgloveState {
+        FoxglovePanel {
             addr: addr.to_string(),
             mirror,
             spare: Some(rx),
@@ -62,42 +62,43 @@ impl FoxgloveState {
     }
 }
 
-pub fn ui(ui: &mut Ui, app: &mut StationApp) {
-    let f = &mut app.foxglove;
-    ui.horizontal(|ui| {
-        let mut on = f.running();
-        if ui
-            .checkbox(&mut on, "Foxglove bridge")
-            .on_hover_text(
-                "serve the session's channels live (Foxglove WebSocket protocol): open ws://ADDRESS in Foxglove, or in PlotJuggler's Foxglove bridge",
-            )
-            .changed()
-        {
-            if on {
-                f.start();
-            } else {
-                f.stop();
+impl PanelView for FoxglovePanel {
+    fn ui(&mut self, ui: &mut Ui, _ctx: &mut PanelContext<'_>) {
+        ui.horizontal(|ui| {
+            let mut on = self.running();
+            if ui
+                .checkbox(&mut on, "Foxglove bridge")
+                .on_hover_text(
+                    "serve the session's channels live (Foxglove WebSocket protocol): open ws://ADDRESS in Foxglove, or in PlotJuggler's Foxglove bridge",
+                )
+                .changed()
+            {
+                if on {
+                    self.start();
+                } else {
+                    self.stop();
+                }
             }
+            let l = ui.label("at");
+            ui.add_enabled(
+                !self.running(),
+                egui::TextEdit::singleline(&mut self.addr).desired_width(130.0),
+            )
+            .labelled_by(l.id);
+        });
+        if let Some(b) = &self.bridge {
+            let s = b.stats();
+            ui.weak(format!(
+                "ws://{} — {} client(s), {} messages sent, {} missed by slow clients, {} copies dropped",
+                b.local_addr(),
+                s.clients.load(Ordering::Relaxed),
+                s.messages_sent.load(Ordering::Relaxed),
+                s.messages_lagged.load(Ordering::Relaxed),
+                self.mirror.dropped()
+            ));
         }
-        let l = ui.label("at");
-        ui.add_enabled(
-            !f.running(),
-            egui::TextEdit::singleline(&mut f.addr).desired_width(130.0),
-        )
-        .labelled_by(l.id);
-    });
-    if let Some(b) = &f.bridge {
-        let s = b.stats();
-        ui.weak(format!(
-            "ws://{} — {} client(s), {} messages sent, {} missed by slow clients, {} copies dropped",
-            b.local_addr(),
-            s.clients.load(Ordering::Relaxed),
-            s.messages_sent.load(Ordering::Relaxed),
-            s.messages_lagged.load(Ordering::Relaxed),
-            f.mirror.dropped()
-        ));
-    }
-    if let Some(e) = &f.error {
-        ui.colored_label(egui::Color32::RED, e);
+        if let Some(e) = &self.error {
+            ui.colored_label(egui::Color32::RED, e);
+        }
     }
 }

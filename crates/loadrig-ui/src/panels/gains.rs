@@ -11,7 +11,7 @@ use loadrig_control::{ChainConfig, LowerConfig};
 use loadrig_station::experiments::gains::{DeviceGainsFile, GainSets, ServoGainsToml};
 use loadrig_station::session::{Command, ControlMode, GainUpdate};
 
-use crate::app::StationApp;
+use crate::panels::{PanelContext, PanelView};
 
 /// One gain: where it lives, its unit and slider range.
 pub struct GainField {
@@ -349,9 +349,9 @@ impl GainField {
     }
 }
 
-/// The panel's state.
+/// The gains panel: the gains being edited and its presets.
 #[derive(Debug, Clone)]
-pub struct GainsState {
+pub struct GainsPanel {
     pub mode: ControlMode,
     pub gains: Gains,
     /// What the session runs (last applied).
@@ -361,13 +361,13 @@ pub struct GainsState {
     pub message: Option<Result<String, String>>,
 }
 
-impl GainsState {
+impl GainsPanel {
     pub fn new(mode: ControlMode, sets: &GainSets) -> Self {
         let gains = Gains {
             chain: mode.chain_config(sets),
             servo: sets.device,
         };
-        GainsState {
+        GainsPanel {
             mode,
             gains,
             applied: gains,
@@ -381,7 +381,7 @@ impl GainsState {
     /// with the live changes made the last time it was in use).
     pub fn set_mode(&mut self, mode: ControlMode, running: Gains) {
         let presets = std::mem::take(&mut self.presets);
-        *self = GainsState {
+        *self = GainsPanel {
             mode,
             gains: running,
             applied: running,
@@ -518,143 +518,165 @@ fn describe(c: &ChainConfig) -> &'static str {
     }
 }
 
-/// Load a preset with `load` into the panel's gains and apply them, or say
-/// why not.
-fn take_preset(app: &mut StationApp, load: impl FnOnce(&mut Gains) -> Result<String, String>) {
-    let mut g = app.gains.gains;
-    match load(&mut g) {
-        Ok(m) => {
-            app.gains.gains = g;
-            app.gains.message = Some(Ok(m));
-            apply(app);
+impl GainsPanel {
+    /// Load a preset with `load` into the panel's gains and apply them, or
+    /// say why not.
+    fn take_preset(
+        &mut self,
+        ctx: &mut PanelContext<'_>,
+        load: impl FnOnce(&mut Gains) -> Result<String, String>,
+    ) {
+        let mut g = self.gains;
+        match load(&mut g) {
+            Ok(m) => {
+                self.gains = g;
+                self.message = Some(Ok(m));
+                self.apply(ctx);
+            }
+            Err(e) => self.message = Some(Err(e)),
         }
-        Err(e) => app.gains.message = Some(Err(e)),
+    }
+
+    /// Apply the gains now.
+    pub fn apply(&mut self, ctx: &mut PanelContext<'_>) {
+        match self.update() {
+            Ok(u) => {
+                self.applied = self.gains;
+                self.message = Some(Ok("applied".into()));
+                ctx.send(Command::SetGains(Box::new(u)));
+            }
+            Err(e) => self.message = Some(Err(format!("not applied: {e}"))),
+        }
     }
 }
 
-/// Apply the gains now.
-pub fn apply(app: &mut StationApp) {
-    match app.gains.update() {
-        Ok(u) => {
-            app.gains.applied = app.gains.gains;
-            app.gains.message = Some(Ok("applied".into()));
-            app.send(Command::SetGains(Box::new(u)));
+impl PanelView for GainsPanel {
+    /// The session changed mode: show the gains it runs now.
+    fn poll(&mut self, ctx: &mut PanelContext<'_>) {
+        if let Some(s) = ctx.snapshot
+            && s.mode != self.mode
+        {
+            let running = Gains {
+                chain: s.chain_config,
+                servo: s.servo_gains,
+            };
+            self.set_mode(s.mode, running);
         }
-        Err(e) => app.gains.message = Some(Err(format!("not applied: {e}"))),
     }
-}
 
-pub fn ui(ui: &mut Ui, app: &mut StationApp) {
-    ui.heading("Gains");
-    ui.weak(format!(
-        "{} — applied live when a slider is released",
-        describe(&app.gains.gains.chain)
-    ));
-    let mut release = false;
-    let mut group = "";
-    egui::Grid::new("gains")
-        .num_columns(2)
-        .striped(true)
-        .show(ui, |ui| {
-            for f in fields() {
-                let Some(mut v) = f.get(&app.gains.gains) else {
-                    continue;
-                };
-                if f.group != group {
-                    group = f.group;
-                    ui.strong(group);
+    fn ui(&mut self, ui: &mut Ui, ctx: &mut PanelContext<'_>) {
+        ui.heading("Gains");
+        ui.weak(format!(
+            "{} — applied live when a slider is released",
+            describe(&self.gains.chain)
+        ));
+        let mut release = false;
+        let mut group = "";
+        egui::Grid::new("gains")
+            .num_columns(2)
+            .striped(true)
+            .show(ui, |ui| {
+                for f in fields() {
+                    let Some(mut v) = f.get(&self.gains) else {
+                        continue;
+                    };
+                    if f.group != group {
+                        group = f.group;
+                        ui.strong(group);
+                        ui.end_row();
+                    }
+                    let label = if f.unit.is_empty() {
+                        f.label.to_string()
+                    } else {
+                        format!("{} ({})", f.label, f.unit)
+                    };
+                    let l = ui.label(label);
+                    let slider = egui::Slider::new(&mut v, f.min..=f.max)
+                        .logarithmic(f.log)
+                        .clamping(egui::SliderClamping::Never)
+                        .max_decimals(6);
+                    let r = ui.add(slider).labelled_by(l.id);
+                    if r.changed() && v.is_finite() {
+                        f.set(&mut self.gains, v);
+                    }
+                    // Apply when a drag ends or a value was typed (not on every frame of a drag).
+                    if r.drag_stopped() || (r.changed() && !r.dragged()) {
+                        release = true;
+                    }
                     ui.end_row();
                 }
-                let label = if f.unit.is_empty() {
-                    f.label.to_string()
-                } else {
-                    format!("{} ({})", f.label, f.unit)
-                };
-                let l = ui.label(label);
-                let slider = egui::Slider::new(&mut v, f.min..=f.max)
-                    .logarithmic(f.log)
-                    .clamping(egui::SliderClamping::Never)
-                    .max_decimals(6);
-                let r = ui.add(slider).labelled_by(l.id);
-                if r.changed() && v.is_finite() {
-                    f.set(&mut app.gains.gains, v);
-                }
-                // Apply when a drag ends or a value was typed (not on every frame of a drag).
-                if r.drag_stopped() || (r.changed() && !r.dragged()) {
-                    release = true;
-                }
-                ui.end_row();
-            }
-        });
-    if release && app.gains.gains != app.gains.applied {
-        apply(app);
-    }
-    ui.horizontal(|ui| {
-        if ui.button("Apply").clicked() {
-            apply(app);
+            });
+        if release && self.gains != self.applied {
+            self.apply(ctx);
         }
-        if ui.button("Reset to defaults").clicked() {
-            match GainSets::shipped() {
-                Ok(sets) => {
-                    app.gains.gains = Gains {
-                        chain: app.gains.mode.chain_config(&sets),
-                        servo: sets.device,
-                    };
-                    apply(app);
-                }
-                Err(e) => app.gains.message = Some(Err(e.to_string())),
+        ui.horizontal(|ui| {
+            if ui.button("Apply").clicked() {
+                self.apply(ctx);
             }
-        }
-    });
-    let dir = app.options.presets_dir.clone();
-    ui.horizontal(|ui| {
-        let l = ui.label("Preset");
-        ui.add(egui::TextEdit::singleline(&mut app.gains.preset_name).desired_width(120.0))
-            .labelled_by(l.id);
-        if ui.button("Save").clicked() {
-            app.gains.message = Some(
-                save_preset(&dir, &app.gains.preset_name, &app.gains.gains)
-                    .map(|p| format!("saved {}", p.display())),
-            );
-            app.gains.presets = list_presets(&dir);
-        }
-    });
-    ui.horizontal(|ui| {
-        let menu = ui.menu_button("Load preset…", |ui| {
-            for p in app.gains.presets.clone() {
-                let name = p
-                    .file_name()
-                    .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
-                if ui.button(name).clicked() {
-                    take_preset(app, |g| load_preset(&p, g));
-                    ui.close();
-                }
-            }
-            if app.gains.presets.is_empty() {
-                ui.label(format!("no presets in {} yet", dir.display()));
-            }
-            ui.separator();
-            // The shipped sets, read-only (the same files the CLI uses).
-            for (file, text) in shipped_files() {
-                if ui.button(format!("shipped: {file}")).clicked() {
-                    let name = format!("the shipped {file}");
-                    take_preset(app, |g| load_preset_text(&name, text, None, g));
-                    ui.close();
+            if ui.button("Reset to defaults").clicked() {
+                match GainSets::shipped() {
+                    Ok(sets) => {
+                        self.gains = Gains {
+                            chain: self.mode.chain_config(&sets),
+                            servo: sets.device,
+                        };
+                        self.apply(ctx);
+                    }
+                    Err(e) => self.message = Some(Err(e.to_string())),
                 }
             }
         });
-        if menu.response.clicked() {
-            app.gains.presets = list_presets(&dir);
+        let options = ctx.options;
+        let dir = &options.presets_dir;
+        ui.horizontal(|ui| {
+            let l = ui.label("Preset");
+            ui.add(egui::TextEdit::singleline(&mut self.preset_name).desired_width(120.0))
+                .labelled_by(l.id);
+            if ui.button("Save").clicked() {
+                self.message = Some(
+                    save_preset(dir, &self.preset_name, &self.gains)
+                        .map(|p| format!("saved {}", p.display())),
+                );
+                self.presets = list_presets(dir);
+            }
+        });
+        ui.horizontal(|ui| {
+            let menu = ui.menu_button("Load preset…", |ui| {
+                for p in self.presets.clone() {
+                    let name = p
+                        .file_name()
+                        .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+                    if ui.button(name).clicked() {
+                        self.take_preset(ctx, |g| load_preset(&p, g));
+                        ui.close();
+                    }
+                }
+                if self.presets.is_empty() {
+                    ui.label(format!("no presets in {} yet", dir.display()));
+                }
+                ui.separator();
+                // The shipped sets, read-only (the same files the CLI uses).
+                for (file, text) in shipped_files() {
+                    if ui.button(format!("shipped: {file}")).clicked() {
+                        let name = format!("the shipped {file}");
+                        self.take_preset(ctx, |g| load_preset_text(&name, text, None, g));
+                        ui.close();
+                    }
+                }
+            });
+            if menu.response.clicked() {
+                self.presets = list_presets(dir);
+            }
+        });
+        match &self.message {
+            Some(Ok(m)) => {
+                ui.weak(m);
+            }
+            Some(Err(e)) => {
+                ui.colored_label(Color32::RED, e);
+            }
+            None => {}
         }
-    });
-    match &app.gains.message {
-        Some(Ok(m)) => {
-            ui.weak(m);
-        }
-        Some(Err(e)) => {
-            ui.colored_label(Color32::RED, e);
-        }
-        None => {}
     }
 }
 
@@ -667,7 +689,7 @@ mod tests {
         let sets = GainSets::shipped().expect("gains");
         let dir = tempfile::tempdir().expect("dir");
         for (mode, _) in crate::app::MODES {
-            let st = GainsState::new(mode, &sets);
+            let st = GainsPanel::new(mode, &sets);
             let shown = fields()
                 .iter()
                 .filter(|f| f.get(&st.gains).is_some())
@@ -689,12 +711,12 @@ mod tests {
             save_preset(
                 dir.path(),
                 "../x",
-                &GainsState::new(ControlMode::PositionPd, &sets).gains
+                &GainsPanel::new(ControlMode::PositionPd, &sets).gains
             )
             .is_err()
         );
         // A shipped file's name is refused; the shipped texts load.
-        let pd = GainsState::new(ControlMode::PositionPd, &sets).gains;
+        let pd = GainsPanel::new(ControlMode::PositionPd, &sets).gains;
         let e = save_preset(dir.path(), "pd", &pd).expect_err("refused");
         assert!(e.contains("shipped"), "{e}");
         assert!(!dir.path().join("pd.toml").exists());

@@ -3,9 +3,23 @@
 //! the clutch and the tare.
 
 use egui::{Color32, RichText, Ui};
-use loadrig_station::session::{Command, SessionState};
+use loadrig_station::session::{Command, ControlMode, SessionState};
 
-use crate::app::{MODES, StationApp, mode_label};
+use crate::app::{MODES, mode_label};
+use crate::panels::{PanelContext, PanelView};
+
+/// The operate panel: the mode selected and the typed fields.
+#[derive(Debug, Clone)]
+pub struct OperatePanel {
+    /// The mode picked in the selector (applied with SetMode while
+    /// disarmed; the session starts in it).
+    pub mode: ControlMode,
+    pub target_deg: String,
+    pub target_nm: String,
+    pub clutch_nm: String,
+    /// A typed value that did not parse, shown under its field.
+    pub field_error: Option<String>,
+}
 
 /// Parse a number typed in a field: finite, or a message saying what to type.
 pub fn parse_number(text: &str, what: &str, unit: &str) -> Result<f64, String> {
@@ -21,246 +35,289 @@ pub fn parse_number(text: &str, what: &str, unit: &str) -> Result<f64, String> {
     }
 }
 
-pub fn ui(ui: &mut Ui, app: &mut StationApp) {
-    ui.heading("Operate");
-    let snap = app.snapshot.clone();
-    let state = snap
-        .as_ref()
-        .map_or(SessionState::Disconnected, |s| s.state);
-    let armed = state.is_armed();
-    let connected = matches!(
-        state,
-        SessionState::Connected { .. } | SessionState::Faulted
-    );
-    let mode = app.mode();
-
-    // Mode: changeable while disarmed.
-    ui.horizontal(|ui| {
-        let l = ui.label("Mode");
-        ui.add_enabled_ui(!armed, |ui| {
-            let before = app.operate.mode;
-            egui::ComboBox::from_id_salt("mode")
-                .selected_text(mode_label(app.operate.mode))
-                .width(250.0)
-                .show_ui(ui, |ui| {
-                    for (m, label) in MODES {
-                        ui.selectable_value(&mut app.operate.mode, m, label);
-                    }
-                })
-                .response
-                .labelled_by(l.id);
-            if app.operate.mode != before {
-                app.send(Command::SetMode(app.operate.mode));
-            }
-        });
-    });
-    if app.operate.mode != mode && snap.is_some() {
-        ui.weak(format!("running: {}", mode_label(mode)));
-    }
-
-    // Arm / disarm.
-    ui.horizontal(|ui| {
-        let (text, color) = match state {
-            SessionState::Connected { armed: true } => ("ARMED", Color32::from_rgb(200, 120, 0)),
-            SessionState::Connected { armed: false } => ("disarmed", Color32::GRAY),
-            SessionState::Faulted => ("FAULT / E-STOP latched", Color32::RED),
-            _ => ("not connected", Color32::GRAY),
-        };
-        if armed {
-            if ui.button("Disarm").clicked() {
-                app.send(Command::Disarm);
-            }
-        } else if ui
-            .add_enabled(connected, egui::Button::new("Arm"))
-            .clicked()
-        {
-            app.send(Command::Arm);
+impl OperatePanel {
+    pub fn new(mode: ControlMode) -> Self {
+        OperatePanel {
+            mode,
+            target_deg: "100".into(),
+            target_nm: "5".into(),
+            clutch_nm: "15".into(),
+            field_error: None,
         }
-        ui.label(RichText::new(text).color(color).strong());
-    });
+    }
 
-    if mode.is_torque() {
-        torque_controls(ui, app, armed, connected);
-    } else {
-        angle_controls(ui, app);
-    }
-    if let Some(e) = &app.operate.field_error {
-        ui.colored_label(Color32::RED, e);
-    }
-    if let Some(s) = &snap {
-        if let Some(l) = &s.latest {
-            let t = &l.telemetry;
-            ui.monospace(format!(
-                "shaft {:8.2}°  motor {:8.2}°  torque {:7.3} N·m",
-                f64::from(t.shaft_angle_rad).to_degrees(),
-                f64::from(t.motor_angle_rad).to_degrees(),
-                t.torque_nm
-            ));
-            if let Some(target) = l.target {
-                let text = match target {
-                    loadrig_control::Target::Angle { angle_rad, .. } => {
-                        format!("target {:8.2}°", angle_rad.to_degrees())
-                    }
-                    loadrig_control::Target::Torque { torque_nm } => {
-                        format!("target {torque_nm:7.3} N·m")
-                    }
-                };
-                ui.monospace(text);
+    /// The command for the typed angle target, or None with the field's
+    /// error shown.
+    pub fn angle_command(&mut self) -> Option<Command> {
+        match parse_number(&self.target_deg, "target angle", "degrees") {
+            Ok(deg) => {
+                self.field_error = None;
+                Some(Command::SetTargetDeg(deg))
+            }
+            Err(e) => {
+                self.field_error = Some(e);
+                None
             }
         }
-        if let Some(p) = &s.profile {
-            ui.horizontal(|ui| {
-                ui.label(format!(
-                    "profile {}: {:.1} / {:.1} s",
-                    p.name, p.elapsed_s, p.duration_s
-                ));
-                if ui.button("Stop profile").clicked() {
-                    app.send(Command::StopProfile);
+    }
+
+    /// The command for the typed torque target, or None with the field's
+    /// error shown.
+    pub fn torque_command(&mut self) -> Option<Command> {
+        match parse_number(&self.target_nm, "target torque", "N·m") {
+            Ok(nm) => {
+                self.field_error = None;
+                Some(Command::SetTargetTorqueNm(nm))
+            }
+            Err(e) => {
+                self.field_error = Some(e);
+                None
+            }
+        }
+    }
+
+    /// Send the typed angle target.
+    fn go_angle(&mut self, ctx: &mut PanelContext<'_>) {
+        if let Some(c) = self.angle_command() {
+            ctx.send(c);
+        }
+    }
+
+    /// Send the typed torque target.
+    fn go_torque(&mut self, ctx: &mut PanelContext<'_>) {
+        if let Some(c) = self.torque_command() {
+            ctx.send(c);
+        }
+    }
+}
+
+impl PanelView for OperatePanel {
+    fn ui(&mut self, ui: &mut Ui, ctx: &mut PanelContext<'_>) {
+        ui.heading("Operate");
+        let snap = ctx.snapshot;
+        let state = snap.map_or(SessionState::Disconnected, |s| s.state);
+        let armed = state.is_armed();
+        let connected = matches!(
+            state,
+            SessionState::Connected { .. } | SessionState::Faulted
+        );
+        let mode = ctx.mode;
+
+        // Mode: changeable while disarmed.
+        ui.horizontal(|ui| {
+            let l = ui.label("Mode");
+            ui.add_enabled_ui(!armed, |ui| {
+                let before = self.mode;
+                egui::ComboBox::from_id_salt("mode")
+                    .selected_text(mode_label(self.mode))
+                    .width(250.0)
+                    .show_ui(ui, |ui| {
+                        for (m, label) in MODES {
+                            ui.selectable_value(&mut self.mode, m, label);
+                        }
+                    })
+                    .response
+                    .labelled_by(l.id);
+                if self.mode != before {
+                    ctx.send(Command::SetMode(self.mode));
                 }
             });
+        });
+        if self.mode != mode && snap.is_some() {
+            ui.weak(format!("running: {}", mode_label(mode)));
         }
-    }
-}
 
-fn angle_controls(ui: &mut Ui, app: &mut StationApp) {
-    ui.horizontal(|ui| {
-        let l = ui.label("Target angle");
-        let r = ui
-            .add(
-                egui::TextEdit::singleline(&mut app.operate.target_deg)
-                    .desired_width(80.0)
-                    .id_salt("target_deg"),
-            )
-            .labelled_by(l.id);
-        ui.label("°");
-        let enter = r.lost_focus() && ui.input(|i| i.key_pressed(egui::Key::Enter));
-        if ui.button("Go").clicked() || enter {
-            go_angle(app);
-        }
-    });
-    ui.horizontal(|ui| {
-        ui.label("Presets");
-        for deg in [0.0, 100.0, 200.0, 300.0] {
-            if ui.button(format!("{deg:.0}°")).clicked() {
-                app.operate.target_deg = format!("{deg:.0}");
-                go_angle(app);
-            }
-        }
-    });
-}
-
-/// Send the typed angle target.
-pub fn go_angle(app: &mut StationApp) {
-    match parse_number(&app.operate.target_deg, "target angle", "degrees") {
-        Ok(deg) => {
-            app.operate.field_error = None;
-            app.send(Command::SetTargetDeg(deg));
-        }
-        Err(e) => app.operate.field_error = Some(e),
-    }
-}
-
-fn torque_controls(ui: &mut Ui, app: &mut StationApp, armed: bool, connected: bool) {
-    let (clutch, tared) = app
-        .snapshot
-        .as_ref()
-        .map_or((Default::default(), false), |s| (s.clutch, s.tared));
-    ui.horizontal(|ui| {
-        let l = ui.label("Clutch");
-        ui.add(egui::TextEdit::singleline(&mut app.operate.clutch_nm).desired_width(60.0))
-            .labelled_by(l.id);
-        ui.label("N·m");
-        if clutch.engaged {
-            if ui
-                .add_enabled(!armed, egui::Button::new("Release"))
+        // Arm / disarm.
+        ui.horizontal(|ui| {
+            let (text, color) = match state {
+                SessionState::Connected { armed: true } => {
+                    ("ARMED", Color32::from_rgb(200, 120, 0))
+                }
+                SessionState::Connected { armed: false } => ("disarmed", Color32::GRAY),
+                SessionState::Faulted => ("FAULT / E-STOP latched", Color32::RED),
+                _ => ("not connected", Color32::GRAY),
+            };
+            if armed {
+                if ui.button("Disarm").clicked() {
+                    ctx.send(Command::Disarm);
+                }
+            } else if ui
+                .add_enabled(connected, egui::Button::new("Arm"))
                 .clicked()
             {
-                app.send(Command::SetClutch {
-                    engaged: false,
-                    torque_nm: 0.0,
+                ctx.send(Command::Arm);
+            }
+            ui.label(RichText::new(text).color(color).strong());
+        });
+
+        if mode.is_torque() {
+            self.torque_controls(ui, ctx, armed, connected);
+        } else {
+            self.angle_controls(ui, ctx);
+        }
+        if let Some(e) = &self.field_error {
+            ui.colored_label(Color32::RED, e);
+        }
+        if let Some(s) = snap {
+            if let Some(l) = &s.latest {
+                let t = &l.telemetry;
+                ui.monospace(format!(
+                    "shaft {:8.2}°  motor {:8.2}°  torque {:7.3} N·m",
+                    f64::from(t.shaft_angle_rad).to_degrees(),
+                    f64::from(t.motor_angle_rad).to_degrees(),
+                    t.torque_nm
+                ));
+                if let Some(target) = l.target {
+                    let text = match target {
+                        loadrig_control::Target::Angle { angle_rad, .. } => {
+                            format!("target {:8.2}°", angle_rad.to_degrees())
+                        }
+                        loadrig_control::Target::Torque { torque_nm } => {
+                            format!("target {torque_nm:7.3} N·m")
+                        }
+                    };
+                    ui.monospace(text);
+                }
+            }
+            if let Some(p) = &s.profile {
+                ui.horizontal(|ui| {
+                    ui.label(format!(
+                        "profile {}: {:.1} / {:.1} s",
+                        p.name, p.elapsed_s, p.duration_s
+                    ));
+                    if ui.button("Stop profile").clicked() {
+                        ctx.send(Command::StopProfile);
+                    }
                 });
             }
-        } else if ui
-            .add_enabled(connected, egui::Button::new("Engage"))
-            .clicked()
-        {
-            match parse_number(&app.operate.clutch_nm, "clutch torque", "N·m") {
-                Ok(t) => {
-                    app.operate.field_error = None;
-                    app.send(Command::SetClutch {
-                        engaged: true,
-                        torque_nm: t,
-                    });
-                }
-                Err(e) => app.operate.field_error = Some(e),
-            }
         }
-        if clutch.engaged {
-            ui.label(format!(
-                "engaged {:.1} N·m{}",
-                clutch.torque_nm,
-                clutch
-                    .engaged_for_s
-                    .map_or(String::new(), |s| format!(" for {s:.1} s"))
-            ));
-        }
-    });
-    ui.horizontal(|ui| {
-        if ui
-            .add_enabled(connected && !armed, egui::Button::new("Tare"))
-            .on_hover_text("Take the present torque reading as zero (disarmed, shaft at rest)")
-            .clicked()
-        {
-            app.send(Command::Tare);
-        }
-        ui.label(if tared {
-            "tared"
-        } else {
-            "not tared (arming needs a tare)"
-        });
-        if ui
-            .add_enabled(connected && !armed, egui::Button::new("Zero motor"))
-            .on_hover_text(
-                "Make the motor's present position its zero (disarmed; the HT04's set-zero frame)",
-            )
-            .clicked()
-        {
-            app.send(Command::ZeroMotor);
-        }
-    });
-    ui.horizontal(|ui| {
-        let l = ui.label("Target torque");
-        let r = ui
-            .add(
-                egui::TextEdit::singleline(&mut app.operate.target_nm)
-                    .desired_width(80.0)
-                    .id_salt("target_nm"),
-            )
-            .labelled_by(l.id);
-        ui.label("N·m");
-        let enter = r.lost_focus() && ui.input(|i| i.key_pressed(egui::Key::Enter));
-        if ui.button("Go").clicked() || enter {
-            go_torque(app);
-        }
-    });
-    ui.horizontal(|ui| {
-        ui.label("Presets");
-        for nm in [0.0, 2.5, 5.0, 10.0] {
-            if ui.button(format!("{nm} N·m")).clicked() {
-                app.operate.target_nm = format!("{nm}");
-                go_torque(app);
-            }
-        }
-    });
+    }
 }
 
-/// Send the typed torque target.
-pub fn go_torque(app: &mut StationApp) {
-    match parse_number(&app.operate.target_nm, "target torque", "N·m") {
-        Ok(nm) => {
-            app.operate.field_error = None;
-            app.send(Command::SetTargetTorqueNm(nm));
-        }
-        Err(e) => app.operate.field_error = Some(e),
+impl OperatePanel {
+    fn angle_controls(&mut self, ui: &mut Ui, ctx: &mut PanelContext<'_>) {
+        ui.horizontal(|ui| {
+            let l = ui.label("Target angle");
+            let r = ui
+                .add(
+                    egui::TextEdit::singleline(&mut self.target_deg)
+                        .desired_width(80.0)
+                        .id_salt("target_deg"),
+                )
+                .labelled_by(l.id);
+            ui.label("°");
+            let enter = r.lost_focus() && ui.input(|i| i.key_pressed(egui::Key::Enter));
+            if ui.button("Go").clicked() || enter {
+                self.go_angle(ctx);
+            }
+        });
+        ui.horizontal(|ui| {
+            ui.label("Presets");
+            for deg in [0.0, 100.0, 200.0, 300.0] {
+                if ui.button(format!("{deg:.0}°")).clicked() {
+                    self.target_deg = format!("{deg:.0}");
+                    self.go_angle(ctx);
+                }
+            }
+        });
+    }
+
+    fn torque_controls(
+        &mut self,
+        ui: &mut Ui,
+        ctx: &mut PanelContext<'_>,
+        armed: bool,
+        connected: bool,
+    ) {
+        let (clutch, tared) = ctx
+            .snapshot
+            .map_or((Default::default(), false), |s| (s.clutch, s.tared));
+        ui.horizontal(|ui| {
+            let l = ui.label("Clutch");
+            ui.add(egui::TextEdit::singleline(&mut self.clutch_nm).desired_width(60.0))
+                .labelled_by(l.id);
+            ui.label("N·m");
+            if clutch.engaged {
+                if ui
+                    .add_enabled(!armed, egui::Button::new("Release"))
+                    .clicked()
+                {
+                    ctx.send(Command::SetClutch {
+                        engaged: false,
+                        torque_nm: 0.0,
+                    });
+                }
+            } else if ui
+                .add_enabled(connected, egui::Button::new("Engage"))
+                .clicked()
+            {
+                match parse_number(&self.clutch_nm, "clutch torque", "N·m") {
+                    Ok(t) => {
+                        self.field_error = None;
+                        ctx.send(Command::SetClutch {
+                            engaged: true,
+                            torque_nm: t,
+                        });
+                    }
+                    Err(e) => self.field_error = Some(e),
+                }
+            }
+            if clutch.engaged {
+                ui.label(format!(
+                    "engaged {:.1} N·m{}",
+                    clutch.torque_nm,
+                    clutch
+                        .engaged_for_s
+                        .map_or(String::new(), |s| format!(" for {s:.1} s"))
+                ));
+            }
+        });
+        ui.horizontal(|ui| {
+            if ui
+                .add_enabled(connected && !armed, egui::Button::new("Tare"))
+                .on_hover_text("Take the present torque reading as zero (disarmed, shaft at rest)")
+                .clicked()
+            {
+                ctx.send(Command::Tare);
+            }
+            ui.label(if tared {
+                "tared"
+            } else {
+                "not tared (arming needs a tare)"
+            });
+            if ui
+                .add_enabled(connected && !armed, egui::Button::new("Zero motor"))
+                .on_hover_text(
+                    "Make the motor's present position its zero (disarmed; the HT04's set-zero frame)",
+                )
+                .clicked()
+            {
+                ctx.send(Command::ZeroMotor);
+            }
+        });
+        ui.horizontal(|ui| {
+            let l = ui.label("Target torque");
+            let r = ui
+                .add(
+                    egui::TextEdit::singleline(&mut self.target_nm)
+                        .desired_width(80.0)
+                        .id_salt("target_nm"),
+                )
+                .labelled_by(l.id);
+            ui.label("N·m");
+            let enter = r.lost_focus() && ui.input(|i| i.key_pressed(egui::Key::Enter));
+            if ui.button("Go").clicked() || enter {
+                self.go_torque(ctx);
+            }
+        });
+        ui.horizontal(|ui| {
+            ui.label("Presets");
+            for nm in [0.0, 2.5, 5.0, 10.0] {
+                if ui.button(format!("{nm} N·m")).clicked() {
+                    self.target_nm = format!("{nm}");
+                    self.go_torque(ctx);
+                }
+            }
+        });
     }
 }

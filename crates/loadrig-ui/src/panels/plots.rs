@@ -1,5 +1,6 @@
 //! The stacked time plots (live and review): one shared time axis, pause,
-//! zoom, follow-latest, and a cursor that reads every trace.
+//! zoom, follow-latest, and a cursor that reads every trace; and the
+//! operate view's live plots ([`LivePlots`]).
 //!
 //! The x range is the station's, not each plot's: every plot is given the
 //! same range each frame, and a plot the user pans or zooms hands its new
@@ -10,7 +11,9 @@ use egui::{Color32, Ui};
 use egui_plot::{Legend, Line, LineStyle, Plot, PlotPoints, VLine};
 
 use crate::history::History;
-use crate::signals::{PLOTS, PlotDef};
+use crate::panels::{PanelContext, PanelView};
+use crate::remember::Layout;
+use crate::signals::{self, PLOTS, PlotDef};
 
 /// The plots' shared view.
 #[derive(Debug, Clone, PartialEq)]
@@ -63,6 +66,43 @@ impl PlotView {
     /// The time the readout shows: the clicked cursor, else the pointer.
     pub fn readout_t(&self) -> Option<f64> {
         self.cursor_t.or(self.hover_t)
+    }
+}
+
+/// The live plots: the session's history, following the newest sample.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LivePlots {
+    pub view: PlotView,
+}
+
+impl LivePlots {
+    /// With the plots shown and the XY panel as `layout` remembers them.
+    pub fn new(layout: &Layout) -> Self {
+        let mut view = PlotView::live();
+        if let Some(shown) = &layout.live_plots
+            && shown.len() == view.visible.len()
+        {
+            view.visible = shown.clone();
+        }
+        view.xy.shown = layout.live_xy.unwrap_or(false);
+        view.xy.panel_width = layout.panel("live/xy_panel", view.xy.panel_width);
+        LivePlots { view }
+    }
+}
+
+impl PanelView for LivePlots {
+    fn ui(&mut self, ui: &mut Ui, ctx: &mut PanelContext<'_>) {
+        let latest = ctx.history.time_span().map(|s| s.1);
+        toolbar(ui, &mut self.view, latest, true);
+        let trace = Trace {
+            history: ctx.history,
+            x_offset: 0.0,
+            suffix: "",
+            real_angle: signals::real_angle_legend(ctx.mode.name()),
+            secondary: false,
+            envelope: false,
+        };
+        show(ui, "live", &mut self.view, &[trace]);
     }
 }
 

@@ -6,16 +6,37 @@
 use egui::{Color32, Ui};
 use egui_plot::{HLine, Line, Plot, PlotPoints, Points};
 use loadrig_control::{Quantity, Target};
-use loadrig_station::session::Command;
+use loadrig_station::session::{Command, ControlMode, Snapshot};
 
-use crate::app::StationApp;
+use crate::dialog::PendingPick;
+use crate::panels::{PanelContext, PanelView};
 use crate::profile_edit::{self, KINDS, ProfileEditor, SegmentRow};
 
-/// The value the profile would start from (SI): the present target, else
-/// the present measurement, else 0.
-fn start_value(app: &StationApp) -> f64 {
-    let q = app.profile.quantity;
-    let Some(latest) = app.snapshot.as_ref().and_then(|s| s.latest) else {
+/// The profile panel: the profile being edited and an open file dialog.
+pub struct ProfilePanel {
+    pub editor: ProfileEditor,
+    /// An open file dialog.
+    pub pick: Option<PendingPick>,
+}
+
+impl ProfilePanel {
+    /// The staircase for a torque mode, else the angle steps.
+    pub fn new(mode: ControlMode) -> Self {
+        ProfilePanel {
+            editor: if mode.is_torque() {
+                ProfileEditor::staircase()
+            } else {
+                ProfileEditor::angle_steps()
+            },
+            pick: None,
+        }
+    }
+}
+
+/// The value a profile of `q` would start from (SI): the present target,
+/// else the present measurement, else 0.
+fn start_value(q: Quantity, snapshot: Option<&Snapshot>) -> f64 {
+    let Some(latest) = snapshot.and_then(|s| s.latest) else {
         return 0.0;
     };
     match (q, latest.target) {
@@ -26,239 +47,234 @@ fn start_value(app: &StationApp) -> f64 {
     }
 }
 
-fn limits(app: &StationApp) -> Option<loadrig_control::ProfileLimits> {
-    let l = app.snapshot.as_ref()?.limits?;
+fn limits(q: Quantity, ctx: &PanelContext<'_>) -> Option<loadrig_control::ProfileLimits> {
+    let l = ctx.snapshot?.limits?;
     // The session's own defaults for the approach of angle targets and the torque slew.
-    let cfg = loadrig_station::session::SessionConfig::new(app.operate.mode, app.gain_sets);
-    Some(l.profile_limits(
-        app.profile.quantity,
-        &cfg.angle_motion,
-        cfg.torque_slew_nm_per_s,
-    ))
+    let cfg = loadrig_station::session::SessionConfig::new(ctx.mode, *ctx.gain_sets);
+    Some(l.profile_limits(q, &cfg.angle_motion, cfg.torque_slew_nm_per_s))
 }
 
-pub fn ui(ui: &mut Ui, app: &mut StationApp) {
-    ui.heading("Profile");
-    ui.horizontal_wrapped(|ui| {
-        ui.label("Presets");
-        if ui.button("Constant 10 N·m").clicked() {
-            app.profile = ProfileEditor::constant_10nm();
-        }
-        if ui.button("Staircase 0–10 N·m").clicked() {
-            app.profile = ProfileEditor::staircase();
-        }
-        if ui.button("Angle steps 100/200/300°").clicked() {
-            app.profile = ProfileEditor::angle_steps();
-        }
-    });
-    ui.horizontal(|ui| {
-        let l = ui.label("Profile name");
-        ui.add(egui::TextEdit::singleline(&mut app.profile.name).desired_width(140.0))
-            .labelled_by(l.id);
-        ui.label("of");
-        ui.selectable_value(&mut app.profile.quantity, Quantity::Torque, "torque (N·m)");
-        ui.selectable_value(&mut app.profile.quantity, Quantity::Angle, "angle (°)");
-    });
-    let (unit, _) = profile_edit::unit(app.profile.quantity);
-    let parse_error = app.profile.segments().err();
-    let mut remove = None;
-    let mut move_up = None;
-    egui::Grid::new("segments")
-        .striped(true)
-        .num_columns(8)
-        .show(ui, |ui| {
-            for h in [
-                "#",
-                "kind",
-                "s",
-                unit,
-                "Hz",
-                "Hz end",
-                &format!("{unit}/s"),
-                "",
-            ] {
-                ui.strong(h);
+impl PanelView for ProfilePanel {
+    fn ui(&mut self, ui: &mut Ui, ctx: &mut PanelContext<'_>) {
+        ui.heading("Profile");
+        ui.horizontal_wrapped(|ui| {
+            ui.label("Presets");
+            if ui.button("Constant 10 N·m").clicked() {
+                self.editor = ProfileEditor::constant_10nm();
             }
-            ui.end_row();
-            let n = app.profile.rows.len();
-            for (i, row) in app.profile.rows.iter_mut().enumerate() {
-                let bad = parse_error.as_ref().is_some_and(|e| e.row == i);
-                let num = if bad {
-                    ui.colored_label(Color32::RED, format!("{}", i + 1))
-                } else {
-                    ui.label(format!("{}", i + 1))
-                };
-                egui::ComboBox::from_id_salt(("kind", i))
-                    .selected_text(row.kind)
-                    .width(60.0)
-                    .show_ui(ui, |ui| {
-                        for k in KINDS {
-                            if ui.selectable_label(row.kind == k, k).clicked() && row.kind != k {
-                                let keep = row.duration_s.clone();
-                                *row = SegmentRow {
-                                    duration_s: keep,
-                                    ..SegmentRow::new(k)
-                                };
-                            }
-                        }
-                    })
-                    .response
-                    .labelled_by(num.id);
-                let (value, freq, freq2, lim) = row.uses();
-                let w = 48.0;
-                field(ui, true, &mut row.duration_s, w, ("duration", i));
-                field(ui, value, &mut row.value, w, ("value", i));
-                field(ui, freq, &mut row.freq_hz, w, ("frequency", i));
-                field(ui, freq2, &mut row.freq2_hz, w, ("end frequency", i));
-                field(ui, lim, &mut row.max_rate, w, ("max rate", i));
-                ui.horizontal(|ui| {
-                    if ui.small_button("Up").on_hover_text("move up").clicked() && i > 0 {
-                        move_up = Some(i);
-                    }
-                    if ui.small_button("Del").on_hover_text("remove").clicked() && n > 1 {
-                        remove = Some(i);
-                    }
-                });
+            if ui.button("Staircase 0–10 N·m").clicked() {
+                self.editor = ProfileEditor::staircase();
+            }
+            if ui.button("Angle steps 100/200/300°").clicked() {
+                self.editor = ProfileEditor::angle_steps();
+            }
+        });
+        let ed = &mut self.editor;
+        ui.horizontal(|ui| {
+            let l = ui.label("Profile name");
+            ui.add(egui::TextEdit::singleline(&mut ed.name).desired_width(140.0))
+                .labelled_by(l.id);
+            ui.label("of");
+            ui.selectable_value(&mut ed.quantity, Quantity::Torque, "torque (N·m)");
+            ui.selectable_value(&mut ed.quantity, Quantity::Angle, "angle (°)");
+        });
+        let (unit, _) = profile_edit::unit(ed.quantity);
+        let parse_error = ed.segments().err();
+        let mut remove = None;
+        let mut move_up = None;
+        egui::Grid::new("segments")
+            .striped(true)
+            .num_columns(8)
+            .show(ui, |ui| {
+                for h in [
+                    "#",
+                    "kind",
+                    "s",
+                    unit,
+                    "Hz",
+                    "Hz end",
+                    &format!("{unit}/s"),
+                    "",
+                ] {
+                    ui.strong(h);
+                }
                 ui.end_row();
-            }
-        });
-    if let Some(i) = remove {
-        app.profile.rows.remove(i);
-    }
-    if let Some(i) = move_up {
-        app.profile.rows.swap(i - 1, i);
-    }
-    ui.horizontal(|ui| {
-        ui.label("Add");
-        for k in KINDS {
-            if ui.small_button(k).clicked() {
-                app.profile.rows.push(SegmentRow::new(k));
-            }
-        }
-    });
-
-    // Files.
-    ui.horizontal(|ui| {
-        let l = ui.label("Profile file");
-        ui.add(egui::TextEdit::singleline(&mut app.profile.path).desired_width(200.0))
-            .labelled_by(l.id);
-        if app.profile_pick.is_none() && ui.button("…").on_hover_text("Choose a file").clicked() {
-            app.profile_pick = Some(crate::dialog::PendingPick::open(
-                "profile",
-                &["toml", "csv"],
-                &app.options.profiles_dir,
-            ));
-        }
-        if let Some(p) = &app.profile_pick
-            && let Some(choice) = p.poll()
-        {
-            app.profile_pick = None;
-            if let Some(path) = choice {
-                app.profile.path = path.display().to_string();
-            }
-        }
-    });
-    ui.horizontal(|ui| {
-        if ui.button("Load").clicked() {
-            let path = std::path::PathBuf::from(app.profile.path.trim());
-            let mut ed = app.profile.clone();
-            app.profile.message = Some(match ed.load(&path) {
-                Ok(()) => {
-                    ed.path = path.display().to_string();
-                    let msg = format!("loaded {}", path.display());
-                    app.profile = ed;
-                    Ok(msg)
-                }
-                Err(e) => Err(e),
-            });
-        }
-        if ui.button("Save").clicked() {
-            let path = std::path::PathBuf::from(app.profile.path.trim());
-            app.profile.message = Some(
-                app.profile
-                    .save(&path)
-                    .map(|()| format!("saved {}", path.display())),
-            );
-        }
-    });
-    match &app.profile.message {
-        Some(Ok(m)) => {
-            ui.weak(m);
-        }
-        Some(Err(e)) => {
-            ui.colored_label(Color32::RED, e);
-        }
-        None => {}
-    }
-
-    // Preview.
-    let start = start_value(app);
-    let lim = limits(app);
-    let pv = profile_edit::preview(&app.profile, start, lim.as_ref());
-    Plot::new("profile_preview")
-        .height(170.0)
-        .allow_drag(false)
-        .allow_zoom(false)
-        .allow_scroll(false)
-        .x_axis_label("time (s)")
-        .y_axis_label(unit)
-        .show(ui, |p| {
-            if !pv.points.is_empty() {
-                p.line(Line::new("profile", PlotPoints::new(pv.points.clone())).width(2.0));
-            }
-            if !pv.violations.is_empty() {
-                p.points(
-                    Points::new("beyond the limits", PlotPoints::new(pv.violations.clone()))
-                        .color(Color32::RED)
-                        .radius(2.0),
-                );
-            }
-            if let Some((lo, hi)) = pv.limits {
-                for v in [lo, hi] {
-                    p.hline(HLine::new("rig limit", v).color(Color32::from_rgb(200, 60, 60)));
-                }
-            }
-        });
-    let connected = app.snapshot.as_ref().is_some_and(|s| s.limits.is_some());
-    let quantity_ok = app.profile.quantity == app.mode().quantity();
-    let problem = if !quantity_ok {
-        Some(format!(
-            "a {} profile needs a {} mode",
-            app.profile.quantity.name(),
-            app.profile.quantity.name()
-        ))
-    } else {
-        pv.error.clone()
-    };
-    ui.horizontal(|ui| {
-        ui.label(format!("{:.1} s", pv.duration_s));
-        let can = problem.is_none() && connected && app.armed();
-        let start_btn = ui.add_enabled(can, egui::Button::new("Start profile"));
-        if start_btn.clicked() {
-            match app.profile.definition() {
-                Ok(definition) => {
-                    let name = app.profile.name.clone();
-                    // What Save would write: attached to the recording.
-                    let text = app.profile.to_toml().unwrap_or_default();
-                    app.send(Command::StartProfile {
-                        name,
-                        definition,
-                        text,
+                let n = ed.rows.len();
+                for (i, row) in ed.rows.iter_mut().enumerate() {
+                    let bad = parse_error.as_ref().is_some_and(|e| e.row == i);
+                    let num = if bad {
+                        ui.colored_label(Color32::RED, format!("{}", i + 1))
+                    } else {
+                        ui.label(format!("{}", i + 1))
+                    };
+                    egui::ComboBox::from_id_salt(("kind", i))
+                        .selected_text(row.kind)
+                        .width(60.0)
+                        .show_ui(ui, |ui| {
+                            for k in KINDS {
+                                if ui.selectable_label(row.kind == k, k).clicked() && row.kind != k
+                                {
+                                    let keep = row.duration_s.clone();
+                                    *row = SegmentRow {
+                                        duration_s: keep,
+                                        ..SegmentRow::new(k)
+                                    };
+                                }
+                            }
+                        })
+                        .response
+                        .labelled_by(num.id);
+                    let (value, freq, freq2, lim) = row.uses();
+                    let w = 48.0;
+                    field(ui, true, &mut row.duration_s, w, ("duration", i));
+                    field(ui, value, &mut row.value, w, ("value", i));
+                    field(ui, freq, &mut row.freq_hz, w, ("frequency", i));
+                    field(ui, freq2, &mut row.freq2_hz, w, ("end frequency", i));
+                    field(ui, lim, &mut row.max_rate, w, ("max rate", i));
+                    ui.horizontal(|ui| {
+                        if ui.small_button("Up").on_hover_text("move up").clicked() && i > 0 {
+                            move_up = Some(i);
+                        }
+                        if ui.small_button("Del").on_hover_text("remove").clicked() && n > 1 {
+                            remove = Some(i);
+                        }
                     });
+                    ui.end_row();
                 }
-                Err(e) => app.profile.message = Some(Err(e.message)),
+            });
+        if let Some(i) = remove {
+            ed.rows.remove(i);
+        }
+        if let Some(i) = move_up {
+            ed.rows.swap(i - 1, i);
+        }
+        ui.horizontal(|ui| {
+            ui.label("Add");
+            for k in KINDS {
+                if ui.small_button(k).clicked() {
+                    ed.rows.push(SegmentRow::new(k));
+                }
             }
+        });
+
+        // Files.
+        ui.horizontal(|ui| {
+            let l = ui.label("Profile file");
+            ui.add(egui::TextEdit::singleline(&mut ed.path).desired_width(200.0))
+                .labelled_by(l.id);
+            if self.pick.is_none() && ui.button("…").on_hover_text("Choose a file").clicked() {
+                self.pick = Some(PendingPick::open(
+                    "profile",
+                    &["toml", "csv"],
+                    &ctx.options.profiles_dir,
+                ));
+            }
+            if let Some(p) = &self.pick
+                && let Some(choice) = p.poll()
+            {
+                self.pick = None;
+                if let Some(path) = choice {
+                    ed.path = path.display().to_string();
+                }
+            }
+        });
+        ui.horizontal(|ui| {
+            if ui.button("Load").clicked() {
+                let path = std::path::PathBuf::from(ed.path.trim());
+                let mut loaded = ed.clone();
+                ed.message = Some(match loaded.load(&path) {
+                    Ok(()) => {
+                        loaded.path = path.display().to_string();
+                        let msg = format!("loaded {}", path.display());
+                        *ed = loaded;
+                        Ok(msg)
+                    }
+                    Err(e) => Err(e),
+                });
+            }
+            if ui.button("Save").clicked() {
+                let path = std::path::PathBuf::from(ed.path.trim());
+                ed.message = Some(ed.save(&path).map(|()| format!("saved {}", path.display())));
+            }
+        });
+        match &ed.message {
+            Some(Ok(m)) => {
+                ui.weak(m);
+            }
+            Some(Err(e)) => {
+                ui.colored_label(Color32::RED, e);
+            }
+            None => {}
         }
-        if !app.armed() && problem.is_none() {
-            ui.weak("arm to start");
+
+        // Preview.
+        let start = start_value(ed.quantity, ctx.snapshot);
+        let lim = limits(ed.quantity, ctx);
+        let pv = profile_edit::preview(ed, start, lim.as_ref());
+        Plot::new("profile_preview")
+            .height(170.0)
+            .allow_drag(false)
+            .allow_zoom(false)
+            .allow_scroll(false)
+            .x_axis_label("time (s)")
+            .y_axis_label(unit)
+            .show(ui, |p| {
+                if !pv.points.is_empty() {
+                    p.line(Line::new("profile", PlotPoints::new(pv.points.clone())).width(2.0));
+                }
+                if !pv.violations.is_empty() {
+                    p.points(
+                        Points::new("beyond the limits", PlotPoints::new(pv.violations.clone()))
+                            .color(Color32::RED)
+                            .radius(2.0),
+                    );
+                }
+                if let Some((lo, hi)) = pv.limits {
+                    for v in [lo, hi] {
+                        p.hline(HLine::new("rig limit", v).color(Color32::from_rgb(200, 60, 60)));
+                    }
+                }
+            });
+        let connected = ctx.snapshot.is_some_and(|s| s.limits.is_some());
+        let quantity_ok = ed.quantity == ctx.mode.quantity();
+        let problem = if !quantity_ok {
+            Some(format!(
+                "a {} profile needs a {} mode",
+                ed.quantity.name(),
+                ed.quantity.name()
+            ))
+        } else {
+            pv.error.clone()
+        };
+        ui.horizontal(|ui| {
+            ui.label(format!("{:.1} s", pv.duration_s));
+            let can = problem.is_none() && connected && ctx.armed();
+            let start_btn = ui.add_enabled(can, egui::Button::new("Start profile"));
+            if start_btn.clicked() {
+                match ed.definition() {
+                    Ok(definition) => {
+                        let name = ed.name.clone();
+                        // What Save would write: attached to the recording.
+                        let text = ed.to_toml().unwrap_or_default();
+                        ctx.send(Command::StartProfile {
+                            name,
+                            definition,
+                            text,
+                        });
+                    }
+                    Err(e) => ed.message = Some(Err(e.message)),
+                }
+            }
+            if !ctx.armed() && problem.is_none() {
+                ui.weak("arm to start");
+            }
+            if ctx.snapshot.is_some_and(|s| s.profile.is_some()) && ui.button("Stop").clicked() {
+                ctx.send(Command::StopProfile);
+            }
+        });
+        if let Some(p) = problem {
+            ui.colored_label(Color32::RED, format!("cannot start: {p}"));
         }
-        if app.snapshot.as_ref().is_some_and(|s| s.profile.is_some()) && ui.button("Stop").clicked()
-        {
-            app.send(Command::StopProfile);
-        }
-    });
-    if let Some(p) = problem {
-        ui.colored_label(Color32::RED, format!("cannot start: {p}"));
     }
 }
 

@@ -9,8 +9,8 @@ use egui::{Color32, Ui};
 
 use loadrig_station::experiments::replay::{Replayed, replay_to_file};
 
-use crate::app::StationApp;
 use crate::panels::plots::{self, PlotView, Trace};
+use crate::panels::{PanelContext, PanelView};
 use crate::review::{self, LoadedRecording, PendingLoad, RecordingEntry};
 
 /// Which slot a loaded recording goes to.
@@ -20,8 +20,8 @@ pub enum Slot {
     B,
 }
 
-/// The review view's state.
-pub struct ReviewState {
+/// The review view: the recordings listed and opened, and their plots.
+pub struct ReviewPanel {
     pub dir: PathBuf,
     pub entries: Vec<RecordingEntry>,
     pub path_field: String,
@@ -48,9 +48,9 @@ pub struct ReviewState {
     listed: bool,
 }
 
-impl ReviewState {
+impl ReviewPanel {
     pub fn new(dir: &Path) -> Self {
-        ReviewState {
+        ReviewPanel {
             dir: dir.to_path_buf(),
             entries: Vec::new(),
             path_field: String::new(),
@@ -173,103 +173,105 @@ fn human_size(n: u64) -> String {
     }
 }
 
-pub fn show(ui: &mut Ui, app: &mut StationApp) {
-    let r = &mut app.review;
-    if !r.listed {
-        r.refresh();
-    }
-    if r.poll() {
-        ui.ctx()
-            .request_repaint_after(std::time::Duration::from_millis(50));
-    }
-    let layout = &mut app.layout;
-    let shown = egui::Panel::left("review_files")
-        .default_size(layout.panel("review_files", 380.0))
-        .resizable(true)
-        .show(ui, |ui| {
-            egui::ScrollArea::vertical().show(ui, |ui| files(ui, r));
-        });
-    layout.note_panel("review_files", shown.response.rect.width());
-    egui::CentralPanel::default().show(ui, |ui| {
-        if r.a.is_none() {
-            ui.label("Open a recording (list on the left) to review it.");
-            return;
+impl PanelView for ReviewPanel {
+    fn ui(&mut self, ui: &mut Ui, ctx: &mut PanelContext<'_>) {
+        let r = self;
+        if !r.listed {
+            r.refresh();
         }
-        exports(ui, r, &app.options.export_dir);
-        plots::toolbar(ui, &mut r.view, None, false);
-        let b_off = r.b_offset();
-        // Long recordings: read every sample of a zoomed-in range.
-        let (x0, x1) = r.view.x_range;
-        let mut reading = false;
-        // Not while "zoom to all" is pending: the range is about to change.
-        if !r.view.zoom_all {
-            if let Some(a) = &mut r.a {
-                reading |= a.follow_view(x0, x1);
-            }
-            if let Some(b) = &mut r.b {
-                reading |= b.follow_view(x0 - b_off, x1 - b_off);
-            }
-        }
-        if reading {
+        if r.poll() {
             ui.ctx()
-                .request_repaint_after(std::time::Duration::from_millis(100));
+                .request_repaint_after(std::time::Duration::from_millis(50));
         }
-        let mut traces = Vec::new();
-        if let Some(a) = &r.a {
-            let (history, envelope) = a.history_for(x0, x1);
-            traces.push(Trace {
-                history,
-                x_offset: 0.0,
-                suffix: "",
-                real_angle: a.real_angle_legend(),
-                secondary: false,
-                envelope,
-            });
-        }
-        if let Some(b) = &r.b {
-            let (history, envelope) = b.history_for(x0 - b_off, x1 - b_off);
-            traces.push(Trace {
-                history,
-                x_offset: b_off,
-                suffix: " [B]",
-                real_angle: b.real_angle_legend(),
-                secondary: true,
-                envelope,
-            });
-        }
-        if traces.iter().any(|t| t.envelope) {
-            ui.weak(if reading {
-                "reading every sample of this range …"
-            } else {
-                "overview: minimum and maximum per bucket; zoom in to 60 s or less for every sample"
-            });
-        }
-        // At least a quarter of the window: when the panel first showed
-        // while a recording was still loading it kept the small size of
-        // that moment (a snapshot test showed it in 1 run of 6). Larger by
-        // hand, not smaller.
-        let h = (ui.ctx().content_rect().height() * 0.25).max(160.0);
-        let tables = egui::Panel::bottom("review_tables")
+        let layout = &mut *ctx.layout;
+        let shown = egui::Panel::left("review_files")
+            .default_size(layout.panel("review_files", 380.0))
             .resizable(true)
-            .default_size(layout.panel("review_tables", h).max(h))
-            .min_size(h)
             .show(ui, |ui| {
-                egui::ScrollArea::both().show(ui, |ui| {
-                    if let Some(a) = &r.a {
-                        report_table(ui, "A", a);
-                    }
-                    if let Some(b) = &r.b {
-                        ui.separator();
-                        report_table(ui, "B", b);
-                    }
-                });
+                egui::ScrollArea::vertical().show(ui, |ui| files(ui, r));
             });
-        layout.note_panel("review_tables", tables.response.rect.height());
-        plots::show(ui, "review", &mut r.view, &traces);
-    });
+        layout.note_panel("review_files", shown.response.rect.width());
+        egui::CentralPanel::default().show(ui, |ui| {
+            if r.a.is_none() {
+                ui.label("Open a recording (list on the left) to review it.");
+                return;
+            }
+            exports(ui, r, &ctx.options.export_dir);
+            plots::toolbar(ui, &mut r.view, None, false);
+            let b_off = r.b_offset();
+            // Long recordings: read every sample of a zoomed-in range.
+            let (x0, x1) = r.view.x_range;
+            let mut reading = false;
+            // Not while "zoom to all" is pending: the range is about to change.
+            if !r.view.zoom_all {
+                if let Some(a) = &mut r.a {
+                    reading |= a.follow_view(x0, x1);
+                }
+                if let Some(b) = &mut r.b {
+                    reading |= b.follow_view(x0 - b_off, x1 - b_off);
+                }
+            }
+            if reading {
+                ui.ctx()
+                    .request_repaint_after(std::time::Duration::from_millis(100));
+            }
+            let mut traces = Vec::new();
+            if let Some(a) = &r.a {
+                let (history, envelope) = a.history_for(x0, x1);
+                traces.push(Trace {
+                    history,
+                    x_offset: 0.0,
+                    suffix: "",
+                    real_angle: a.real_angle_legend(),
+                    secondary: false,
+                    envelope,
+                });
+            }
+            if let Some(b) = &r.b {
+                let (history, envelope) = b.history_for(x0 - b_off, x1 - b_off);
+                traces.push(Trace {
+                    history,
+                    x_offset: b_off,
+                    suffix: " [B]",
+                    real_angle: b.real_angle_legend(),
+                    secondary: true,
+                    envelope,
+                });
+            }
+            if traces.iter().any(|t| t.envelope) {
+                ui.weak(if reading {
+                    "reading every sample of this range …"
+                } else {
+                    "overview: minimum and maximum per bucket; zoom in to 60 s or less for every sample"
+                });
+            }
+            // At least a quarter of the window: when the panel first showed
+            // while a recording was still loading it kept the small size of
+            // that moment (a snapshot test showed it in 1 run of 6). Larger by
+            // hand, not smaller.
+            let h = (ui.ctx().content_rect().height() * 0.25).max(160.0);
+            let tables = egui::Panel::bottom("review_tables")
+                .resizable(true)
+                .default_size(layout.panel("review_tables", h).max(h))
+                .min_size(h)
+                .show(ui, |ui| {
+                    egui::ScrollArea::both().show(ui, |ui| {
+                        if let Some(a) = &r.a {
+                            report_table(ui, "A", a);
+                        }
+                        if let Some(b) = &r.b {
+                            ui.separator();
+                            report_table(ui, "B", b);
+                        }
+                    });
+                });
+            layout.note_panel("review_tables", tables.response.rect.height());
+            plots::show(ui, "review", &mut r.view, &traces);
+        });
+    }
 }
 
-fn files(ui: &mut Ui, r: &mut ReviewState) {
+fn files(ui: &mut Ui, r: &mut ReviewPanel) {
     ui.heading("Recordings");
     ui.horizontal(|ui| {
         ui.label(format!("in {}", r.dir.display()));
@@ -407,7 +409,7 @@ fn files(ui: &mut Ui, r: &mut ReviewState) {
     }
 }
 
-fn exports(ui: &mut Ui, r: &mut ReviewState, dir: &Path) {
+fn exports(ui: &mut Ui, r: &mut ReviewPanel, dir: &Path) {
     let (t0, t1) = r.view.x_range;
     let off = r.b_offset();
     ui.horizontal(|ui| {
