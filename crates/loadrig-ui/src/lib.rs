@@ -4,7 +4,8 @@
 //! recorded runs.
 //!
 //! - [`app`]: the state ([`StationApp`]) and one frame ([`StationApp::ui`]);
-//! - [`panels`]: one file per panel;
+//! - [`panels`]: one file per panel, each a struct with its own state
+//!   behind [`panels::PanelView`];
 //! - [`history`]: the plots' history store with min/max summaries and its
 //!   decimation (ten minutes at 1 kHz without slowing the UI);
 //! - [`review`], [`profile_edit`]: the models of the review view and the
