@@ -633,11 +633,12 @@ pub fn live_row(s: &LiveSample) -> Row {
     let torque_mode = s
         .internals
         .is_some_and(|i| i.mode == loadrig_control::ChainMode::Torque);
+    let t = &s.telemetry;
     Row {
         target_angle_rad: ta,
-        shaft_angle_rad: s.shaft_angle_rad,
+        shaft_angle_rad: f64::from(t.shaft_angle_rad),
         target_torque_nm: tt,
-        torque_nm: s.torque_nm,
+        torque_nm: f64::from(t.torque_nm),
         theta1_hat: arc.map(|a| a.theta1_hat_nm_per_rad),
         theta2_hat: arc.map(|a| a.theta2_hat_nm),
         e1: arc.map(|a| a.e1_nm_s),
@@ -646,8 +647,8 @@ pub fn live_row(s: &LiveSample) -> Row {
             .internals
             .filter(|_| torque_mode)
             .map(|i| i.observer.angle_rad),
-        motor_angle_rad: s.motor_angle_rad,
-        shaft_velocity_rad_s: s.shaft_velocity_rad_s,
+        motor_angle_rad: f64::from(t.motor_angle_rad),
+        shaft_velocity_rad_s: f64::from(t.shaft_velocity_rad_s),
     }
 }
 

@@ -171,17 +171,15 @@ pub struct Snapshot {
     pub version: u64,
 }
 
-/// One control step for live plots.
+/// One telemetry frame and the control step it drove (for live plots, and
+/// for the lockstep harness's traces): the frame as the device sent it,
+/// not a copy of some of its fields.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LiveSample {
     /// Session time, s.
     pub t_s: f64,
-    pub device_time_us: u64,
     pub armed: bool,
-    pub shaft_angle_rad: f64,
-    pub motor_angle_rad: f64,
-    pub shaft_velocity_rad_s: f64,
-    pub torque_nm: f64,
+    pub telemetry: Telemetry,
     pub target: Option<Target>,
     pub setpoint: Option<SetPoint>,
     /// The controller's internals of this step (armed only): ARC θ̂, e1,

@@ -288,12 +288,8 @@ impl SessionCore {
         }
         let delivered = io.live(LiveSample {
             t_s,
-            device_time_us: t.time_us,
             armed: self.is_armed(),
-            shaft_angle_rad: f64::from(t.shaft_angle_rad),
-            motor_angle_rad: f64::from(t.motor_angle_rad),
-            shaft_velocity_rad_s: f64::from(t.shaft_velocity_rad_s),
-            torque_nm: f64::from(t.torque_nm),
+            telemetry: t,
             target: step.map(|s| s.target),
             setpoint: step.map(|s| s.setpoint),
             internals,
