@@ -10,6 +10,7 @@ pub mod cpu;
 pub mod dirs;
 pub mod experiments;
 pub mod foxglove;
+pub mod metrics;
 pub mod png_canvas;
 pub mod report;
 pub mod session;
