@@ -1,8 +1,11 @@
 //! The paper's section 5 experiments and their figures.
 //!
 //! Every experiment is a list of [`Job`]s (a rig, a controller, a target
-//! over time) run in lockstep, two at a time on the machine's cores; the
-//! metrics come from `loadrig_control::metrics`. What is measured:
+//! over time) run in lockstep, two at a time on the machine's cores. The
+//! figures come from [`crate::metrics`], the pipeline `loadrig report` runs
+//! on recordings: each run's [`Trace`] becomes [`TraceSeries`] and each
+//! position run, constant-torque run or staircase step a [`Level`] with its
+//! nominal times ([`level_figures`]). What is measured:
 //!
 //! * "measured" figures use what the station sees (telemetry: the shaft
 //!   encoder's quantized angle, the transducer through the 12-bit ADC);
@@ -20,13 +23,15 @@
 use std::f64::consts::PI;
 use std::time::Instant;
 
-use loadrig_control::metrics::{self, Band, StepSpec, TimeWindow};
-use loadrig_control::{ChainConfig, MotionLimits, MotionPlan, Reference, Target};
+use loadrig_control::{ChainConfig, MotionLimits, MotionPlan, Quantity, Reference, Target};
 use loadrig_sim::{LowerLoopSetting, SimConfig};
 use serde::Serialize;
 
 use super::gains::GainSets;
 use super::harness::{HostStalls, RunError, RunSetup, Trace, run};
+use crate::metrics::{
+    self, HoldFigures, HoldWindow, Level, LevelOptions, Series, Span, Step, StepFigures,
+};
 
 /// Position steps of the paper's Table 2.
 pub const POSITION_TARGETS_DEG: [f64; 3] = [100.0, 200.0, 300.0];
@@ -67,7 +72,7 @@ pub const TORQUE_SEEDS: [u64; 3] = [1, 2, 3];
 /// Stiction scales of the friction sweep.
 pub const STICTION_SCALES: [f64; 3] = [1.0, 3.0, 10.0];
 /// Settling band: ±2 % of the step height.
-pub const SETTLING_BAND: f64 = 0.02;
+pub const SETTLING_BAND: f64 = metrics::DEFAULT_SETTLING_BAND;
 
 /// The paper's numbers, printed beside ours.
 pub mod paper_figures {
@@ -544,80 +549,159 @@ fn deg(rad: f64) -> f64 {
     rad * 180.0 / PI
 }
 
-fn series(trace: &Trace, f: impl Fn(&super::Sample) -> f64) -> Vec<(f64, f64)> {
-    trace.samples.iter().map(|s| (s.t_s, f(s))).collect()
-}
-
 fn metric_err(e: metrics::MetricsError) -> RunError {
     RunError::Target(format!("metric: {e}"))
 }
 
-fn position_target(trace: &Trace, target_deg: f64) -> Result<PositionTarget, RunError> {
-    let target_rad = target_deg.to_radians();
-    let measured = series(trace, |s| f64::from(s.telemetry.shaft_angle_rad));
-    let truth = series(trace, |s| s.truth.shaft_angle_rad);
-    let window = TimeWindow::new(POSITION_RUN_S - POSITION_HOLD_S, POSITION_RUN_S);
-    let abs = metrics::steady_state_error(&measured, target_rad, window).map_err(metric_err)?;
-    let abs_true = metrics::steady_state_error(&truth, target_rad, window).map_err(metric_err)?;
-    let rms = metrics::rms_error(&measured, |_| target_rad, window).map_err(metric_err)?;
-    let step = metrics::step_metrics(
-        &truth,
-        &StepSpec {
-            start_time_s: 0.0,
-            initial_value: 0.0,
-            final_value: target_rad,
-            band: Band::Relative(SETTLING_BAND),
-            steady_window_s: POSITION_HOLD_S,
-        },
-    )
-    .map_err(metric_err)?;
+/// A trace as the [`metrics`] module's series: what the station saw of one
+/// quantity (the shaft encoder's angle, the transducer's torque, as
+/// `loadrig report` reads them from a recording) and the simulator's ground
+/// truth at the same instants, `(t_s, value)` in SI.
+#[derive(Debug, Clone)]
+pub struct TraceSeries {
+    pub quantity: Quantity,
+    pub measured: Vec<(f64, f64)>,
+    pub truth: Vec<(f64, f64)>,
+}
+
+impl TraceSeries {
+    pub fn of(trace: &Trace, quantity: Quantity) -> Self {
+        let pick = |f: fn(&super::Sample) -> f64| -> Vec<(f64, f64)> {
+            trace.samples.iter().map(|s| (s.t_s, f(s))).collect()
+        };
+        let (measured, truth) = match quantity {
+            Quantity::Angle => (
+                pick(|s| f64::from(s.telemetry.shaft_angle_rad)),
+                pick(|s| s.truth.shaft_angle_rad),
+            ),
+            Quantity::Torque => (
+                pick(|s| f64::from(s.telemetry.torque_nm)),
+                pick(|s| s.truth.transducer_torque_nm),
+            ),
+        };
+        TraceSeries {
+            quantity,
+            measured,
+            truth,
+        }
+    }
+
+    pub fn measured(&self) -> Series<'_> {
+        Series::new(self.quantity, &self.measured)
+    }
+
+    pub fn truth(&self) -> Series<'_> {
+        Series::new(self.quantity, &self.truth)
+    }
+}
+
+/// One level of a trace, measured and true (SI).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TraceLevelFigures {
+    pub hold: HoldFigures,
+    pub hold_true: HoldFigures,
+    /// None when the level has no step.
+    pub step: Option<StepFigures>,
+    pub step_true: Option<StepFigures>,
+}
+
+impl TraceLevelFigures {
+    /// The true step figures of a level that has a step.
+    pub(crate) fn stepped_true(&self) -> Result<StepFigures, RunError> {
+        self.step_true
+            .ok_or_else(|| RunError::Target("metric: the level has no step".into()))
+    }
+}
+
+/// The figures of `level` in `trace`: the in-memory side of the pipeline
+/// `loadrig report` runs on a recording of the same trace.
+pub fn level_figures(
+    trace: &Trace,
+    quantity: Quantity,
+    level: &Level,
+    options: &LevelOptions,
+) -> Result<TraceLevelFigures, RunError> {
+    let s = TraceSeries::of(trace, quantity);
+    let f = |e| metric_err(e);
+    Ok(TraceLevelFigures {
+        hold: metrics::hold_figures(s.measured(), level, options).map_err(f)?,
+        hold_true: metrics::hold_figures(s.truth(), level, options).map_err(f)?,
+        step: metrics::step_figures(s.measured(), level, options).map_err(f)?,
+        step_true: metrics::step_figures(s.truth(), level, options).map_err(f)?,
+    })
+}
+
+/// A run's last `hold_s` (its hold window as a level over the whole run).
+fn run_hold(duration_s: f64, hold_s: f64) -> Span {
+    HoldWindow::of(Span::new(0.0, duration_s), hold_s).span
+}
+
+/// A position run (Table 2) as a level: the step from 0 at t = 0 to
+/// `target_rad`, held to the end of the run, measured over its last
+/// [`POSITION_HOLD_S`].
+pub(crate) fn position_figures(
+    trace: &Trace,
+    target_rad: f64,
+) -> Result<TraceLevelFigures, RunError> {
+    let level = Level {
+        target: target_rad,
+        span: Span::new(0.0, POSITION_RUN_S),
+        step: Some(Step {
+            from: 0.0,
+            start_s: 0.0,
+        }),
+    };
+    let options = LevelOptions {
+        hold_s: POSITION_HOLD_S,
+        settling_band: SETTLING_BAND,
+    };
+    level_figures(trace, Quantity::Angle, &level, &options)
+}
+
+/// One position target's row, with its measured and true absolute errors
+/// in rad for the controller's summary.
+fn position_target(trace: &Trace, target_deg: f64) -> Result<(PositionTarget, f64, f64), RunError> {
+    let f = position_figures(trace, target_deg.to_radians())?;
+    let step = f.stepped_true()?;
     let peak_torque_nm = trace
         .samples
         .iter()
         .map(|s| s.truth.motor_torque_nm.abs())
         .fold(0.0, f64::max);
-    Ok(PositionTarget {
+    let row = PositionTarget {
         target_deg,
-        abs_error_deg: deg(abs),
-        abs_error_true_deg: deg(abs_true),
-        rms_error_deg: deg(rms),
+        abs_error_deg: deg(f.hold.abs_error),
+        abs_error_true_deg: deg(f.hold_true.abs_error),
+        rms_error_deg: deg(f.hold.rms_error),
         settling_time_s: step.settling_time_s,
         overshoot_pct: step.overshoot_pct,
         rise_time_s: step.rise_time_s,
         peak_torque_nm,
-    })
+    };
+    Ok((row, f.hold.abs_error, f.hold_true.abs_error))
 }
 
 pub fn position_controller(traces: &[Trace]) -> Result<PositionController, RunError> {
-    let per_target = traces
+    let rows = traces
         .iter()
         .zip(POSITION_TARGETS_DEG)
         .map(|(t, d)| position_target(t, d))
         .collect::<Result<Vec<_>, _>>()?;
-    let mean_error_deg = metrics::mean(
-        &per_target
-            .iter()
-            .map(|p| p.abs_error_deg)
-            .collect::<Vec<_>>(),
-    )
-    .map_err(metric_err)?;
-    let mean_error_true_deg = metrics::mean(
-        &per_target
-            .iter()
-            .map(|p| p.abs_error_true_deg)
-            .collect::<Vec<_>>(),
-    )
-    .map_err(metric_err)?;
+    let summary =
+        |abs_rad: Vec<f64>| metrics::error_summary(Quantity::Angle, &abs_rad).map_err(metric_err);
+    let measured = summary(rows.iter().map(|r| r.1).collect())?;
+    let truth = summary(rows.iter().map(|r| r.2).collect())?;
     Ok(PositionController {
-        per_target,
-        relative_error_pct: metrics::relative_error_pct(mean_error_deg, 360.0)
-            .map_err(metric_err)?,
-        mean_error_deg,
-        mean_error_true_deg,
+        per_target: rows.into_iter().map(|r| r.0).collect(),
+        mean_error_deg: deg(measured.mean_abs_error),
+        mean_error_true_deg: deg(truth.mean_abs_error),
+        relative_error_pct: measured.relative_error_pct,
     })
 }
 
-/// Metrics of the torque hold between `start_s` (the step) and `end_s`.
+/// Metrics of the torque hold between `start_s` (the step from `from_nm`,
+/// its ramp included) and `end_s`, over its last `hold_s` (its last third
+/// if it lasts less than `2 · hold_s`; see [`metrics`]).
 pub fn torque_hold(
     trace: &Trace,
     seed: u64,
@@ -627,55 +711,46 @@ pub fn torque_hold(
     from_nm: f64,
     target_nm: f64,
 ) -> Result<TorqueHold, RunError> {
-    let in_segment = |s: &&super::Sample| s.t_s >= start_s && s.t_s < end_s;
-    let measured: Vec<(f64, f64)> = trace
-        .samples
-        .iter()
-        .filter(in_segment)
-        .map(|s| (s.t_s, f64::from(s.telemetry.torque_nm)))
-        .collect();
-    let truth: Vec<(f64, f64)> = trace
-        .samples
-        .iter()
-        .filter(in_segment)
-        .map(|s| (s.t_s, s.truth.transducer_torque_nm))
-        .collect();
-    let window = TimeWindow::new(end_s - hold_s, end_s);
-    let real_nm =
-        target_nm - metrics::mean_error(&measured, target_nm, window).map_err(metric_err)?;
-    let real_true_nm =
-        target_nm - metrics::mean_error(&truth, target_nm, window).map_err(metric_err)?;
-    let rms_error_nm = metrics::rms_error(&measured, |_| target_nm, window).map_err(metric_err)?;
-    let rms_error_true_nm =
-        metrics::rms_error(&truth, |_| target_nm, window).map_err(metric_err)?;
-    let (settling_time_s, overshoot_true_nm) = if (target_nm - from_nm).abs() > 0.0 {
-        let m = metrics::step_metrics(
-            &truth,
-            &StepSpec {
-                start_time_s: start_s,
-                initial_value: from_nm,
-                final_value: target_nm,
-                band: Band::Relative(SETTLING_BAND),
-                steady_window_s: hold_s,
-            },
-        )
-        .map_err(metric_err)?;
-        (m.settling_time_s, m.overshoot_abs)
-    } else {
-        (Some(0.0), 0.0)
+    Ok(torque_hold_figures(trace, seed, start_s, end_s, hold_s, from_nm, target_nm)?.0)
+}
+
+/// [`torque_hold`] and the true step figures behind it.
+fn torque_hold_figures(
+    trace: &Trace,
+    seed: u64,
+    start_s: f64,
+    end_s: f64,
+    hold_s: f64,
+    from_nm: f64,
+    target_nm: f64,
+) -> Result<(TorqueHold, StepFigures), RunError> {
+    let level = Level {
+        target: target_nm,
+        span: Span::new(start_s, end_s),
+        step: Some(Step {
+            from: from_nm,
+            start_s,
+        }),
     };
-    Ok(TorqueHold {
+    let options = LevelOptions {
+        hold_s,
+        settling_band: SETTLING_BAND,
+    };
+    let f = level_figures(trace, Quantity::Torque, &level, &options)?;
+    let step = f.stepped_true()?;
+    let hold = TorqueHold {
         seed,
         target_nm,
-        real_nm,
-        abs_error_nm: (real_nm - target_nm).abs(),
-        real_true_nm,
-        abs_error_true_nm: (real_true_nm - target_nm).abs(),
-        rms_error_nm,
-        rms_error_true_nm,
-        settling_time_s,
-        overshoot_true_nm,
-    })
+        real_nm: f.hold.mean,
+        abs_error_nm: f.hold.abs_error,
+        real_true_nm: f.hold_true.mean,
+        abs_error_true_nm: f.hold_true.abs_error,
+        rms_error_nm: f.hold.rms_error,
+        rms_error_true_nm: f.hold_true.rms_error,
+        settling_time_s: step.settling_time_s,
+        overshoot_true_nm: step.overshoot,
+    };
+    Ok((hold, step))
 }
 
 fn constant_hold(trace: &Trace, seed: u64) -> Result<TorqueHold, RunError> {
@@ -690,15 +765,16 @@ fn constant_hold(trace: &Trace, seed: u64) -> Result<TorqueHold, RunError> {
     )
 }
 
-fn mean_true_over_hold(trace: &Trace, f: impl Fn(&super::Sample) -> f64, hold_s: f64) -> f64 {
-    let end = trace.samples.last().map(|s| s.t_s).unwrap_or(0.0);
-    let v: Vec<f64> = trace
-        .samples
-        .iter()
-        .filter(|s| s.t_s >= end - hold_s)
-        .map(f)
-        .collect();
-    v.iter().sum::<f64>() / v.len().max(1) as f64
+/// The mean true value of `quantity` over the last `hold_s` of a run of
+/// `duration_s`.
+fn mean_true_over_hold(
+    trace: &Trace,
+    quantity: Quantity,
+    duration_s: f64,
+    hold_s: f64,
+) -> Result<f64, RunError> {
+    let s = TraceSeries::of(trace, quantity);
+    metrics::mean(s.truth(), run_hold(duration_s, hold_s)).map_err(metric_err)
 }
 
 /// The rig with the device's other lower-loop strategy.
@@ -745,42 +821,30 @@ fn hold_ripple_jobs(sim: &SimConfig, g: &GainSets) -> Vec<(String, bool, Job)> {
     out
 }
 
-/// RMS of `v` about its mean (0 for no samples): a hold's ripple.
-pub fn rms_about_mean(v: &[f64]) -> f64 {
-    let n = v.len().max(1) as f64;
-    let m = v.iter().sum::<f64>() / n;
-    (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n).sqrt()
-}
-
-fn hold_ripple(name: &str, mounted: bool, job: &Job, trace: &Trace) -> HoldRipple {
+/// How quiet a position controller holds its target over the run's last
+/// [`POSITION_HOLD_S`].
+fn hold_ripple(
+    name: &str,
+    mounted: bool,
+    job: &Job,
+    trace: &Trace,
+) -> Result<HoldRipple, metrics::MetricsError> {
     let target_rad = match job.target {
         TargetSpec::AngleStep { to_rad } => to_rad,
         TargetSpec::TorqueLevels { .. } => f64::NAN,
     };
-    let end = trace.samples.last().map_or(0.0, |s| s.t_s);
-    let hold: Vec<&super::Sample> = trace
-        .samples
-        .iter()
-        .filter(|s| s.t_s >= end - POSITION_HOLD_S)
-        .collect();
-    let measured: Vec<f64> = hold
-        .iter()
-        .map(|s| f64::from(s.telemetry.torque_nm))
-        .collect();
-    let truth: Vec<f64> = hold.iter().map(|s| s.truth.transducer_torque_nm).collect();
+    let hold = run_hold(job.setup.duration_s, POSITION_HOLD_S);
+    let torque = TraceSeries::of(trace, Quantity::Torque);
+    let angle = TraceSeries::of(trace, Quantity::Angle);
     let count_rad = 2.0 * PI / f64::from(job.setup.sim.rig.shaft.encoder_counts_per_rev);
-    let dev = hold
-        .iter()
-        .map(|s| (s.truth.shaft_angle_rad - target_rad).abs())
-        .fold(0.0, f64::max);
-    HoldRipple {
+    Ok(HoldRipple {
         controller: name.to_string(),
         clutch_mounted: mounted,
         target_deg: deg(target_rad),
-        torque_rms_nm: rms_about_mean(&measured),
-        torque_rms_true_nm: rms_about_mean(&truth),
-        shaft_max_dev_counts: dev / count_rad,
-    }
+        torque_rms_nm: metrics::ripple_rms(torque.measured(), hold)?,
+        torque_rms_true_nm: metrics::ripple_rms(torque.truth(), hold)?,
+        shaft_max_dev_counts: metrics::max_deviation(angle.truth(), target_rad, hold)? / count_rad,
+    })
 }
 
 /// Table 3 and 4 figures of the ARC over the device servo from its runs
@@ -805,13 +869,13 @@ fn strategy_result(strategy: LowerLoopSetting, runs: &[Result<Trace, RunError>])
         })
         .collect();
     let avg = |v: &[TorqueHold], f: fn(&TorqueHold) -> f64| {
-        v.iter().map(f).sum::<f64>() / v.len().max(1) as f64
+        metrics::mean_of(&v.iter().map(f).collect::<Vec<_>>()).ok()
     };
     match holds {
         Ok(h) => {
-            out.constant_mean_error_nm = Some(avg(&h, |x| x.abs_error_nm));
-            out.constant_mean_error_true_nm = Some(avg(&h, |x| x.abs_error_true_nm));
-            out.constant_rms_error_true_nm = Some(avg(&h, |x| x.rms_error_true_nm));
+            out.constant_mean_error_nm = avg(&h, |x| x.abs_error_nm);
+            out.constant_mean_error_true_nm = avg(&h, |x| x.abs_error_true_nm);
+            out.constant_rms_error_true_nm = avg(&h, |x| x.rms_error_true_nm);
         }
         Err(e) => out.trip = Some(format!("constant 10 N·m, {e}")),
     }
@@ -895,10 +959,11 @@ pub fn torque_job(
 /// Table 4's figures from a staircase run (seed 1).
 fn staircase(trace: &Trace) -> Result<TorqueStaircase, RunError> {
     let mut steps = Vec::new();
+    let mut true_steps = Vec::new();
     for (i, &level) in STAIRCASE_NM.iter().enumerate() {
         let from = if i == 0 { 0.0 } else { STAIRCASE_NM[i - 1] };
         let start = i as f64 * STAIR_STEP_S;
-        steps.push(torque_hold(
+        let (hold, step) = torque_hold_figures(
             trace,
             1,
             start,
@@ -906,17 +971,22 @@ fn staircase(trace: &Trace) -> Result<TorqueStaircase, RunError> {
             STAIR_HOLD_S,
             from,
             level,
-        )?);
+        )?;
+        steps.push(hold);
+        true_steps.push(step);
     }
-    let max = |f: fn(&TorqueHold) -> f64| steps.iter().map(f).fold(0.0, f64::max);
+    let summary = |f: fn(&TorqueHold) -> f64| {
+        let abs: Vec<f64> = steps.iter().map(f).collect();
+        metrics::error_summary(Quantity::Torque, &abs).map_err(metric_err)
+    };
+    let measured = summary(|s| s.abs_error_nm)?;
+    let truth = summary(|s| s.abs_error_true_nm)?;
+    let true_steps = metrics::step_summary(&true_steps);
     Ok(TorqueStaircase {
-        max_abs_error_nm: max(|s| s.abs_error_nm),
-        max_abs_error_true_nm: max(|s| s.abs_error_true_nm),
-        max_overshoot_true_nm: max(|s| s.overshoot_true_nm),
-        max_settling_time_s: steps
-            .iter()
-            .map(|s| s.settling_time_s)
-            .try_fold(0.0, |acc: f64, s| s.map(|v| acc.max(v))),
+        max_abs_error_nm: measured.max_abs_error,
+        max_abs_error_true_nm: truth.max_abs_error,
+        max_settling_time_s: true_steps.max_settling_time_s,
+        max_overshoot_true_nm: true_steps.max_overshoot,
         steps,
     })
 }
@@ -1062,17 +1132,17 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
         .zip(TORQUE_SEEDS)
         .map(|(i, seed)| constant_hold(&traces[i], seed))
         .collect::<Result<Vec<_>, _>>()?;
-    let mean_error_nm = metrics::mean(&runs.iter().map(|r| r.abs_error_nm).collect::<Vec<_>>())
-        .map_err(metric_err)?;
-    let mean_error_true_nm =
-        metrics::mean(&runs.iter().map(|r| r.abs_error_true_nm).collect::<Vec<_>>())
-            .map_err(metric_err)?;
+    let summary = |f: fn(&TorqueHold) -> f64| {
+        let abs: Vec<f64> = runs.iter().map(f).collect();
+        metrics::error_summary(Quantity::Torque, &abs).map_err(metric_err)
+    };
+    let measured = summary(|r| r.abs_error_nm)?;
+    let truth = summary(|r| r.abs_error_true_nm)?;
     let torque_constant = TorqueConstant {
-        relative_error_pct: metrics::relative_error_pct(mean_error_nm, metrics::TORQUE_RANGE_NM)
-            .map_err(metric_err)?,
         runs,
-        mean_error_nm,
-        mean_error_true_nm,
+        mean_error_nm: measured.mean_abs_error,
+        mean_error_true_nm: truth.mean_abs_error,
+        relative_error_pct: measured.relative_error_pct,
     };
 
     let torque_staircase = staircase(&traces[stair.start])?;
@@ -1089,16 +1159,12 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
     let mut max_torque = 0.0_f64;
     for (name, coarse, finer) in [("PD", pd.clone(), fine_pd), ("VS-PID", vs.clone(), fine_vs)] {
         for ((c, f), d) in coarse.zip(finer).zip(POSITION_TARGETS_DEG) {
-            let a = deg(mean_true_over_hold(
-                &traces[c],
-                |s| s.truth.shaft_angle_rad,
-                POSITION_HOLD_S,
-            ));
-            let b = deg(mean_true_over_hold(
-                &traces[f],
-                |s| s.truth.shaft_angle_rad,
-                POSITION_HOLD_S,
-            ));
+            let mean_deg = |i: usize| {
+                let d = jobs[i].setup.duration_s;
+                mean_true_over_hold(&traces[i], Quantity::Angle, d, POSITION_HOLD_S).map(deg)
+            };
+            let a = mean_deg(c)?;
+            let b = mean_deg(f)?;
             max_angle = max_angle.max((a - b).abs());
             rows.push(StepCheckRow {
                 experiment: format!("{name} {d}°"),
@@ -1109,16 +1175,12 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
             });
         }
     }
-    let a = mean_true_over_hold(
-        &traces[constant.start],
-        |s| s.truth.transducer_torque_nm,
-        TORQUE_HOLD_S,
-    );
-    let b = mean_true_over_hold(
-        &traces[fine_torque.start],
-        |s| s.truth.transducer_torque_nm,
-        TORQUE_HOLD_S,
-    );
+    let mean_nm = |i: usize| {
+        let d = jobs[i].setup.duration_s;
+        mean_true_over_hold(&traces[i], Quantity::Torque, d, TORQUE_HOLD_S)
+    };
+    let a = mean_nm(constant.start)?;
+    let b = mean_nm(fine_torque.start)?;
     max_torque = max_torque.max((a - b).abs());
     rows.push(StepCheckRow {
         experiment: "ARC 10 N·m".to_string(),
@@ -1152,7 +1214,12 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
     let mut hold_ripples = Vec::new();
     for ((name, mounted, job), r) in ripple_jobs.iter().zip(&extra_results) {
         match r {
-            Ok(t) => hold_ripples.push(hold_ripple(name, *mounted, job, t)),
+            Ok(t) => hold_ripples.push(hold_ripple(name, *mounted, job, t).map_err(|e| {
+                RunError::Job {
+                    job: job.describe(),
+                    source: Box::new(metric_err(e)),
+                }
+            })?),
             Err(e) => {
                 return Err(RunError::Job {
                     job: job.describe(),

@@ -31,11 +31,11 @@ use loadrig_sim::SimConfig;
 use super::gains::GainSets;
 use super::harness::{HostStalls, RunError, Trace};
 use super::paper::{
-    Job, POSITION_HOLD_S, POSITION_RUN_S, TargetSpec, position_jobs, rms_about_mean, run_jobs,
-    torque_hold, torque_job,
+    Job, TargetSpec, TraceSeries, position_figures, position_jobs, run_jobs, torque_hold,
+    torque_job,
 };
-use loadrig_control::LowerConfig;
-use loadrig_control::metrics::{self, Band, StepSpec, TimeWindow};
+use crate::metrics;
+use loadrig_control::{LowerConfig, Quantity};
 
 /// What to tune.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -298,43 +298,20 @@ fn jobs(t: Tunable, sim: &SimConfig, g: &GainSets) -> Vec<Job> {
 }
 
 fn position_cost(trace: &Trace, target_rad: f64) -> Result<f64, RunError> {
-    let err = |e: metrics::MetricsError| RunError::Target(e.to_string());
-    let truth: Vec<(f64, f64)> = trace
-        .samples
-        .iter()
-        .map(|s| (s.t_s, s.truth.shaft_angle_rad))
-        .collect();
-    let meas: Vec<(f64, f64)> = trace
-        .samples
-        .iter()
-        .map(|s| (s.t_s, f64::from(s.telemetry.shaft_angle_rad)))
-        .collect();
-    let w = TimeWindow::new(POSITION_RUN_S - POSITION_HOLD_S, POSITION_RUN_S);
-    let ess = metrics::steady_state_error(&truth, target_rad, w).map_err(err)?;
-    let rms = metrics::rms_error(&meas, |_| target_rad, w).map_err(err)?;
-    let m = metrics::step_metrics(
-        &truth,
-        &StepSpec {
-            start_time_s: 0.0,
-            initial_value: 0.0,
-            final_value: target_rad,
-            band: Band::Relative(0.02),
-            steady_window_s: POSITION_HOLD_S,
-        },
-    )
-    .map_err(err)?;
+    // The figures `loadrig reproduce` reports for a position run.
+    let f = position_figures(trace, target_rad)?;
+    let step = f.stepped_true()?;
     // Torque ripple while holding (true transducer torque, RMS about its
-    // mean): chatter across the backlash shows here and nowhere else.
-    let hold: Vec<f64> = trace
-        .samples
-        .iter()
-        .filter(|s| s.t_s >= POSITION_RUN_S - POSITION_HOLD_S)
-        .map(|s| s.truth.transducer_torque_nm)
-        .collect();
-    let ripple_nm = rms_about_mean(&hold);
-    Ok((ess + rms + 0.2 * m.overshoot_abs).to_degrees()
-        + 0.2 * m.settling_time_s.unwrap_or(5.0)
-        + RIPPLE_COST_DEG_PER_NM * ripple_nm)
+    // mean, over the same hold window): chatter across the backlash shows
+    // here and nowhere else.
+    let torque = TraceSeries::of(trace, Quantity::Torque);
+    let ripple_nm = metrics::ripple_rms(torque.truth(), f.hold.window.span)
+        .map_err(|e| RunError::Target(e.to_string()))?;
+    Ok(
+        (f.hold_true.abs_error + f.hold.rms_error + 0.2 * step.overshoot).to_degrees()
+            + 0.2 * step.settling_time_s.unwrap_or(5.0)
+            + RIPPLE_COST_DEG_PER_NM * ripple_nm,
+    )
 }
 
 /// Weight of the hold's torque ripple in the position cost: 0.05 N·m RMS
