@@ -4,7 +4,8 @@
 //! [`Report::from_recording`] finds the run's constant-target segments in
 //! the `/setpoint` channel's `target_angle_rad` or `target_torque_nm`, pairs
 //! each with the `/telemetry` samples in its time span and computes, with
-//! `loadrig_control::metrics` (definitions in docs/reproduction.md):
+//! [`crate::metrics`], the pipeline `loadrig reproduce` uses on its runs in
+//! memory (definitions there and in docs/reproduction.md):
 //!
 //! * per segment: the target, the mean measured value over the final hold
 //!   window, the paper's **absolute error** `|mean(target − y)|`, the RMS
@@ -33,11 +34,12 @@
 //! shorter than [`ReportOptions::min_segment_s`] are not reported (nor
 //! used as the origin of a step, except the recording's first level).
 //!
-//! A segment holds the telemetry samples with `start_s ≤ t_s < end_s` (both
-//! boundaries with a 1 µs tolerance, so that a boundary sample is never lost
-//! to rounding). Its **hold window** is its last [`ReportOptions::hold_s`]
-//! (0.5 s) when the segment lasts at least twice that, else its last third;
-//! each segment says which.
+//! Each level becomes a [`metrics::Level`]: a segment holds the telemetry
+//! samples with `start_s ≤ t_s < end_s` (both boundaries with a 1 µs
+//! tolerance, so that a boundary sample is never lost to rounding). Its
+//! **hold window** is its last [`ReportOptions::hold_s`] (0.5 s) when the
+//! segment lasts at least twice that, else its last third; each segment
+//! says which.
 //!
 //! The **step** of a segment starts at the first set point after the
 //! previous *held* level (the previous reported level, or the recording's
@@ -53,9 +55,9 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
+use crate::metrics::{self, Level, LevelOptions, MetricsError, Series, Span, Step};
 /// What the run controlled (re-exported for the report's users).
 pub use loadrig_control::Quantity;
-use loadrig_control::metrics::{self, Band, MetricsError, StepSpec, TimeWindow};
 use loadrig_record::{Event, LinkStats, RecordError, Recording};
 use serde::Serialize;
 
@@ -64,9 +66,9 @@ pub const DEFAULT_HOLD_S: f64 = 0.5;
 /// Default shortest segment reported.
 pub const DEFAULT_MIN_SEGMENT_S: f64 = 0.3;
 /// Default settling band: ±2 % of the step height.
-pub const DEFAULT_SETTLING_BAND: f64 = 0.02;
+pub const DEFAULT_SETTLING_BAND: f64 = metrics::DEFAULT_SETTLING_BAND;
 /// Tolerance on segment and window boundaries.
-const BOUNDARY_TOLERANCE_S: f64 = 1e-6;
+const BOUNDARY_TOLERANCE_S: f64 = metrics::BOUNDARY_TOLERANCE_S;
 
 /// The report's unit for a quantity: degrees for angles, N·m for torques.
 pub fn unit(q: Quantity) -> &'static str {
@@ -78,10 +80,7 @@ pub fn unit(q: Quantity) -> &'static str {
 
 /// The paper's range for relative errors in [`unit()`]: 360° or 25 N·m.
 pub fn range(q: Quantity) -> f64 {
-    match q {
-        Quantity::Angle => metrics::ANGLE_RANGE_RAD.to_degrees(),
-        Quantity::Torque => metrics::TORQUE_RANGE_NM,
-    }
+    to_unit(q, metrics::range_si(q))
 }
 
 /// From SI (rad or N·m) to the report's unit.
@@ -391,7 +390,7 @@ impl Report {
         let measured = measured_series(recording, mode, &mut warnings);
         let truth = truth_series(recording, mode, &mut warnings);
 
-        let segments = segments(
+        let levels = segments(
             recording,
             mode,
             options,
@@ -399,17 +398,11 @@ impl Report {
             truth.as_deref(),
             &mut warnings,
         );
-        let abs: Vec<f64> = segments.iter().map(|s| s.abs_error).collect();
-        let mean_abs_error = metrics::mean(&abs).ok();
-        let relative_error_pct =
-            mean_abs_error.and_then(|e| metrics::relative_error_pct(e, range(mode)).ok());
-        let max_abs_error = abs.iter().copied().reduce(f64::max);
-        let abs_true: Option<Vec<f64>> = segments.iter().map(|s| s.abs_error_true).collect();
-        let mean_abs_error_true = abs_true
-            .filter(|v| !v.is_empty())
-            .and_then(|v| metrics::mean(&v).ok());
-        let relative_error_true_pct =
-            mean_abs_error_true.and_then(|e| metrics::relative_error_pct(e, range(mode)).ok());
+        let abs: Vec<f64> = levels.iter().map(|l| l.abs_error_si).collect();
+        let summary = metrics::error_summary(mode, &abs).ok();
+        let abs_true: Option<Vec<f64>> = levels.iter().map(|l| l.abs_error_true_si).collect();
+        let summary_true = abs_true.and_then(|v| metrics::error_summary(mode, &v).ok());
+        let segments: Vec<Segment> = levels.into_iter().map(|l| l.segment).collect();
 
         let link = link_report(&recording.link);
         if let Some(w) = &link.worst {
@@ -457,11 +450,11 @@ impl Report {
             settling_band_pct: options.settling_band * 100.0,
             has_truth: truth.is_some(),
             segments,
-            mean_abs_error,
-            relative_error_pct,
-            max_abs_error,
-            mean_abs_error_true,
-            relative_error_true_pct,
+            mean_abs_error: summary.map(|s| to_unit(mode, s.mean_abs_error)),
+            relative_error_pct: summary.map(|s| s.relative_error_pct),
+            max_abs_error: summary.map(|s| to_unit(mode, s.max_abs_error)),
+            mean_abs_error_true: summary_true.map(|s| to_unit(mode, s.mean_abs_error)),
+            relative_error_true_pct: summary_true.map(|s| s.relative_error_pct),
             link,
             recorder,
             telemetry,
@@ -625,14 +618,14 @@ fn choose_quantity(
 // ---------------------------------------------------------------- signals
 
 /// `(t_s, value in SI)`, finite, sorted by time.
-type Series = Vec<(f64, f64)>;
+type Samples = Vec<(f64, f64)>;
 
-fn sorted(mut v: Series) -> Series {
+fn sorted(mut v: Samples) -> Samples {
     v.sort_by(|a, b| a.0.total_cmp(&b.0));
     v
 }
 
-fn measured_series(recording: &Recording, mode: Quantity, warnings: &mut Vec<String>) -> Series {
+fn measured_series(recording: &Recording, mode: Quantity, warnings: &mut Vec<String>) -> Samples {
     let all = recording.telemetry.iter().map(|s| {
         let v = &s.value;
         (
@@ -644,7 +637,7 @@ fn measured_series(recording: &Recording, mode: Quantity, warnings: &mut Vec<Str
         )
     });
     let total = recording.telemetry.len();
-    let series: Series = all
+    let series: Samples = all
         .filter(|(t, y)| t.is_finite() && y.is_finite())
         .collect();
     if series.len() < total {
@@ -663,7 +656,7 @@ fn truth_series(
     recording: &Recording,
     mode: Quantity,
     warnings: &mut Vec<String>,
-) -> Option<Series> {
+) -> Option<Samples> {
     if recording.sim_truth.is_empty() {
         return None;
     }
@@ -673,7 +666,7 @@ fn truth_series(
         .map(|s| (s.value.device_time_us, s.value.t_s))
         .collect();
     let mut unmatched = 0usize;
-    let mut series = Series::with_capacity(recording.sim_truth.len());
+    let mut series = Samples::with_capacity(recording.sim_truth.len());
     for s in &recording.sim_truth {
         let v = &s.value;
         let t = if v.t_s.is_finite() {
@@ -696,13 +689,6 @@ fn truth_series(
         ));
     }
     (!series.is_empty()).then(|| sorted(series))
-}
-
-/// The samples with `start_s ≤ t < end_s` (1 µs tolerance on both).
-fn span(series: &[(f64, f64)], start_s: f64, end_s: f64) -> &[(f64, f64)] {
-    let a = series.partition_point(|&(t, _)| t < start_s - BOUNDARY_TOLERANCE_S);
-    let b = series.partition_point(|&(t, _)| t < end_s - BOUNDARY_TOLERANCE_S);
-    &series[a..b.max(a)]
 }
 
 // ---------------------------------------------------------------- segments
@@ -731,23 +717,11 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
     Some(v[v.len() / 2])
 }
 
-struct SegmentFigures {
-    mean: f64,
-    abs: f64,
-    rms: f64,
-}
-
-fn hold_figures(
-    samples: &[(f64, f64)],
-    target: f64,
-    window: TimeWindow,
-) -> Result<SegmentFigures, MetricsError> {
-    let mean_error = metrics::mean_error(samples, target, window)?;
-    Ok(SegmentFigures {
-        mean: target - mean_error,
-        abs: mean_error.abs(),
-        rms: metrics::rms_error(samples, |_| target, window)?,
-    })
+/// A reported segment and its absolute errors in SI, for the summary.
+struct ReportedLevel {
+    segment: Segment,
+    abs_error_si: f64,
+    abs_error_true_si: Option<f64>,
 }
 
 fn segments(
@@ -757,7 +731,7 @@ fn segments(
     measured: &[(f64, f64)],
     truth: Option<&[(f64, f64)]>,
     warnings: &mut Vec<String>,
-) -> Vec<Segment> {
+) -> Vec<ReportedLevel> {
     // Set points by time, each with its target (None: none recorded).
     let mut points: Vec<(f64, Option<f64>)> = recording
         .setpoints
@@ -845,7 +819,7 @@ fn segments(
             origin = Some((run.value, run.last));
         }
     }
-    if let Some(last) = out.last()
+    if let Some(last) = out.last().map(|l| &l.segment)
         && last.ends_with_recording
         && recording.status.stopped_early.is_some()
     {
@@ -867,80 +841,59 @@ fn segment(
     step: Option<(f64, f64)>,
     measured: &[(f64, f64)],
     truth: Option<&[(f64, f64)]>,
-) -> Result<Segment, MetricsError> {
-    let duration_s = end_s - start_s;
-    let (length_s, rule) = if duration_s >= 2.0 * options.hold_s {
-        (options.hold_s, format!("last {:.2} s", options.hold_s))
-    } else {
-        (duration_s / 3.0, "last third".to_string())
+) -> Result<ReportedLevel, MetricsError> {
+    let level = Level {
+        target,
+        span: Span::new(start_s, end_s),
+        step: step.map(|(from, start_s)| Step { from, start_s }),
     };
-    let window = TimeWindow::new(
-        end_s - length_s - BOUNDARY_TOLERANCE_S,
-        end_s - BOUNDARY_TOLERANCE_S,
-    );
-    let in_segment = span(measured, start_s, end_s);
-    if in_segment.is_empty() {
-        return Err(MetricsError::Empty);
-    }
-    let hold_samples = span(in_segment, end_s - length_s, end_s).len();
-    let m = hold_figures(in_segment, target, window)?;
-    let t = truth
-        .map(|tr| span(tr, start_s, end_s))
-        .and_then(|s| hold_figures(s, target, window).ok());
-
-    let band = Band::Relative(options.settling_band);
-    let step_of = |series: &[(f64, f64)], from: f64, step_start_s: f64| {
-        metrics::step_metrics(
-            span(series, step_start_s, end_s),
-            &StepSpec {
-                start_time_s: step_start_s,
-                initial_value: from,
-                final_value: target,
-                band,
-                steady_window_s: length_s,
-            },
-        )
-        .ok()
+    let how = LevelOptions {
+        hold_s: options.hold_s,
+        settling_band: options.settling_band,
     };
-    let (step_m, step_t) = match step {
-        Some((from, t0)) => (
-            step_of(measured, from, t0),
-            truth.and_then(|tr| step_of(tr, from, t0)),
-        ),
-        None => (None, None),
-    };
+    let measured = Series::new(mode, measured);
+    let truth = truth.map(|tr| Series::new(mode, tr));
+    let m = metrics::hold_figures(measured, &level, &how)?;
+    let t = truth.and_then(|tr| metrics::hold_figures(tr, &level, &how).ok());
+    let step_m = metrics::step_figures(measured, &level, &how).ok().flatten();
+    let step_t = truth.and_then(|tr| metrics::step_figures(tr, &level, &how).ok().flatten());
     let o = |v: f64| to_unit(mode, v);
-    Ok(Segment {
+    let segment = Segment {
         index,
         target: o(target),
         unit: unit(mode),
         start_s,
         end_s,
         ends_with_recording,
-        samples: in_segment.len(),
+        samples: m.level_samples,
         hold: HoldWindow {
-            start_s: end_s - length_s,
-            end_s,
-            length_s,
-            rule,
-            samples: hold_samples,
+            start_s: m.window.span.start_s,
+            end_s: m.window.span.end_s,
+            length_s: m.window.length_s,
+            rule: m.window.rule.to_string(),
+            samples: m.hold_samples,
         },
         mean_measured: o(m.mean),
-        abs_error: o(m.abs),
-        rms_error: o(m.rms),
+        abs_error: o(m.abs_error),
+        rms_error: o(m.rms_error),
         mean_true: t.as_ref().map(|t| o(t.mean)),
-        abs_error_true: t.as_ref().map(|t| o(t.abs)),
-        rms_error_true: t.as_ref().map(|t| o(t.rms)),
+        abs_error_true: t.as_ref().map(|t| o(t.abs_error)),
+        rms_error_true: t.as_ref().map(|t| o(t.rms_error)),
         step_from: step.map(|(from, _)| o(from)),
         step_start_s: step.map(|(_, t0)| t0),
         settling_time_s: step_m.and_then(|s| s.settling_time_s),
-        overshoot: step_m.map(|s| o(s.overshoot_abs)),
+        overshoot: step_m.map(|s| o(s.overshoot)),
         overshoot_pct: step_m.map(|s| s.overshoot_pct),
         rise_time_s: step_m.and_then(|s| s.rise_time_s),
         settling_time_true_s: step_t.and_then(|s| s.settling_time_s),
-        overshoot_true: step_t.map(|s| o(s.overshoot_abs)),
+        overshoot_true: step_t.map(|s| o(s.overshoot)),
         overshoot_true_pct: step_t.map(|s| s.overshoot_pct),
         rise_time_true_s: step_t.and_then(|s| s.rise_time_s),
+    };
+    Ok(ReportedLevel {
+        segment,
+        abs_error_si: m.abs_error,
+        abs_error_true_si: t.map(|t| t.abs_error),
     })
 }
 
