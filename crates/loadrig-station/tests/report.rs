@@ -1,10 +1,12 @@
 //! `loadrig report`'s library: real closed-loop lockstep runs written as
 //! recordings with `experiments::record_trace`, reported on, and checked
-//! against what `experiments::paper` computes on the same traces.
+//! against what `experiments::paper` computes on the same traces in memory
+//! (both through `loadrig_station::metrics`).
 
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
+use loadrig_control::Target;
 use loadrig_control::metrics::{self, TimeWindow};
 use loadrig_record::{
     Event, Recorder, RecorderOptions, Recording, SessionMetadata, TelemetrySample,
@@ -13,7 +15,8 @@ use loadrig_sim::SimConfig;
 use loadrig_station::experiments::gains::GainSets;
 use loadrig_station::experiments::paper::{self, TargetSpec};
 use loadrig_station::experiments::{Trace, record_trace, record_trace_with};
-use loadrig_station::report::{Quantity, Report, ReportError, ReportOptions};
+use loadrig_station::metrics::{Level, LevelOptions, Span, Step};
+use loadrig_station::report::{Quantity, Report, ReportError, ReportOptions, Segment};
 
 const STAIR_NM: [f64; 3] = [0.0, 2.5, 5.0];
 const STAIR_STEP_S: f64 = 1.5;
@@ -85,6 +88,106 @@ fn close_opt(a: Option<f64>, b: Option<f64>, tol: f64, what: &str) {
     }
 }
 
+/// The report's figures of each segment against `paper::level_figures` on
+/// the trace in memory, for the same level (`level_of`: a segment's level
+/// in SI) and options: the same samples through the one pipeline, so the
+/// same numbers bit for bit once put in the report's unit (`unit`).
+/// Returns the segments checked.
+fn same_figures_in_memory(
+    report: &Report,
+    trace: &Trace,
+    options: &ReportOptions,
+    level_of: impl Fn(&Segment) -> Level,
+    unit: impl Fn(f64) -> f64,
+) -> usize {
+    let how = LevelOptions {
+        hold_s: options.hold_s,
+        settling_band: options.settling_band,
+    };
+    for s in &report.segments {
+        let level = level_of(s);
+        let p = paper::level_figures(trace, report.mode, &level, &how).expect("in-memory figures");
+        let what = |f: &str| format!("segment {} {f}", s.index);
+        let u = |v: Option<f64>| v.map(&unit);
+        assert_eq!(s.samples, p.hold.level_samples, "{}", what("samples"));
+        assert_eq!(
+            s.hold.samples,
+            p.hold.hold_samples,
+            "{}",
+            what("hold samples")
+        );
+        assert_eq!(
+            s.hold.start_s,
+            p.hold.window.span.start_s,
+            "{}",
+            what("hold")
+        );
+        assert_eq!(
+            s.hold.rule,
+            p.hold.window.rule.to_string(),
+            "{}",
+            what("rule")
+        );
+        assert_eq!(s.mean_measured, unit(p.hold.mean), "{}", what("mean"));
+        assert_eq!(s.abs_error, unit(p.hold.abs_error), "{}", what("abs error"));
+        assert_eq!(s.rms_error, unit(p.hold.rms_error), "{}", what("RMS"));
+        assert_eq!(
+            s.mean_true,
+            Some(unit(p.hold_true.mean)),
+            "{}",
+            what("mean true")
+        );
+        let abs_true = Some(unit(p.hold_true.abs_error));
+        assert_eq!(s.abs_error_true, abs_true, "{}", what("true abs error"));
+        let rms_true = Some(unit(p.hold_true.rms_error));
+        assert_eq!(s.rms_error_true, rms_true, "{}", what("true RMS"));
+        let (m, t) = (p.step, p.step_true);
+        assert_eq!(s.step_from.is_some(), m.is_some(), "{}", what("step"));
+        let settling = m.and_then(|m| m.settling_time_s);
+        assert_eq!(s.settling_time_s, settling, "{}", what("settling"));
+        assert_eq!(
+            s.overshoot,
+            u(m.map(|m| m.overshoot)),
+            "{}",
+            what("overshoot")
+        );
+        let pct = m.map(|m| m.overshoot_pct);
+        assert_eq!(s.overshoot_pct, pct, "{}", what("overshoot %"));
+        assert_eq!(
+            s.rise_time_s,
+            m.and_then(|m| m.rise_time_s),
+            "{}",
+            what("rise")
+        );
+        let settling = t.and_then(|t| t.settling_time_s);
+        assert_eq!(
+            s.settling_time_true_s,
+            settling,
+            "{}",
+            what("true settling")
+        );
+        let overshoot = u(t.map(|t| t.overshoot));
+        assert_eq!(s.overshoot_true, overshoot, "{}", what("true overshoot"));
+        let pct = t.map(|t| t.overshoot_pct);
+        assert_eq!(s.overshoot_true_pct, pct, "{}", what("true overshoot %"));
+        let rise = t.and_then(|t| t.rise_time_s);
+        assert_eq!(s.rise_time_true_s, rise, "{}", what("true rise"));
+    }
+    report.segments.len()
+}
+
+/// A torque segment's level: the report's torques are N·m, SI already.
+fn torque_level(s: &Segment) -> Level {
+    Level {
+        target: s.target,
+        span: Span::new(s.start_s, s.end_s),
+        step: s
+            .step_from
+            .zip(s.step_start_s)
+            .map(|(from, start_s)| Step { from, start_s }),
+    }
+}
+
 #[test]
 fn staircase_segments_and_errors_match_the_paper_metrics() {
     let trace = staircase();
@@ -121,63 +224,77 @@ fn staircase_segments_and_errors_match_the_paper_metrics() {
         assert_eq!(s.hold.samples, 500, "segment {}", s.index);
     }
 
-    // (1) The paper's Table 4 metrics (`paper::torque_hold`, the function
-    // `loadrig reproduce` uses) over the report's own segment boundaries:
-    // the same samples, hence the same numbers. torque_hold takes the
-    // samples with start ≤ t < end and the window [end − 0.5 s, end], so
-    // the boundaries are handed over 1 µs early, as the report applies them.
-    const EARLY_S: f64 = 1e-6;
+    // (1) The in-memory path on the same samples: each of the report's
+    // levels given to `paper::level_figures` gives the report's figures, bit
+    // for bit.
+    let checked = same_figures_in_memory(
+        &report,
+        trace,
+        &ReportOptions::default(),
+        torque_level,
+        |v| v,
+    );
+    assert_eq!(checked, STAIR_NM.len());
+
+    // (1b) `paper::torque_hold`, the function `loadrig reproduce` computes
+    // Table 4 with, over the report's boundaries: its level starts with the
+    // step's ramp, the report's where the ramp ends, but both last at least
+    // twice the hold, so the hold windows and the steps are the same and so
+    // are the figures.
     for (i, s) in report.segments.iter().enumerate() {
         let from = if i == 0 { 0.0 } else { STAIR_NM[i - 1] };
-        let start = s.step_start_s.unwrap_or(s.start_s) - EARLY_S;
+        let start = s.step_start_s.unwrap_or(s.start_s);
         let p = paper::torque_hold(
             trace,
             1,
             start,
-            s.end_s - EARLY_S,
+            s.end_s,
             paper::STAIR_HOLD_S,
             from,
             STAIR_NM[i],
         )
         .expect("paper metrics");
         let what = |f: &str| format!("segment {} {f}", s.index);
-        close(s.mean_measured, p.real_nm, 1e-9, &what("mean"));
-        close(s.abs_error, p.abs_error_nm, 1e-9, &what("abs error"));
-        close(s.rms_error, p.rms_error_nm, 1e-9, &what("RMS"));
+        assert_eq!(s.mean_measured, p.real_nm, "{}", what("mean"));
+        assert_eq!(s.abs_error, p.abs_error_nm, "{}", what("abs error"));
+        assert_eq!(s.rms_error, p.rms_error_nm, "{}", what("RMS"));
         let t = s.abs_error_true.expect("true abs error");
-        close(t, p.abs_error_true_nm, 1e-9, &what("true abs error"));
+        assert_eq!(t, p.abs_error_true_nm, "{}", what("true abs error"));
         let rms_t = s.rms_error_true.expect("true RMS");
-        close(rms_t, p.rms_error_true_nm, 1e-9, &what("true RMS"));
+        assert_eq!(rms_t, p.rms_error_true_nm, "{}", what("true RMS"));
         if i == 0 {
-            // No previous level: no step.
+            // No previous level: no step (the paper's 0 → 0 is settled).
             assert_eq!(s.step_from, None);
             assert_eq!(s.settling_time_s, None);
+            assert_eq!(p.settling_time_s, Some(0.0));
             continue;
         }
         assert_eq!(s.step_from, Some(from));
         // The step starts with the ramp, as the paper's does.
         let t0 = s.step_start_s.expect("step start");
         close(t0, i as f64 * STAIR_STEP_S, 1.5e-3, &what("step start"));
-        close_opt(
-            s.settling_time_true_s.map(|v| v + EARLY_S),
+        assert_eq!(
+            s.settling_time_true_s,
             p.settling_time_s,
-            1e-9,
-            &what("true settling"),
+            "{}",
+            what("true settling")
         );
-        close(
-            s.overshoot_true.expect("true overshoot"),
-            p.overshoot_true_nm,
-            1e-9,
-            &what("true overshoot"),
+        assert_eq!(
+            s.overshoot_true,
+            Some(p.overshoot_true_nm),
+            "{}",
+            what("true overshoot")
         );
         assert!(s.rise_time_s.is_some() && s.overshoot.is_some());
     }
 
     // (2) The paper's nominal windows, exactly as `loadrig reproduce` calls
-    // it ([i·1.5, (i+1)·1.5) s, hold [end − 0.5, end]): they differ from
-    // the report's by the boundary samples that round the other way (a
-    // sample or two out of 500), so the errors agree within one transducer
-    // ADC code (40 N·m / 4096), not to 1e-9.
+    // it ([i·1.5, (i+1)·1.5) s, hold [end − 0.5, end)): the report ends a
+    // level where the set points left it, one sample after the nominal end
+    // when that sample's time rounded low and the target still held, so
+    // the windows may differ by a sample at each end (of 500) and the
+    // errors agree within one transducer ADC code (40 N·m / 4096), not
+    // bit for bit.
     const ADC_CODE_NM: f64 = 40.0 / 4096.0;
     let mut paper_abs = Vec::new();
     for (i, s) in report.segments.iter().enumerate() {
@@ -321,21 +438,42 @@ fn position_step_matches_the_paper_metrics() {
     assert_eq!(s.hold.samples, 1000);
     assert_eq!(s.step_from, Some(0.0));
 
-    // The paper's window, [3, 4] s over the samples, holds the same 1000
-    // samples here (no boundary sample rounds the other way), so the
-    // figures agree to rounding; were it not so, this says why.
+    // The paper's window is the span [3, 4) s, the report's [3, end) with
+    // end the last set point + one period, 4 s to rounding: with the spans'
+    // 1 µs tolerance both hold the run's last 1000 samples, so the figures
+    // agree to rounding; were it not so, this says why.
     let in_paper_window = trace
         .samples
         .iter()
         .filter(|x| {
-            x.t_s >= paper::POSITION_RUN_S - paper::POSITION_HOLD_S
-                && x.t_s <= paper::POSITION_RUN_S
+            x.t_s >= paper::POSITION_RUN_S - paper::POSITION_HOLD_S - 1e-6
+                && x.t_s < paper::POSITION_RUN_S - 1e-6
         })
         .count();
     assert_eq!(
         in_paper_window, s.hold.samples,
         "the windows hold different samples"
     );
+    // And the report's own level, in memory, gives its figures bit for bit
+    // (the target in rad as the set points carried it; degrees for display).
+    let Some(Target::Angle { angle_rad, .. }) = trace.samples.last().map(|x| x.target) else {
+        panic!("a position run tracks an angle");
+    };
+    let checked = same_figures_in_memory(
+        &report,
+        trace,
+        &ReportOptions {
+            hold_s: paper::POSITION_HOLD_S,
+            ..ReportOptions::default()
+        },
+        |s| Level {
+            target: angle_rad,
+            span: Span::new(s.start_s, s.end_s),
+            step: s.step_start_s.map(|start_s| Step { from: 0.0, start_s }),
+        },
+        f64::to_degrees,
+    );
+    assert_eq!(checked, 1);
     let p = paper::position_controller(std::slice::from_ref(trace)).expect("paper metrics");
     let p = &p.per_target[0];
     close(s.abs_error, p.abs_error_deg, 1e-9, "abs error (°)");
