@@ -1,6 +1,7 @@
 //! The loadrig station: the live session ([`session`]), the controllers'
 //! link to the rig ([`control_io`]), the paper's experiments
-//! ([`experiments`]), characterization, reports and the Foxglove bridge.
+//! ([`experiments`]), characterization, reports, the figures the experiments
+//! and the reports share ([`metrics`]) and the Foxglove bridge.
 //! The command line that drives them is the `loadrig` binary's (`src/cli/`
 //! at the workspace root).
 

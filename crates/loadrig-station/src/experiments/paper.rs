@@ -622,12 +622,11 @@ pub fn level_figures(
     options: &LevelOptions,
 ) -> Result<TraceLevelFigures, RunError> {
     let s = TraceSeries::of(trace, quantity);
-    let f = |e| metric_err(e);
     Ok(TraceLevelFigures {
-        hold: metrics::hold_figures(s.measured(), level, options).map_err(f)?,
-        hold_true: metrics::hold_figures(s.truth(), level, options).map_err(f)?,
-        step: metrics::step_figures(s.measured(), level, options).map_err(f)?,
-        step_true: metrics::step_figures(s.truth(), level, options).map_err(f)?,
+        hold: metrics::hold_figures(s.measured(), level, options).map_err(metric_err)?,
+        hold_true: metrics::hold_figures(s.truth(), level, options).map_err(metric_err)?,
+        step: metrics::step_figures(s.measured(), level, options).map_err(metric_err)?,
+        step_true: metrics::step_figures(s.truth(), level, options).map_err(metric_err)?,
     })
 }
 
