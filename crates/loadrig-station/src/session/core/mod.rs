@@ -11,6 +11,12 @@
 //! (`experiments/harness.rs`) feeds the same core with the device's clock;
 //! the tests in `tests.rs` feed it with a clock advanced by hand.
 //!
+//! The effects go out through the `Io` sink as they happen rather than
+//! as a returned list: a frame's sequence number is the link's, known only
+//! once it is written (pending acknowledgements are keyed by it); a write
+//! that fails is a lost link, handled within the same call before anything
+//! else is sent; and a control step allocates nothing.
+//!
 //! The rules are split along their seams: `connection.rs` (connecting,
 //! link loss, reconnecting), `safety.rs` (arming, e-stop, faults, the
 //! recording gate), `targets.rs` (mode, gains, targets, profiles, clutch,
