@@ -10,10 +10,17 @@
 //! and reads the messages of a zoomed-in range only
 //! ([`IndexedRecording::read_range`](crate::IndexedRecording::read_range)).
 //!
-//! Buckets start at 50 ms; whenever a session outgrows the bucket count,
+//! Buckets start at 0.2 s; whenever a session outgrows the bucket count,
 //! neighbouring buckets are merged in pairs and the width doubles, so the
 //! recorder's memory for it stays bounded (about 3 MB) however long it
 //! runs. Values are SI, as in the records; min and max are `f32`.
+//!
+//! Why 0.2 s: review opens a file on its overview only when the file is
+//! too long to read whole (over ten minutes at 1 kHz), and a ten-minute
+//! file then has 3,000 buckets, more than a plot is pixels wide. Finer
+//! buckets would only make the recorder's memory grow faster: 13 signals ×
+//! min and max × 4 B is 104 B a bucket, 0.5 KB a second at 0.2 s (at 50 ms
+//! a 10-minute soak's resident memory grew 13 %, 2 MiB, until the cap).
 
 use serde::{Deserialize, Serialize};
 
@@ -26,7 +33,7 @@ pub const OVERVIEW_MEDIA_TYPE: &str = "application/json";
 /// The most buckets an overview holds per signal.
 pub const MAX_OVERVIEW_BUCKETS: usize = 32_768;
 /// The width of a bucket before any merging, s.
-pub const FIRST_BUCKET_S: f64 = 0.05;
+pub const FIRST_BUCKET_S: f64 = 0.2;
 /// The overview format's version.
 const VERSION: u32 = 1;
 
@@ -342,10 +349,11 @@ mod tests {
     #[test]
     fn buckets_hold_the_extremes_and_empty_buckets_stay_empty() {
         let mut o = Overview::default();
-        o.add(&telemetry(0.001, 1.0));
-        o.add(&telemetry(0.049, -2.0));
-        o.add(&telemetry(0.175, 5.0));
-        o.add(&telemetry(0.176, f64::NAN));
+        // Buckets of 0.2 s: [0, 0.2) twice, none in [0.2, 0.4), [0.6, 0.8).
+        o.add(&telemetry(0.004, 1.0));
+        o.add(&telemetry(0.196, -2.0));
+        o.add(&telemetry(0.700, 5.0));
+        o.add(&telemetry(0.704, f64::NAN));
         assert_eq!(o.buckets(), 4);
         assert_eq!(o.get(OverviewSignal::Torque, 0), Some((-2.0, 1.0)));
         assert_eq!(o.get(OverviewSignal::Torque, 1), None);
@@ -364,7 +372,8 @@ mod tests {
         }
         assert!(o.buckets() <= MAX_OVERVIEW_BUCKETS);
         assert!(o.buckets() > MAX_OVERVIEW_BUCKETS / 2);
-        assert_eq!(o.bucket_s, FIRST_BUCKET_S * 8.0);
+        // 7200 s in 0.2 s buckets is 36,000: merged once, to 0.4 s.
+        assert_eq!(o.bucket_s, FIRST_BUCKET_S * 2.0);
         let spike = (4321.5 / o.bucket_s) as usize;
         assert_eq!(o.get(OverviewSignal::Torque, spike).map(|m| m.1), Some(9.0));
         let top = (0..o.buckets())
