@@ -198,7 +198,7 @@ impl SessionCore {
                 io,
             );
         }
-        self.fail_pending(|command| CommandError::LinkLost { command });
+        self.fail_pending(|command| CommandError::LinkLost { command }, io);
         if was_armed {
             self.event(
                 now,
@@ -223,10 +223,14 @@ impl SessionCore {
         }
     }
 
-    pub(super) fn fail_pending(&mut self, error: impl Fn(&'static str) -> CommandError) {
+    pub(super) fn fail_pending(
+        &mut self,
+        error: impl Fn(&'static str) -> CommandError,
+        io: &mut dyn Io,
+    ) {
         for p in std::mem::take(&mut self.pending) {
             if let Some(r) = p.reply {
-                let _ = r.try_send(Err(error(p.command)));
+                io.answer(r, Err(error(p.command)));
             }
         }
     }
@@ -269,7 +273,7 @@ impl SessionCore {
                 self.event(now, EventKind::ProfileStop, format!("{name}: stopped"), io);
             }
         }
-        self.fail_pending(|command| CommandError::LinkLost { command });
+        self.fail_pending(|command| CommandError::LinkLost { command }, io);
         self.latest_at = None;
     }
 

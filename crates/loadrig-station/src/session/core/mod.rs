@@ -95,6 +95,12 @@ pub(crate) trait Io {
     }
     fn metadata(&mut self, name: &str, meta: BTreeMap<String, String>);
     fn attach(&mut self, attachment: FileAttachment) -> Result<(), String>;
+    /// Answer an operator's command. The live station holds the answers
+    /// until it has published the state they lead to, so that whoever was
+    /// answered sees it; the default answers at once.
+    fn answer(&mut self, reply: Reply, result: Result<(), CommandError>) {
+        let _ = reply.try_send(result);
+    }
     /// Tell the window; false when the event was dropped (buffer full).
     fn event(&mut self, event: SessionEvent) -> bool;
     /// One control step for live plots; false when dropped.
@@ -589,7 +595,7 @@ impl SessionCore {
             }
             None => {
                 if let Some(r) = reply {
-                    let _ = r.try_send(Err(CommandError::LinkLost { command }));
+                    io.answer(r, Err(CommandError::LinkLost { command }));
                 }
                 Err(CommandError::LinkLost { command })
             }
@@ -717,7 +723,7 @@ impl SessionCore {
             self.error(now, format!("{name} refused: {e}"), io);
         }
         if let Some(r) = reply {
-            let _ = r.try_send(result);
+            io.answer(r, result);
         }
     }
 
@@ -811,7 +817,7 @@ impl SessionCore {
                 };
                 self.error(now, e.to_string(), io);
                 if let Some(r) = p.reply {
-                    let _ = r.try_send(Err(e));
+                    io.answer(r, Err(e));
                 }
             }
         }

@@ -186,9 +186,12 @@ impl SessionCore {
         let was = self.drive_wanted();
         for p in self.take_pending(|p| p.kind == PendingKind::Arm) {
             if let Some(r) = p.reply {
-                let _ = r.try_send(Err(CommandError::NotReady {
-                    reason: "disarmed before the device acknowledged".into(),
-                }));
+                io.answer(
+                    r,
+                    Err(CommandError::NotReady {
+                        reason: "disarmed before the device acknowledged".into(),
+                    }),
+                );
             }
         }
         let drive = match &mut self.phase {
@@ -228,7 +231,7 @@ impl SessionCore {
         for p in self.take_pending(|p| matches!(p.kind, PendingKind::Arm | PendingKind::ClearFault))
         {
             if let Some(r) = p.reply {
-                let _ = r.try_send(Err(CommandError::EStopLatched));
+                io.answer(r, Err(CommandError::EStopLatched));
             }
         }
         if let Some(Drive::Armed(mut target)) = drive

@@ -142,7 +142,7 @@ impl SessionCore {
             }
         }
         if let Some(r) = p.reply {
-            let _ = r.try_send(result);
+            io.answer(r, result);
         }
     }
 

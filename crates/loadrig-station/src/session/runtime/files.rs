@@ -133,7 +133,7 @@ impl Runtime {
             }
         };
         if let Some(r) = opening.reply {
-            let _ = r.try_send(answer);
+            self.answers.push((r, answer));
         }
     }
 

@@ -110,7 +110,13 @@ struct LiveIo<'a> {
     live_tx: Option<&'a SyncSender<LiveSample>>,
     /// When the telemetry frame being handled was read.
     telemetry_at: Option<Instant>,
+    /// Answers held until the state is published.
+    answers: &'a mut Vec<Answer>,
 }
+
+/// An operator's command's answer, held until the state it leads to is
+/// published.
+type Answer = (Reply, Result<(), CommandError>);
 
 impl Io for LiveIo<'_> {
     fn send(&mut self, msg: HostMsg) -> Result<u32, LinkError> {
@@ -155,6 +161,10 @@ impl Io for LiveIo<'_> {
             Some(r) => r.try_attach(attachment).map_err(|e| e.to_string()),
             None => Err("nothing is being recorded".into()),
         }
+    }
+
+    fn answer(&mut self, reply: Reply, result: Result<(), CommandError>) {
+        self.answers.push((reply, result));
     }
 
     fn event(&mut self, event: SessionEvent) -> bool {
@@ -203,6 +213,8 @@ pub(crate) struct Runtime {
     /// Telemetry that queued up behind the newest after a stall (kept, so
     /// that the loop does not allocate per frame).
     stale: Vec<Telemetry>,
+    /// Answers to operator commands, sent once the state is published.
+    answers: Vec<Answer>,
     last_size_check: Instant,
     /// The control thread's scheduling (recorded at each connect).
     priority: loadrig_link::priority::Priority,
@@ -267,6 +279,7 @@ impl Runtime {
             truth_rx: None,
             can_rx: None,
             stale: Vec::with_capacity(64),
+            answers: Vec::new(),
             last_size_check: Instant::now(),
             priority: loadrig_link::priority::Priority::Unchanged,
             stop: false,
@@ -306,6 +319,7 @@ impl Runtime {
             events_tx: &self.events_tx,
             live_tx: self.live_tx.as_ref(),
             telemetry_at,
+            answers: &mut self.answers,
         };
         let out = f(&mut self.core, now, &mut io);
         if !self.core.is_linked() && self.link.is_some() {
@@ -398,6 +412,10 @@ impl Runtime {
             Err(TryLockError::Poisoned(p)) => *p.into_inner() = snapshot,
             Err(TryLockError::WouldBlock) => self.core.counters_mut().snapshots_skipped += 1,
         }
+        // The state is out: whoever is answered now sees what it led to.
+        for (reply, result) in self.answers.drain(..) {
+            let _ = reply.try_send(result);
+        }
     }
 
     // ------------------------------------------------------------ commands
@@ -489,7 +507,7 @@ impl Runtime {
             self.with_core(None, |core, now, io| core.error(now, message, io));
         }
         if let Some(r) = reply {
-            let _ = r.try_send(result);
+            self.answers.push((r, result));
         }
     }
 
