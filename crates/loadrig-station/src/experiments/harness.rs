@@ -571,8 +571,9 @@ fn drive_lost(t_s: f64, t: &Telemetry) -> RunError {
     }
 }
 
-/// Servo gains for a run that names none: never sent (its chain does not
-/// use the device's servo loops).
+/// Servo gains for a run that names none. The core sends servo gains only
+/// to a chain that uses the device's servo loops, and every such run names
+/// its own (`torque_job`, replay), so these are never sent.
 const DEFAULT_SERVO: loadrig_proto::ServoGains = loadrig_proto::ServoGains {
     pos_kp_per_s: 0.0,
     vel_kp_nm_s_per_rad: 0.0,

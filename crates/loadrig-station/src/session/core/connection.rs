@@ -107,15 +107,7 @@ impl SessionCore {
 
     /// Drive mode, servo gains and clutch as the session wants them.
     pub(super) fn configure_device(&mut self, now: Instant, reply: Option<Reply>, io: &mut dyn Io) {
-        let mode = control_io::drive_mode(self.chain.drive_kind());
-        let _ = self.send_pending(
-            now,
-            HostMsg::SetDriveMode(mode),
-            PendingKind::DriveMode,
-            "set_mode",
-            reply,
-            io,
-        );
+        let _ = self.send_drive_mode(now, "set_mode", reply, io);
         if uses_device_servo(&self.chain_config) && self.has_capability(capability::SERVO_LOOPS) {
             let _ = self.send_pending(
                 now,
@@ -129,18 +121,51 @@ impl SessionCore {
         if let Some((engaged, torque_nm)) = self.clutch_wanted
             && self.has_capability(capability::CLUTCH)
         {
-            let _ = self.send_pending(
-                now,
-                HostMsg::SetClutch {
-                    engaged,
-                    torque_nm: torque_nm as f32,
-                },
-                PendingKind::Clutch { engaged, torque_nm },
-                "set_clutch",
-                None,
-                io,
-            );
+            let _ = self.send_clutch(now, engaged, torque_nm, None, io);
         }
+    }
+
+    /// The drive mode the chain's lower loop needs, awaiting its ack (arming
+    /// waits for it).
+    pub(super) fn send_drive_mode(
+        &mut self,
+        now: Instant,
+        command: &'static str,
+        reply: Option<Reply>,
+        io: &mut dyn Io,
+    ) -> Result<u32, CommandError> {
+        self.drive_mode_ok = false;
+        let mode = control_io::drive_mode(self.chain.drive_kind());
+        self.send_pending(
+            now,
+            HostMsg::SetDriveMode(mode),
+            PendingKind::DriveMode,
+            command,
+            reply,
+            io,
+        )
+    }
+
+    /// The clutch as asked, awaiting its ack (taken when acknowledged).
+    pub(super) fn send_clutch(
+        &mut self,
+        now: Instant,
+        engaged: bool,
+        torque_nm: f64,
+        reply: Option<Reply>,
+        io: &mut dyn Io,
+    ) -> Result<u32, CommandError> {
+        self.send_pending(
+            now,
+            HostMsg::SetClutch {
+                engaged,
+                torque_nm: torque_nm as f32,
+            },
+            PendingKind::Clutch { engaged, torque_nm },
+            "set_clutch",
+            reply,
+            io,
+        )
     }
 
     /// A connect attempt failed. A reconnect is planned again after the
@@ -188,16 +213,7 @@ impl SessionCore {
             self.record_link(now, &stats, io);
         }
         let was_armed = !matches!(drive, Drive::Disarmed);
-        if let Drive::Armed(mut target) = drive
-            && let Some(name) = target.stop_profile()
-        {
-            self.event(
-                now,
-                EventKind::ProfileStop,
-                format!("{name}: stopped, link lost"),
-                io,
-            );
-        }
+        self.profile_stopped(now, Some(drive), ", link lost", io);
         self.fail_pending(|command| CommandError::LinkLost { command }, io);
         if was_armed {
             self.event(
@@ -265,16 +281,39 @@ impl SessionCore {
 
     /// Disarmed, no target, nothing pending.
     pub(super) fn clear_control(&mut self, now: Instant, io: &mut dyn Io) {
-        if let Phase::Linked(drive) = &mut self.phase {
-            let was = std::mem::replace(drive, Drive::Disarmed);
-            if let Drive::Armed(mut target) = was
-                && let Some(name) = target.stop_profile()
-            {
-                self.event(now, EventKind::ProfileStop, format!("{name}: stopped"), io);
-            }
-        }
+        let drive = self.take_drive();
+        self.profile_stopped(now, drive, "", io);
         self.fail_pending(|command| CommandError::LinkLost { command }, io);
         self.latest_at = None;
+    }
+
+    /// The drive disarmed, if linked; the drive as it was (None unlinked).
+    pub(super) fn take_drive(&mut self) -> Option<Drive> {
+        match &mut self.phase {
+            Phase::Linked(drive) => Some(std::mem::replace(drive, Drive::Disarmed)),
+            _ => None,
+        }
+    }
+
+    /// A drive taken out of control: if it ran a profile, the profile is
+    /// stopped and an event says `"{name}: stopped{how}"`.
+    pub(super) fn profile_stopped(
+        &mut self,
+        now: Instant,
+        drive: Option<Drive>,
+        how: &str,
+        io: &mut dyn Io,
+    ) {
+        if let Some(Drive::Armed(mut target)) = drive
+            && let Some(name) = target.stop_profile()
+        {
+            self.event(
+                now,
+                EventKind::ProfileStop,
+                format!("{name}: stopped{how}"),
+                io,
+            );
+        }
     }
 
     /// Arming's pending entries (for disarm and e-stop).

@@ -86,8 +86,13 @@ pub(crate) trait Io {
     fn link_stats(&mut self) -> Option<LinkStats>;
     /// A set point went out for the telemetry frame being handled.
     fn setpoint_sent(&mut self) {}
-    /// Records are kept (false: the core does not build them).
+    /// Records are kept (false: the core does not build them). The live
+    /// station arms only while this holds.
     fn recording(&self) -> bool;
+    /// A new recording file is being opened (arming waits for it).
+    fn opening_recording(&self) -> bool {
+        false
+    }
     fn record(&mut self, record: Record);
     /// Records the recorder dropped so far (for `/link`).
     fn dropped_records(&self) -> u64 {
@@ -189,17 +194,6 @@ pub(crate) enum Drive {
     Arming,
     /// Under control, tracking the target.
     Armed(Box<TargetGen>),
-}
-
-/// The recording as far as arming is concerned.
-#[derive(Debug, Clone, Default)]
-pub(crate) struct RecordingGate {
-    /// A recording is in use.
-    pub present: bool,
-    /// A new file is being opened.
-    pub opening: bool,
-    /// Why recording stopped, if it did.
-    pub error: Option<Arc<str>>,
 }
 
 /// What the core is built with.
@@ -306,7 +300,8 @@ pub(crate) struct SessionCore {
     pending: Vec<Pending>,
     last_disable: Option<Instant>,
     clamping: bool,
-    recording: RecordingGate,
+    /// Why recording stopped, if it did (until a new file is in use).
+    recording_error: Option<Arc<str>>,
 
     counters: Counters,
     last_link_refresh: Option<Instant>,
@@ -357,7 +352,7 @@ impl SessionCore {
             pending: Vec::new(),
             last_disable: None,
             clamping: false,
-            recording: RecordingGate::default(),
+            recording_error: None,
             counters: Counters::default(),
             last_link_refresh: None,
             last_link_record: None,
@@ -472,21 +467,14 @@ impl SessionCore {
         self.estop.is_some()
     }
 
-    /// Whether a recording is in use and whether a new file is being
-    /// opened (the runtime's files); a recording error stays until
-    /// [`SessionCore::recording_started`].
-    pub(crate) fn set_recording(&mut self, present: bool, opening: bool) {
-        self.recording.present = present;
-        self.recording.opening = opening;
-    }
-
     /// A new file is in use: its predecessor's error no longer holds.
     pub(crate) fn recording_started(&mut self) {
-        self.recording.error = None;
+        self.recording_error = None;
     }
 
-    pub(crate) fn recording_gate(&self) -> &RecordingGate {
-        &self.recording
+    /// Recording stopped (and no new file is in use yet).
+    pub(crate) fn recording_failed_already(&self) -> bool {
+        self.recording_error.is_some()
     }
 
     /// The present profile target's value (SI), armed only.
@@ -687,7 +675,7 @@ impl SessionCore {
             tared: self.tared,
             profile: self.target().and_then(|t| t.profile_status()),
             recording: RecordingStatus {
-                error: self.recording.error.clone(),
+                error: self.recording_error.clone(),
                 ..recording
             },
             last_error: self.last_error.clone(),
@@ -821,14 +809,14 @@ impl SessionCore {
                 }
             }
         }
-        if self
-            .last_link_refresh
-            .is_none_or(|at| now.saturating_duration_since(at) >= LINK_REFRESH)
+        let refresh = due(&mut self.last_link_refresh, now, LINK_REFRESH);
+        let record = due(&mut self.last_link_record, now, LINK_RECORD);
+        // The statistics are read once, and only when one of the two is due.
+        if (refresh || record)
+            && self.is_linked()
+            && let Some(stats) = io.link_stats()
         {
-            self.last_link_refresh = Some(now);
-            if self.is_linked()
-                && let Some(stats) = io.link_stats()
-            {
+            if refresh {
                 self.link_stats = Some(stats);
                 self.link_quality
                     .push_back((now, stats.rx_frames, stats.decode_errors()));
@@ -838,15 +826,7 @@ impl SessionCore {
                     self.link_quality.pop_front();
                 }
             }
-        }
-        if self
-            .last_link_record
-            .is_none_or(|at| now.saturating_duration_since(at) >= LINK_RECORD)
-        {
-            self.last_link_record = Some(now);
-            if self.is_linked()
-                && let Some(stats) = io.link_stats()
-            {
+            if record {
                 self.record_link(now, &stats, io);
             }
         }
@@ -860,24 +840,26 @@ impl SessionCore {
 
     /// The gains in force, recorded.
     pub(crate) fn record_gains(&self, now: Instant, io: &mut dyn Io) {
-        if !io.recording() {
-            return;
-        }
-        let t_s = self.t_s(now);
-        io.record(
-            loadrig_record::GainChange {
-                t_s,
-                controller: "chain".into(),
-                gains: serde_json::to_value(self.chain_config).unwrap_or_default(),
-            }
-            .into(),
-        );
+        self.record_gain_change(now, "chain", &self.chain_config, io);
         if uses_device_servo(&self.chain_config) {
+            self.record_gain_change(now, "device_servo", &self.servo_gains, io);
+        }
+    }
+
+    /// One `/gains` record: `controller`'s gains now in force.
+    pub(crate) fn record_gain_change(
+        &self,
+        now: Instant,
+        controller: &str,
+        gains: &impl serde::Serialize,
+        io: &mut dyn Io,
+    ) {
+        if io.recording() {
             io.record(
                 loadrig_record::GainChange {
-                    t_s,
-                    controller: "device_servo".into(),
-                    gains: serde_json::to_value(self.servo_gains).unwrap_or_default(),
+                    t_s: self.t_s(now),
+                    controller: controller.into(),
+                    gains: serde_json::to_value(gains).unwrap_or_default(),
                 }
                 .into(),
             );
@@ -906,6 +888,15 @@ impl SessionCore {
         self.control_failed = true;
         self.is_linked() && io.send(HostMsg::EStop).is_ok()
     }
+}
+
+/// True (and `last` set to `now`) when `period` has passed since `last`.
+fn due(last: &mut Option<Instant>, now: Instant, period: Duration) -> bool {
+    let due = last.is_none_or(|at| now.saturating_duration_since(at) >= period);
+    if due {
+        *last = Some(now);
+    }
+    due
 }
 
 /// A command's arguments as recorded on `/commands`.

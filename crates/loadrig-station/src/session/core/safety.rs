@@ -35,17 +35,17 @@ impl SessionCore {
             return Err(CommandError::EStopLatched);
         }
         if self.config.require_recording {
-            if let Some(e) = &self.recording.error {
+            if let Some(e) = &self.recording_error {
                 return Err(CommandError::NotReady {
                     reason: format!("the session is not being recorded ({e})"),
                 });
             }
-            if !self.recording.present {
+            if !io.recording() {
                 return Err(CommandError::NotReady {
                     reason: "nothing is being recorded yet: connect first".into(),
                 });
             }
-            if self.recording.opening {
+            if io.opening_recording() {
                 return Err(CommandError::NotReady {
                     reason: "a new recording is being opened: arm again in a moment".into(),
                 });
@@ -194,33 +194,18 @@ impl SessionCore {
                 );
             }
         }
-        let drive = match &mut self.phase {
-            Phase::Linked(drive) => Some(std::mem::replace(drive, Drive::Disarmed)),
-            _ => None,
-        };
+        let drive = self.take_drive();
         if drive.is_some() {
             self.send(now, HostMsg::Disable, io);
         }
-        if let Some(Drive::Armed(mut target)) = drive
-            && let Some(name) = target.stop_profile()
-        {
-            self.event(
-                now,
-                EventKind::ProfileStop,
-                format!("{name}: stopped, disarmed"),
-                io,
-            );
-        }
+        self.profile_stopped(now, drive, ", disarmed", io);
         if was {
             self.event(now, EventKind::Disarm, why.to_string(), io);
         }
     }
 
     pub(crate) fn do_estop(&mut self, now: Instant, why: &str, io: &mut dyn Io) {
-        let drive = match &mut self.phase {
-            Phase::Linked(drive) => Some(std::mem::replace(drive, Drive::Disarmed)),
-            _ => None,
-        };
+        let drive = self.take_drive();
         let sent = drive.is_some() && self.send(now, HostMsg::EStop, io).is_some();
         self.estop = Some(EStopLatch {
             sent_at: sent.then_some(now),
@@ -234,16 +219,7 @@ impl SessionCore {
                 io.answer(r, Err(CommandError::EStopLatched));
             }
         }
-        if let Some(Drive::Armed(mut target)) = drive
-            && let Some(name) = target.stop_profile()
-        {
-            self.event(
-                now,
-                EventKind::ProfileStop,
-                format!("{name}: stopped by the e-stop"),
-                io,
-            );
-        }
+        self.profile_stopped(now, drive, " by the e-stop", io);
         let detail = if sent {
             format!("{why}: sent to the device, latched until ClearFault")
         } else {
@@ -354,20 +330,8 @@ impl SessionCore {
 
     /// The drive left the enabled state while armed.
     pub(super) fn drive_lost(&mut self, now: Instant, t: &Telemetry, io: &mut dyn Io) {
-        let drive = match &mut self.phase {
-            Phase::Linked(drive) => Some(std::mem::replace(drive, Drive::Disarmed)),
-            _ => None,
-        };
-        if let Some(Drive::Armed(mut target)) = drive
-            && let Some(name) = target.stop_profile()
-        {
-            self.event(
-                now,
-                EventKind::ProfileStop,
-                format!("{name}: stopped, drive lost"),
-                io,
-            );
-        }
+        let drive = self.take_drive();
+        self.profile_stopped(now, drive, ", drive lost", io);
         match t.state {
             DriveState::Fault | DriveState::EStop => {
                 let detail = format!(
@@ -421,11 +385,11 @@ impl SessionCore {
     /// session disarms, and refuses to arm until a new recording works.
     pub(super) fn recording_failed(&mut self, now: Instant, e: String, io: &mut dyn Io) {
         // `e` says what failed and what to do.
-        if self.recording.error.is_some() {
+        if self.recording_error.is_some() {
             return;
         }
         let message = e;
-        self.recording.error = Some(message.as_str().into());
+        self.recording_error = Some(message.as_str().into());
         self.error(now, message.clone(), io);
         if self.drive_wanted() {
             self.disarm(

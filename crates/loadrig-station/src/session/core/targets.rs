@@ -8,9 +8,9 @@ use loadrig_proto::HostMsg;
 
 use super::super::command::CommandError;
 use super::super::config::{ControlMode, GainUpdate};
+use super::super::limits::RigLimits;
 use super::super::state::EventKind;
 use super::{Io, PROFILE_START_TOLERANCE_RAD, PendingKind, Reply, SessionCore};
-use crate::control_io;
 use crate::experiments::gains::ServoGainsToml;
 
 impl SessionCore {
@@ -69,29 +69,8 @@ impl SessionCore {
                 self.mode.describe()
             )));
         }
-        let limits = self.limits.ok_or(CommandError::Invalid(
-            "connect first: targets are checked against the rig's limits from its handshake".into(),
-        ))?;
-        limits.check_angle_target(angle_rad)?;
-        let motion = self.config.angle_motion;
-        match self.target_mut() {
-            Some(target) => {
-                let stopped = target.stop_profile();
-                target
-                    .move_to(angle_rad, &motion)
-                    .map_err(CommandError::Invalid)?;
-                if let Some(name) = stopped {
-                    self.event(
-                        now,
-                        EventKind::ProfileStop,
-                        format!("{name}: replaced by a target"),
-                        io,
-                    );
-                }
-            }
-            None => self.pending_target = Some(angle_rad),
-        }
-        Ok(())
+        self.target_limits()?.check_angle_target(angle_rad)?;
+        self.retarget(now, angle_rad, io)
     }
 
     pub(super) fn set_torque_target(
@@ -106,24 +85,39 @@ impl SessionCore {
                 self.mode.describe()
             )));
         }
-        let limits = self.limits.ok_or(CommandError::Invalid(
+        self.target_limits()?.check_torque_target(torque_nm)?;
+        self.retarget(now, torque_nm, io)
+    }
+
+    /// The rig's limits targets are checked against.
+    fn target_limits(&self) -> Result<RigLimits, CommandError> {
+        self.limits.ok_or(CommandError::Invalid(
             "connect first: targets are checked against the rig's limits from its handshake".into(),
-        ))?;
-        limits.check_torque_target(torque_nm)?;
-        match self.target_mut() {
-            Some(target) => {
-                let stopped = target.stop_profile();
-                target.set_hold(torque_nm);
-                if let Some(name) = stopped {
-                    self.event(
-                        now,
-                        EventKind::ProfileStop,
-                        format!("{name}: replaced by a target"),
-                        io,
-                    );
-                }
-            }
-            None => self.pending_target = Some(torque_nm),
+        ))
+    }
+
+    /// A checked target (SI, in the mode's quantity): the armed target moves
+    /// to it (a running profile is replaced), or it waits for the next arm.
+    fn retarget(&mut self, now: Instant, value: f64, io: &mut dyn Io) -> Result<(), CommandError> {
+        let (quantity, motion) = (self.mode.quantity(), self.config.angle_motion);
+        let Some(target) = self.target_mut() else {
+            self.pending_target = Some(value);
+            return Ok(());
+        };
+        let stopped = target.stop_profile();
+        match quantity {
+            Quantity::Angle => target
+                .move_to(value, &motion)
+                .map_err(CommandError::Invalid)?,
+            Quantity::Torque => target.set_hold(value),
+        }
+        if let Some(name) = stopped {
+            self.event(
+                now,
+                EventKind::ProfileStop,
+                format!("{name}: replaced by a target"),
+                io,
+            );
         }
         Ok(())
     }
@@ -235,28 +229,10 @@ impl SessionCore {
             self.chain_config = config;
             self.mode.store_chain_config(&mut self.config.gains, config);
             self.bound_arc_to_rig(now, io);
-            if io.recording() {
-                io.record(
-                    loadrig_record::GainChange {
-                        t_s: self.t_s(now),
-                        controller: "chain".into(),
-                        gains: serde_json::to_value(config).unwrap_or_default(),
-                    }
-                    .into(),
-                );
-            }
+            self.record_gain_change(now, "chain", &config, io);
             self.event(now, EventKind::Gains, "controller gains changed".into(), io);
             if kind_changes && self.is_linked() {
-                self.drive_mode_ok = false;
-                let mode = control_io::drive_mode(self.chain.drive_kind());
-                self.send_pending(
-                    now,
-                    HostMsg::SetDriveMode(mode),
-                    PendingKind::DriveMode,
-                    "set_gains",
-                    None,
-                    io,
-                )?;
+                self.send_drive_mode(now, "set_gains", None, io)?;
             }
         }
         if let Some(servo) = update.device_servo {
@@ -328,16 +304,7 @@ impl SessionCore {
         io: &mut dyn Io,
     ) {
         self.servo_gains = servo;
-        if io.recording() {
-            io.record(
-                loadrig_record::GainChange {
-                    t_s: self.t_s(now),
-                    controller: "device_servo".into(),
-                    gains: serde_json::to_value(servo).unwrap_or_default(),
-                }
-                .into(),
-            );
-        }
+        self.record_gain_change(now, "device_servo", &servo, io);
         self.event(now, EventKind::Gains, what.to_string(), io);
     }
 
@@ -384,17 +351,7 @@ impl SessionCore {
             // Applied at the next connect.
             return Ok(());
         }
-        self.send_pending(
-            now,
-            HostMsg::SetClutch {
-                engaged,
-                torque_nm: torque_nm as f32,
-            },
-            PendingKind::Clutch { engaged, torque_nm },
-            "set_clutch",
-            reply.take(),
-            io,
-        )
-        .map(|_| ())
+        self.send_clutch(now, engaged, torque_nm, reply.take(), io)
+            .map(|_| ())
     }
 }

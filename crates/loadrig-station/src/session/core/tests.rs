@@ -148,8 +148,7 @@ impl Bench {
             catch_up: false,
             external_target: false,
         };
-        let mut core = SessionCore::new(t0, config, chain_config, chain);
-        core.set_recording(true, false);
+        let core = SessionCore::new(t0, config, chain_config, chain);
         Bench {
             t0,
             now: t0,

@@ -190,7 +190,6 @@ impl Runtime {
         self.files.size_bytes = 0;
         self.files.started_s = self.now_s();
         self.core.recording_started();
-        self.core.set_recording(true, self.files.opening.is_some());
         (previous_path, old)
     }
 

@@ -140,6 +140,10 @@ impl Io for LiveIo<'_> {
         self.files.recorder.is_some()
     }
 
+    fn opening_recording(&self) -> bool {
+        self.files.opening.is_some()
+    }
+
     fn record(&mut self, record: Record) {
         if let Some(r) = &self.files.recorder {
             r.record(record);
@@ -253,8 +257,7 @@ impl Runtime {
             catch_up: false,
             external_target: false,
         };
-        let mut core = SessionCore::new(p.epoch, core_config, p.chain_config, p.chain);
-        core.set_recording(p.recorder.is_some(), false);
+        let core = SessionCore::new(p.epoch, core_config, p.chain_config, p.chain);
         Runtime {
             epoch: p.epoch,
             rx: p.rx,
@@ -326,8 +329,6 @@ impl Runtime {
             // The core left the link (lost, disconnected, abandoned).
             self.link = None;
         }
-        self.core
-            .set_recording(self.files.recorder.is_some(), self.files.opening.is_some());
         out
     }
 
@@ -519,9 +520,7 @@ impl Runtime {
             self.core.servo_gains(),
         );
         self.files
-            .open_next("asked for by the operator", mode, &chain, &servo, reply)?;
-        self.core.set_recording(self.files.recorder.is_some(), true);
-        Ok(())
+            .open_next("asked for by the operator", mode, &chain, &servo, reply)
     }
 
     // ------------------------------------------------------------ connecting
@@ -812,7 +811,7 @@ impl Runtime {
     /// A recording that failed (disk full, folder gone, file too large) is
     /// handed to the core, which reports it and disarms.
     fn check_recording(&mut self) {
-        if self.core.recording_gate().error.is_some() {
+        if self.core.recording_failed_already() {
             return;
         }
         let Some(e) = self
