@@ -102,6 +102,79 @@ fn reproduce_json_has_every_experiment_and_plots_are_written() {
         assert!(num(h, &["torque_rms_true_nm"]) >= 0.0);
         assert!(num(h, &["shaft_max_dev_counts"]) >= 0.0);
     }
+    // The hold over the spread of targets, per controller and clutch
+    // configuration; its dead zone is the rig's stiction over the shipped
+    // gains' proportional stiffness, in counts of the shaft encoder.
+    let gains = |file: &str| -> toml::Table {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/configs/gains/");
+        toml::from_str(&std::fs::read_to_string(format!("{path}{file}")).expect("gain file"))
+            .expect("gain file parses")
+    };
+    let field = |t: &toml::Table, table: &str, key: &str| -> f64 {
+        t["lower"][table][key].as_float().expect("a number")
+    };
+    let pd = gains("pd.toml");
+    let vs = gains("vs_pid.toml");
+    let stiffness = [
+        ("PD", field(&pd, "pd", "kp_nm_per_rad")),
+        (
+            "VS-PID",
+            field(&vs, "vs_pid", "outer_kp_per_s") * field(&vs, "vs_pid", "inner_kp_nm_s_per_rad"),
+        ),
+    ];
+    let rig: toml::Table = toml::from_str(
+        &std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/configs/rig/ht04.toml"
+        ))
+        .expect("rig file"),
+    )
+    .expect("rig file parses");
+    let friction = &rig["friction"];
+    let stiction_nm = friction["motor"]["stiction_nm"].as_float().expect("number")
+        * friction["stiction_scale"].as_float().expect("number")
+        + friction["shaft"]["stiction_nm"].as_float().expect("number");
+    let counts = rig["shaft"]["encoder_counts_per_rev"]
+        .as_integer()
+        .expect("integer");
+    let count_rad = 2.0 * std::f64::consts::PI / counts as f64;
+    let spread = v["hold_spread"].as_array().expect("hold_spread");
+    assert_eq!(spread.len(), 4);
+    for (h, (name, mounted)) in spread.iter().zip([
+        ("PD", false),
+        ("PD", true),
+        ("VS-PID", false),
+        ("VS-PID", true),
+    ]) {
+        assert_eq!(h["controller"], name);
+        assert_eq!(h["clutch_mounted"], mounted);
+        assert_eq!(num(h, &["targets"]), 35.0);
+        let over = num(h, &["targets_over_one_count"]);
+        let runs = 35.0 - num(h, &["trips"]);
+        assert!(over <= runs, "{h}");
+        let (median, max) = (
+            num(h, &["shaft_median_dev_counts"]),
+            num(h, &["shaft_max_dev_counts"]),
+        );
+        assert!(0.0 <= median && median <= max, "{h}");
+        // At least one target beyond one count means the largest is too.
+        assert_eq!(over > 0.0, max > 1.0, "{h}");
+        let worst = num(h, &["worst_target_deg"]);
+        assert!(
+            (5.0..=345.0).contains(&worst) && (worst - 5.0) % 10.0 == 0.0,
+            "{h}"
+        );
+        let k = stiffness
+            .iter()
+            .find(|(n, _)| *n == name)
+            .expect("a position controller")
+            .1;
+        let dead_zone = num(h, &["dead_zone_counts"]);
+        assert!(
+            (dead_zone - stiction_nm / k / count_rad).abs() < 1e-9,
+            "{h}"
+        );
+    }
 
     let pngs = std::fs::read_dir(&plots)
         .expect("the plot folder exists")

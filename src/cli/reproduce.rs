@@ -399,6 +399,48 @@ pub fn tables(r: &Reproduction) -> String {
     }
     let _ = writeln!(
         s,
+        "\nHolding each of {} targets, {:.0}° to {:.0}° every {:.0}° (neither the paper's nor the tuning's): \
+         targets beyond one count, shaft deviation median / largest (at), largest ripple, dead zone of the proportional action\n",
+        paper::HOLD_SPREAD_TARGETS,
+        paper::HOLD_SPREAD_FIRST_DEG,
+        paper::hold_spread_targets_deg()
+            .last()
+            .copied()
+            .unwrap_or(f64::NAN),
+        paper::HOLD_SPREAD_STEP_DEG,
+    );
+    for h in &r.hold_spread {
+        let trips = if h.trips > 0 {
+            format!(
+                ", {} runs stopped: {}",
+                h.trips,
+                h.first_trip.as_deref().unwrap_or("")
+            )
+        } else {
+            String::new()
+        };
+        let _ = writeln!(
+            s,
+            "{:>7}, clutch {:<11} {:>2} of {} beyond one count, {:.2} / {:.2} counts (at {:.0}°), \
+             ripple ≤ {:.4} N·m (true {:.4}), dead zone {:.2} counts{trips}",
+            h.controller,
+            if h.clutch_mounted {
+                "mounted"
+            } else {
+                "not mounted"
+            },
+            h.targets_over_one_count,
+            h.targets,
+            h.shaft_median_dev_counts,
+            h.shaft_max_dev_counts,
+            h.worst_target_deg,
+            h.torque_rms_max_nm,
+            h.torque_rms_true_max_nm,
+            h.dead_zone_counts,
+        );
+    }
+    let _ = writeln!(
+        s,
         "\nARC over the device servo per lower-loop strategy (results above: {})\n",
         r.lower_loop_strategy
     );

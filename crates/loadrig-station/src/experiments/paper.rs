@@ -71,6 +71,22 @@ pub const STAIR_HOLD_S: f64 = 0.5;
 pub const TORQUE_SEEDS: [u64; 3] = [1, 2, 3];
 /// Stiction scales of the friction sweep.
 pub const STICTION_SCALES: [f64; 3] = [1.0, 3.0, 10.0];
+/// The hold spread: position steps from 0 to 5°, 15°, ..., 345° (35
+/// targets), none of them a paper target (100, 200, 300°) or a tuning
+/// target (50, 130, 170, 250, 330°). Where a position loop stops within its
+/// dead zone depends on the approach, so one target cannot show whether it
+/// holds within one encoder count.
+pub const HOLD_SPREAD_FIRST_DEG: f64 = 5.0;
+pub const HOLD_SPREAD_STEP_DEG: f64 = 10.0;
+pub const HOLD_SPREAD_TARGETS: usize = 35;
+
+/// The hold spread's targets, degrees.
+pub fn hold_spread_targets_deg() -> Vec<f64> {
+    (0..HOLD_SPREAD_TARGETS)
+        .map(|k| HOLD_SPREAD_FIRST_DEG + HOLD_SPREAD_STEP_DEG * k as f64)
+        .collect()
+}
+
 /// Settling band: ±2 % of the step height.
 pub const SETTLING_BAND: f64 = metrics::DEFAULT_SETTLING_BAND;
 
@@ -364,6 +380,36 @@ pub struct HoldRipple {
     pub shaft_max_dev_counts: f64,
 }
 
+/// A position controller holding each target of the spread
+/// ([`hold_spread_targets_deg`]) in one clutch configuration.
+#[derive(Debug, Clone, Serialize)]
+pub struct HoldSpread {
+    pub controller: String,
+    pub clutch_mounted: bool,
+    /// Runs (one per target).
+    pub targets: usize,
+    /// Runs the device stopped (not counted below), with the first reason.
+    pub trips: usize,
+    pub first_trip: Option<String>,
+    /// Targets where the true shaft strayed more than one encoder count from
+    /// the target in the last second.
+    pub targets_over_one_count: usize,
+    /// Median and largest of each run's largest deviation, counts.
+    pub shaft_median_dev_counts: f64,
+    pub shaft_max_dev_counts: f64,
+    /// The target of the largest deviation.
+    pub worst_target_deg: f64,
+    /// Largest torque ripple (RMS about the mean) of any run.
+    pub torque_rms_max_nm: f64,
+    pub torque_rms_true_max_nm: f64,
+    /// The static dead zone of the loop's proportional action: the dry
+    /// friction both bodies can hold at rest (motor-side plus shaft-side
+    /// stiction) over the torque per radian of shaft error (Kp1 for PD,
+    /// Kp·Kp2 for VS-PID, whose integral acts on top of it only with time),
+    /// in encoder counts. The loop can come to rest anywhere within it.
+    pub dead_zone_counts: f64,
+}
+
 /// The ARC over the device servo with one lower-loop strategy.
 #[derive(Debug, Clone, Serialize)]
 pub struct StrategyResult {
@@ -389,6 +435,8 @@ pub struct Reproduction {
     pub floors: Floors,
     /// Position controllers holding a target, per clutch configuration.
     pub hold_ripple: Vec<HoldRipple>,
+    /// The same over the spread of targets.
+    pub hold_spread: Vec<HoldSpread>,
     /// The ARC over the device servo with each lower-loop strategy.
     pub device_servo_strategies: Vec<StrategyResult>,
     pub position: PositionResults,
@@ -809,15 +857,98 @@ pub fn floors(sim: &SimConfig) -> Floors {
 /// The hold-ripple runs: each position controller to the first target,
 /// clutch not mounted and mounted (released).
 fn hold_ripple_jobs(sim: &SimConfig, g: &GainSets) -> Vec<(String, bool, Job)> {
+    hold_jobs(sim, g, &[POSITION_TARGETS_DEG[0]])
+}
+
+/// Each position controller, clutch not mounted then mounted (released),
+/// stepping to each target in turn.
+fn hold_jobs(sim: &SimConfig, g: &GainSets, targets_deg: &[f64]) -> Vec<(String, bool, Job)> {
     let mut out = Vec::new();
     for (name, c) in [("PD", &g.pd), ("VS-PID", &g.vs_pid)] {
         for mounted in [false, true] {
-            let mut j = position_jobs(sim, c).swap_remove(0);
-            j.setup.sim.rig.clutch.mounted = mounted;
-            out.push((name.to_string(), mounted, j));
+            for &d in targets_deg {
+                let mut j = position_jobs(sim, c).swap_remove(0);
+                j.setup.sim.rig.clutch.mounted = mounted;
+                j.target = TargetSpec::AngleStep {
+                    to_rad: d.to_radians(),
+                };
+                out.push((name.to_string(), mounted, j));
+            }
         }
     }
     out
+}
+
+/// Torque per radian of shaft error that a position loop's proportional
+/// action gives at rest (None for a loop that is not on the PC).
+pub fn proportional_stiffness_nm_per_rad(c: &ChainConfig) -> Option<f64> {
+    match &c.lower {
+        loadrig_control::LowerConfig::Pd(p) => Some(p.kp_nm_per_rad),
+        loadrig_control::LowerConfig::VsPid(v) => Some(v.outer_kp_per_s * v.inner_kp_nm_s_per_rad),
+        loadrig_control::LowerConfig::Device(_) => None,
+    }
+}
+
+/// The spread's figures for one controller and configuration from its
+/// runs, in target order.
+fn hold_spread(
+    jobs: &[(String, bool, Job)],
+    runs: &[Result<Trace, RunError>],
+) -> Result<HoldSpread, RunError> {
+    let (name, mounted, first) = jobs
+        .first()
+        .ok_or_else(|| RunError::Target("no hold runs".into()))?;
+    let sim = &first.setup.sim;
+    let friction = sim.rig.effective_motor_friction();
+    let hold_nm = friction.stiction_nm + sim.rig.friction.shaft.stiction_nm;
+    let count_rad = 2.0 * PI / f64::from(sim.rig.shaft.encoder_counts_per_rev);
+    let dead_zone_counts = proportional_stiffness_nm_per_rad(&first.controller)
+        .map_or(f64::NAN, |k| hold_nm / k / count_rad);
+    let mut out = HoldSpread {
+        controller: name.clone(),
+        clutch_mounted: *mounted,
+        targets: jobs.len(),
+        trips: 0,
+        first_trip: None,
+        targets_over_one_count: 0,
+        shaft_median_dev_counts: f64::NAN,
+        shaft_max_dev_counts: f64::NAN,
+        worst_target_deg: f64::NAN,
+        torque_rms_max_nm: 0.0,
+        torque_rms_true_max_nm: 0.0,
+        dead_zone_counts,
+    };
+    let mut devs = Vec::with_capacity(jobs.len());
+    for ((_, _, job), r) in jobs.iter().zip(runs) {
+        let t = match r {
+            Ok(t) => t,
+            Err(e) => {
+                out.trips += 1;
+                out.first_trip
+                    .get_or_insert_with(|| format!("{}: {e}", job.describe()));
+                continue;
+            }
+        };
+        let h = hold_ripple(name, *mounted, job, t).map_err(|e| RunError::Job {
+            job: job.describe(),
+            source: Box::new(metric_err(e)),
+        })?;
+        if h.shaft_max_dev_counts > 1.0 {
+            out.targets_over_one_count += 1;
+        }
+        if out.shaft_max_dev_counts.is_nan() || h.shaft_max_dev_counts > out.shaft_max_dev_counts {
+            out.shaft_max_dev_counts = h.shaft_max_dev_counts;
+            out.worst_target_deg = h.target_deg;
+        }
+        out.torque_rms_max_nm = out.torque_rms_max_nm.max(h.torque_rms_nm);
+        out.torque_rms_true_max_nm = out.torque_rms_true_max_nm.max(h.torque_rms_true_nm);
+        devs.push(h.shaft_max_dev_counts);
+    }
+    if !devs.is_empty() {
+        devs.sort_by(f64::total_cmp);
+        out.shaft_median_dev_counts = devs[devs.len() / 2];
+    }
+    Ok(out)
 }
 
 /// How quiet a position controller holds its target over the run's last
@@ -1202,14 +1333,20 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
     // The hold ripple and the other lower-loop strategy: runs that may stop
     // the drive without stopping the reproduction (a finding, reported).
     let ripple_jobs = hold_ripple_jobs(sim, g);
+    let spread_jobs = hold_jobs(sim, g, &hold_spread_targets_deg());
     let other = other_strategy(sim);
     let mut extra: Vec<Job> = ripple_jobs.iter().map(|(_, _, j)| j.clone()).collect();
+    extra.extend(spread_jobs.iter().map(|(_, _, j)| j.clone()));
     extra.extend(device_servo_jobs(&other, g));
     let extra_time_s: f64 = extra
         .iter()
         .map(|j| j.setup.duration_s + j.setup.settle_s)
         .sum();
-    let extra_results = run_jobs_telling(&extra, opts.threads, &tell("hold ripple and cascade"));
+    let extra_results = run_jobs_telling(
+        &extra,
+        opts.threads,
+        &tell("hold ripple, hold spread and cascade"),
+    );
     let mut hold_ripples = Vec::new();
     for ((name, mounted, job), r) in ripple_jobs.iter().zip(&extra_results) {
         match r {
@@ -1227,6 +1364,12 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
             }
         }
     }
+    let spread_runs = &extra_results[ripple_jobs.len()..ripple_jobs.len() + spread_jobs.len()];
+    let hold_spreads = spread_jobs
+        .chunks(HOLD_SPREAD_TARGETS)
+        .zip(spread_runs.chunks(HOLD_SPREAD_TARGETS))
+        .map(|(j, r)| hold_spread(j, r))
+        .collect::<Result<Vec<_>, _>>()?;
     let main_runs: Vec<Result<Trace, RunError>> = constant
         .clone()
         .chain(stair.clone())
@@ -1234,7 +1377,10 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
         .collect();
     let mut strategies = vec![
         strategy_result(sim.device.lower_loop, &main_runs),
-        strategy_result(other.device.lower_loop, &extra_results[ripple_jobs.len()..]),
+        strategy_result(
+            other.device.lower_loop,
+            &extra_results[ripple_jobs.len() + spread_jobs.len()..],
+        ),
     ];
     strategies.sort_by(|a, b| a.lower_loop_strategy.cmp(&b.lower_loop_strategy));
 
@@ -1251,6 +1397,7 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
             lower_loop_strategy: sim.device.lower_loop.as_str().to_string(),
             floors: floors(sim),
             hold_ripple: hold_ripples,
+            hold_spread: hold_spreads,
             device_servo_strategies: strategies,
             position: PositionResults {
                 pd: pd_res,
