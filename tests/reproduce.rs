@@ -139,15 +139,19 @@ fn reproduce_json_has_every_experiment_and_plots_are_written() {
         .expect("integer");
     let count_rad = 2.0 * std::f64::consts::PI / counts as f64;
     let spread = v["hold_spread"].as_array().expect("hold_spread");
-    assert_eq!(spread.len(), 4);
-    for (h, (name, mounted)) in spread.iter().zip([
-        ("PD", false),
-        ("PD", true),
-        ("VS-PID", false),
-        ("VS-PID", true),
-    ]) {
+    // Per controller: not mounted, then mounted with the rig's rotor inertia
+    // and with each end of the catalogue range.
+    let rig_inertia = rig["clutch"]["rotor_inertia_kg_m2"]
+        .as_float()
+        .expect("number");
+    let cases = [None, Some(rig_inertia), Some(1.0e-3), Some(1.3e-2)];
+    assert_eq!(spread.len(), 8);
+    for (i, h) in spread.iter().enumerate() {
+        let name = if i < 4 { "PD" } else { "VS-PID" };
         assert_eq!(h["controller"], name);
-        assert_eq!(h["clutch_mounted"], mounted);
+        let inertia = cases[i % 4];
+        assert_eq!(h["clutch_mounted"], inertia.is_some(), "{h}");
+        assert_eq!(h["clutch_rotor_inertia_kg_m2"].as_f64(), inertia, "{h}");
         assert_eq!(num(h, &["targets"]), 35.0);
         let over = num(h, &["targets_over_one_count"]);
         let runs = 35.0 - num(h, &["trips"]);
@@ -160,8 +164,9 @@ fn reproduce_json_has_every_experiment_and_plots_are_written() {
         // At least one target beyond one count means the largest is too.
         assert_eq!(over > 0.0, max > 1.0, "{h}");
         let worst = num(h, &["worst_target_deg"]);
+        let index = (worst - 5.0) / 10.0;
         assert!(
-            (5.0..=345.0).contains(&worst) && (worst - 5.0) % 10.0 == 0.0,
+            (0.0..=34.0).contains(&index.round()) && (index - index.round()).abs() < 1e-9,
             "{h}"
         );
         let k = stiffness

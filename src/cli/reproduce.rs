@@ -421,13 +421,12 @@ pub fn tables(r: &Reproduction) -> String {
         };
         let _ = writeln!(
             s,
-            "{:>7}, clutch {:<11} {:>2} of {} beyond one count, {:.2} / {:.2} counts (at {:.0}°), \
+            "{:>7}, clutch {:<27} {:>2} of {} beyond one count, {:.2} / {:.2} counts (at {:.0}°), \
              ripple ≤ {:.4} N·m (true {:.4}), dead zone {:.2} counts{trips}",
             h.controller,
-            if h.clutch_mounted {
-                "mounted"
-            } else {
-                "not mounted"
+            match h.clutch_rotor_inertia_kg_m2 {
+                Some(j) => format!("mounted, rotor {j:.1e} kg·m²"),
+                None => "not mounted".to_string(),
             },
             h.targets_over_one_count,
             h.targets,

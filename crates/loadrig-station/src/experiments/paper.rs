@@ -80,6 +80,12 @@ pub const HOLD_SPREAD_FIRST_DEG: f64 = 5.0;
 pub const HOLD_SPREAD_STEP_DEG: f64 = 10.0;
 pub const HOLD_SPREAD_TARGETS: usize = 35;
 
+/// Rotor inertias of 20-35 N·m powder clutches in catalogues, the ends of
+/// the range `configs/rig/ht04.toml` quotes for its 2e-3 kg·m² estimate:
+/// the hold spread is also run at both, because the bench's own clutch has
+/// not been measured.
+pub const CLUTCH_ROTOR_INERTIA_RANGE_KG_M2: [f64; 2] = [1.0e-3, 1.3e-2];
+
 /// The hold spread's targets, degrees.
 pub fn hold_spread_targets_deg() -> Vec<f64> {
     (0..HOLD_SPREAD_TARGETS)
@@ -386,6 +392,8 @@ pub struct HoldRipple {
 pub struct HoldSpread {
     pub controller: String,
     pub clutch_mounted: bool,
+    /// The clutch rotor's inertia on the shaft (None when not mounted).
+    pub clutch_rotor_inertia_kg_m2: Option<f64>,
     /// Runs (one per target).
     pub targets: usize,
     /// Runs the device stopped (not counted below), with the first reason.
@@ -857,18 +865,35 @@ pub fn floors(sim: &SimConfig) -> Floors {
 /// The hold-ripple runs: each position controller to the first target,
 /// clutch not mounted and mounted (released).
 fn hold_ripple_jobs(sim: &SimConfig, g: &GainSets) -> Vec<(String, bool, Job)> {
-    hold_jobs(sim, g, &[POSITION_TARGETS_DEG[0]])
+    let j = sim.rig.clutch.rotor_inertia_kg_m2;
+    hold_jobs(sim, g, &[POSITION_TARGETS_DEG[0]], &[(false, j), (true, j)])
 }
 
-/// Each position controller, clutch not mounted then mounted (released),
-/// stepping to each target in turn.
-fn hold_jobs(sim: &SimConfig, g: &GainSets, targets_deg: &[f64]) -> Vec<(String, bool, Job)> {
+/// The hold spread's clutch cases: not mounted, mounted with the rig's
+/// rotor inertia, and mounted with each end of
+/// [`CLUTCH_ROTOR_INERTIA_RANGE_KG_M2`].
+fn hold_spread_cases(sim: &SimConfig) -> Vec<(bool, f64)> {
+    let j = sim.rig.clutch.rotor_inertia_kg_m2;
+    let mut cases = vec![(false, j), (true, j)];
+    cases.extend(CLUTCH_ROTOR_INERTIA_RANGE_KG_M2.iter().map(|&e| (true, e)));
+    cases
+}
+
+/// Each position controller in each clutch case (mounted or not, the
+/// clutch rotor's inertia), stepping to each target in turn.
+fn hold_jobs(
+    sim: &SimConfig,
+    g: &GainSets,
+    targets_deg: &[f64],
+    cases: &[(bool, f64)],
+) -> Vec<(String, bool, Job)> {
     let mut out = Vec::new();
     for (name, c) in [("PD", &g.pd), ("VS-PID", &g.vs_pid)] {
-        for mounted in [false, true] {
+        for &(mounted, inertia_kg_m2) in cases {
             for &d in targets_deg {
                 let mut j = position_jobs(sim, c).swap_remove(0);
                 j.setup.sim.rig.clutch.mounted = mounted;
+                j.setup.sim.rig.clutch.rotor_inertia_kg_m2 = inertia_kg_m2;
                 j.target = TargetSpec::AngleStep {
                     to_rad: d.to_radians(),
                 };
@@ -907,6 +932,7 @@ fn hold_spread(
     let mut out = HoldSpread {
         controller: name.clone(),
         clutch_mounted: *mounted,
+        clutch_rotor_inertia_kg_m2: mounted.then_some(sim.rig.clutch.rotor_inertia_kg_m2),
         targets: jobs.len(),
         trips: 0,
         first_trip: None,
@@ -1333,7 +1359,7 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
     // The hold ripple and the other lower-loop strategy: runs that may stop
     // the drive without stopping the reproduction (a finding, reported).
     let ripple_jobs = hold_ripple_jobs(sim, g);
-    let spread_jobs = hold_jobs(sim, g, &hold_spread_targets_deg());
+    let spread_jobs = hold_jobs(sim, g, &hold_spread_targets_deg(), &hold_spread_cases(sim));
     let other = other_strategy(sim);
     let mut extra: Vec<Job> = ripple_jobs.iter().map(|(_, _, j)| j.clone()).collect();
     extra.extend(spread_jobs.iter().map(|(_, _, j)| j.clone()));
