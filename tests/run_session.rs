@@ -369,6 +369,12 @@ fn torque_staircase_on_the_simulated_rig() {
     // the transducer's resolution (one ADC code, 0.0098 N·m, and its noise
     // averaged over the hold).
     let report = Report::from_recording(&r).expect("a report");
+    // The report from the channels it reads alone (what `loadrig report`
+    // and the end of `loadrig run` do) is the report from the whole file,
+    // which also holds /arc, /observer, /lower_loop and /sim/can.
+    let some = Report::read(&record).expect("the report's channels read");
+    assert!(some.sim_can.is_empty() && some.arc.is_empty() && !r.sim_can.is_empty());
+    assert_eq!(Report::from_recording(&some).expect("a report"), report);
     let holds: Vec<_> = report.segments.iter().collect();
     assert!(holds.len() >= 5, "{:#?}", report.segments);
     let lsb_nm = 40.0 / 4096.0;

@@ -12,7 +12,6 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use loadrig_control::profile_file::{parse_profile_csv, parse_profile_toml};
 use loadrig_control::{ProfileDefinition, Quantity, Target};
-use loadrig_record::Recording;
 use loadrig_sim::{RigParams, SimConfig};
 
 use loadrig_station::cpu;
@@ -226,7 +225,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         Some(Err(e)) => bail!("the recording {} failed: {e}", recording_path.display()),
         None => bail!("no recording was made"),
     };
-    let recording = Recording::open(&summary.path)
+    let recording = Report::read(&summary.path)
         .with_context(|| format!("cannot read back {}", summary.path.display()))?;
     let figures = Report::from_recording(&recording)
         .with_context(|| format!("cannot report on {}", summary.path.display()))?;

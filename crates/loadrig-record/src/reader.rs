@@ -108,7 +108,30 @@ impl Recording {
     /// has been checked against the bytes the file holds and against
     /// [`MAX_RECORD_BYTES`].
     pub fn from_bytes(path: impl AsRef<Path>, bytes: &[u8]) -> Result<Recording, RecordError> {
+        Recording::from_bytes_decoding(path.as_ref(), bytes, ChannelKind::ALL)
+    }
+
+    /// [`open`](Recording::open) that decodes the messages of `channels`
+    /// only; the others are counted in [`channels`](Recording::channels)
+    /// but not kept, so a long file costs memory only for what the caller
+    /// uses. Metadata, attachments and the read's status are as `open`'s.
+    pub fn open_channels(
+        path: impl AsRef<Path>,
+        channels: &[ChannelKind],
+    ) -> Result<Recording, RecordError> {
         let path = path.as_ref();
+        let bytes = std::fs::read(path).map_err(|source| RecordError::Open {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Recording::from_bytes_decoding(path, &bytes, channels)
+    }
+
+    fn from_bytes_decoding(
+        path: &Path,
+        bytes: &[u8],
+        channels: &[ChannelKind],
+    ) -> Result<Recording, RecordError> {
         if !bytes.starts_with(mcap::MAGIC) {
             return Err(RecordError::NotMcap {
                 path: path.to_path_buf(),
@@ -120,6 +143,10 @@ impl Recording {
             });
         }
         let mut reading = Reading::new(path);
+        reading.decode = [false; CHANNEL_COUNT];
+        for c in channels {
+            reading.decode[c.index()] = true;
+        }
         reading.recording.status.summary_present = summary_present(bytes);
 
         match read_data_section(bytes, &mut reading) {

@@ -182,6 +182,38 @@ fn every_record_type_round_trips_through_a_file() {
 }
 
 #[test]
+fn opening_some_channels_decodes_those_and_counts_the_rest() {
+    let dir = temp_dir();
+    let path = path_in(&dir, "logs/some.mcap");
+    let recorder = Recorder::create(&path, RecorderOptions::default(), metadata()).expect("create");
+    let (records, expected) = session();
+    for record in records {
+        recorder.record_blocking(record).expect("queued");
+    }
+    recorder.finish().expect("finish");
+
+    let whole = Recording::open(&path).expect("open");
+    let some = Recording::open_channels(&path, &[ChannelKind::Telemetry, ChannelKind::Event])
+        .expect("open some channels");
+    fn values<T: Clone>(v: &[loadrig_record::Stamped<T>]) -> Vec<T> {
+        v.iter().map(|s| s.value.clone()).collect()
+    }
+    assert_eq!(values(&some.telemetry), expected.telemetry);
+    assert_eq!(values(&some.events), expected.events);
+    assert_eq!(some.telemetry.len(), whole.telemetry.len());
+    // The others are not kept...
+    assert!(some.setpoints.is_empty() && some.arc.is_empty() && some.observer.is_empty());
+    assert!(some.lower_loop.is_empty() && some.link.is_empty() && some.commands.is_empty());
+    assert!(some.gains.is_empty() && some.recorder.is_empty() && some.log.is_empty());
+    assert!(!whole.arc.is_empty() && !whole.recorder.is_empty());
+    // ...but counted, and the file's metadata and status are the whole read's.
+    assert_eq!(some.message_counts(), whole.message_counts());
+    assert_eq!(some.metadata, whole.metadata);
+    assert_eq!(some.status, whole.status);
+    assert!(some.is_complete());
+}
+
+#[test]
 fn the_handle_can_be_shared_between_threads() {
     fn send_sync<T: Send + Sync + Clone>() {}
     send_sync::<loadrig_record::RecorderHandle>();

@@ -58,7 +58,7 @@ use std::path::{Path, PathBuf};
 use crate::metrics::{self, Level, LevelOptions, MetricsError, Series, Span, Step};
 /// What the run controlled (re-exported for the report's users).
 pub use loadrig_control::Quantity;
-use loadrig_record::{Event, LinkStats, RecordError, Recording};
+use loadrig_record::{ChannelKind, Event, LinkStats, RecordError, Recording};
 use serde::Serialize;
 
 /// Default length of the hold window at the end of a segment.
@@ -350,7 +350,7 @@ impl Report {
     /// ([`ReportError::NoTelemetry`]); a file cut short that still holds
     /// telemetry reports, with a warning.
     pub fn open(path: impl AsRef<Path>, options: &ReportOptions) -> Result<Report, ReportError> {
-        let recording = Recording::open(path)?;
+        let recording = Report::read(path)?;
         check_options(options)?;
         if recording.telemetry.is_empty() {
             return Err(ReportError::NoTelemetry {
@@ -359,6 +359,24 @@ impl Report {
             });
         }
         Report::from_recording_with(&recording, options)
+    }
+
+    /// The channels a report reads; the others (the controllers'
+    /// internals, commands, gains, the simulated bus) are only counted.
+    pub const CHANNELS: &'static [ChannelKind] = &[
+        ChannelKind::Telemetry,
+        ChannelKind::SetPoint,
+        ChannelKind::SimTruth,
+        ChannelKind::Link,
+        ChannelKind::Event,
+        ChannelKind::Recorder,
+    ];
+
+    /// Reads what a report needs of the recording at `path`
+    /// ([`Report::CHANNELS`]), so that a long file's other channels cost no
+    /// memory; also a file cut short, like [`Recording::open`].
+    pub fn read(path: impl AsRef<Path>) -> Result<Recording, ReportError> {
+        Ok(Recording::open_channels(path, Report::CHANNELS)?)
     }
 
     /// The report with the default options.
