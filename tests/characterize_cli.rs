@@ -34,7 +34,7 @@ fn characterize_json_report_fragment_and_recording() {
         .expect("loadrig runs");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "characterize failed: {stderr}");
-    assert!(stderr.contains("[7/7] torque loop"), "{stderr}");
+    assert!(stderr.contains("[8/8] torque loop"), "{stderr}");
 
     let json: serde_json::Value =
         serde_json::from_slice(&out.stdout).expect("stdout is one JSON object");
@@ -45,6 +45,8 @@ fn characterize_json_report_fragment_and_recording() {
         "/motor_friction/coulomb_nm",
         "/motor_friction/viscous_nm_s_per_rad",
         "/torsional_mode_hz",
+        "/total_inertia_kg_m2",
+        "/shaft_side_inertia_kg_m2",
         "/transducer/offset_nm",
         "/transducer/noise_std_nm",
         "/torque_loop/bandwidth_hz",
@@ -90,6 +92,12 @@ fn characterize_json_report_fragment_and_recording() {
         .as_f64()
         .unwrap_or(0.0);
     assert!((rig.rig.stiffness_nm_per_rad() - k).abs() < 0.1);
+    // ... and the identified shaft side's inertia (on the clutch rotor).
+    let j2 = json["shaft_side_inertia_kg_m2"]["value"]
+        .as_f64()
+        .unwrap_or(0.0);
+    assert!((rig.rig.shaft_side_inertia_kg_m2() - j2).abs() / j2 < 1e-3);
+    assert!(page.contains("| shaft-side inertia | g·m² |"), "{page}");
 
     // The recording: every frame, the results in the metadata.
     let files: Vec<_> = std::fs::read_dir(&logs)

@@ -6,6 +6,7 @@
 
 pub mod frf;
 pub mod friction;
+pub mod inertia;
 pub mod noise;
 pub mod spring;
 pub mod stats;
@@ -15,6 +16,7 @@ pub use frf::{
     margins, resonance,
 };
 pub use friction::{FrictionFit, FrictionPoint, friction_fit};
+pub use inertia::{InertiaFit, Push, PushMotion, inertia_fit};
 pub use noise::{NoiseFit, noise_fit};
 pub use spring::{RampSample, SpringFit, spring_fit};
 pub use stats::{Estimate, FitError};

@@ -146,6 +146,24 @@ fn identifies_the_simulated_rig_on_three_seeds_at_two_friction_levels() {
                 None,
                 &mut f,
             );
+            // The shaft side is the total less J1, whose uncertainty grows
+            // with the friction (the mode's peak); 25 % still tells the
+            // catalogue's 1e-3 kg·m² rotor from the 2e-3 estimate, which is
+            // what the gains are sensitive to.
+            check(
+                "total inertia",
+                c.total_inertia_kg_m2,
+                rig.motor_side_inertia_kg_m2() + rig.shaft_side_inertia_kg_m2(),
+                Some(0.10),
+                &mut f,
+            );
+            check(
+                "shaft-side inertia",
+                c.shaft_side_inertia_kg_m2,
+                rig.shaft_side_inertia_kg_m2(),
+                Some(0.25),
+                &mut f,
+            );
             for l in [&c.torque_loop, &c.position_loop] {
                 let l = l.as_ref().expect("loop measured");
                 let bw = l.bandwidth_hz.expect("bandwidth found");
@@ -163,10 +181,10 @@ fn an_abort_disables_the_drive_releases_the_clutch_and_keeps_the_results() {
     let frames = Arc::new(AtomicUsize::new(0));
     let counter = frames.clone();
     // Abort in the middle of the stiffness ramp (clutch holding, drive
-    // enabled at torque): after about 45 s of rig time.
+    // enabled at torque): after about 52 s of rig time.
     let mut io = LockstepIo::new(&sim, 1)
         .expect("rig builds")
-        .with_abort(move || counter.fetch_add(1, Ordering::SeqCst) > 45_000);
+        .with_abort(move || counter.fetch_add(1, Ordering::SeqCst) > 52_000);
     let c = characterize(&mut io, &options(&sim.rig), &mut |_| {});
     let why = c.stopped.as_deref().expect("stopped");
     assert!(why.contains("aborted"), "{why}");
@@ -183,7 +201,7 @@ fn an_abort_disables_the_drive_releases_the_clutch_and_keeps_the_results() {
         "{:#06x}",
         last.status
     );
-    assert!(frames.load(Ordering::SeqCst) > 45_000);
+    assert!(frames.load(Ordering::SeqCst) > 52_000);
 }
 
 #[test]
@@ -221,7 +239,38 @@ fn the_fragment_loads_as_a_rig_with_the_identified_values() {
     assert!((got.rig.reducer.backlash_rad - b).abs() < 1e-6);
     let j = c.motor_side_inertia_kg_m2.expect("J1").value;
     assert!((got.rig.motor_side_inertia_kg_m2() - j).abs() / j < 1e-3);
-    // Not identified: taken from the base.
-    assert_eq!(got.rig.clutch, sim.rig.clutch);
+    // The shaft side's inertia goes to the clutch rotor (the base's shaft
+    // kept); the rest of the clutch is not identified and comes from the base.
+    let j2 = c.shaft_side_inertia_kg_m2.expect("J2").value;
+    assert!((got.rig.shaft_side_inertia_kg_m2() - j2).abs() / j2 < 1e-3);
+    assert_eq!(got.rig.shaft.inertia_kg_m2, sim.rig.shaft.inertia_kg_m2);
+    let mut clutch = got.rig.clutch.clone();
+    clutch.rotor_inertia_kg_m2 = sim.rig.clutch.rotor_inertia_kg_m2;
+    assert_eq!(clutch, sim.rig.clutch);
     assert_eq!(got.device, sim.device);
+}
+
+#[test]
+fn the_shaft_sides_inertia_is_told_apart_across_the_clutch_catalogue_range() {
+    // The clutch rotor is an estimate (2e-3 kg·m²; catalogues 1e-3 to
+    // 1.3e-2), and the shipped VS-PID chatters at 1e-3: the sequence must
+    // tell such rigs apart.
+    let mut found = Vec::new();
+    for rotor_kg_m2 in [1.0e-3, 5.0e-3] {
+        let mut sim = sim(1.0);
+        sim.rig.clutch.rotor_inertia_kg_m2 = rotor_kg_m2;
+        let c = run(&sim, 1);
+        assert!(c.stopped.is_none(), "{rotor_kg_m2}: {:?}", c.stopped);
+        let mut f = Vec::new();
+        check(
+            "shaft-side inertia",
+            c.shaft_side_inertia_kg_m2,
+            sim.rig.shaft_side_inertia_kg_m2(),
+            Some(0.05),
+            &mut f,
+        );
+        assert!(f.is_empty(), "rotor {rotor_kg_m2} kg·m²: {f:?}");
+        found.push(c.shaft_side_inertia_kg_m2.expect("J2").value);
+    }
+    assert!(found[1] > 3.0 * found[0], "{found:?}");
 }

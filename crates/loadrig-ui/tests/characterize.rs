@@ -48,10 +48,12 @@ fn characterize_from_the_window_and_save_the_report() {
         .as_deref()
         .expect("result");
     assert!(c.stopped.is_none(), "{:?}", c.stopped);
-    assert_eq!(c.completed.len(), 7);
+    assert_eq!(c.completed, loadrig_station::characterize::PHASES);
     assert!(shows(&h, "characterization finished"));
     assert!(shows(&h, "stiffness"));
     assert!(shows(&h, "N·m/rad"));
+    assert!(shows(&h, "shaft-side inertia"));
+    assert!(shows(&h, "inertia: done"));
     assert!(shows(&h, "torque loop: done"));
     // Recorded in the log folder.
     let recorded = std::fs::read_dir(dir.path().join("logs"))

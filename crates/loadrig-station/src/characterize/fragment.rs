@@ -73,6 +73,40 @@ pub fn rig_fragment(c: &Characterization, base: &RigParams, extends: &str) -> St
     if !motor.is_empty() {
         let _ = writeln!(s, "[motor]\n{motor}");
     }
+    if let Some(j2) = c.shaft_side_inertia_kg_m2 {
+        // J2 = shaft + clutch rotor (when mounted): the shaft's value from
+        // the base is kept and the clutch rotor takes the rest (the shaft
+        // all of it if the clutch is not mounted, or the rest would be
+        // negative).
+        let rest = j2.value - base.shaft.inertia_kg_m2;
+        if base.clutch.mounted && rest > 0.0 {
+            let _ = writeln!(
+                s,
+                "[clutch]
+# shaft-side inertia J2 = {:.3e} ± {:.1e} kg·m² from the pushes less J1, less the shaft's
+                 rotor_inertia_kg_m2 = {rest:.4e}
+",
+                j2.value, j2.std
+            );
+        } else if j2.value > 0.0 {
+            let _ = writeln!(
+                s,
+                "[shaft]
+# shaft-side inertia J2 = {:.3e} ± {:.1e} kg·m², all on the shaft
+                 inertia_kg_m2 = {:.4e}
+",
+                j2.value, j2.std, j2.value
+            );
+            if base.clutch.mounted {
+                let _ = writeln!(
+                    s,
+                    "[clutch]
+rotor_inertia_kg_m2 = 0.0
+"
+                );
+            }
+        }
+    }
     if let Some(f) = c.motor_friction {
         // Coulomb and viscous friction were measured for the drive and the
         // shaft together: the base file's shaft bearings are kept and the

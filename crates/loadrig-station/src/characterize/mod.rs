@@ -32,9 +32,9 @@ pub mod report;
 
 use loadrig_control::{Chain, ChainConfig, Controller, DriveCommand, Target};
 use loadrig_ident::{
-    Estimate, FitError, FrfPoint, FrictionPoint, LoopFigures, Multisine, RampSample,
-    frequency_response, friction_fit, loop_figures, margins, noise_fit, resonance, spring_fit,
-    stats::mean_with_error,
+    Estimate, FitError, FrfPoint, FrictionPoint, LoopFigures, Multisine, Push, RampSample,
+    frequency_response, friction_fit, inertia_fit, loop_figures, margins, noise_fit, resonance,
+    spring_fit, stats::mean_with_error,
 };
 use loadrig_proto::{Capabilities, DriveMode, DriveState, HostMsg, SetPoint, Telemetry, status};
 use loadrig_sim::Truth;
@@ -143,6 +143,7 @@ pub struct RawData {
     pub torsional_frf: Vec<FrfPoint>,
     pub spring: Option<loadrig_ident::SpringFit>,
     pub friction: Option<loadrig_ident::FrictionFit>,
+    pub inertia: Option<loadrig_ident::InertiaFit>,
     pub torsional: Option<loadrig_ident::Resonance>,
 }
 
@@ -163,6 +164,13 @@ pub struct Characterization {
     /// Identified motor-side inertia at the reducer output, from the mode
     /// and the stiffness: `k / (2π f)²`, kg·m².
     pub motor_side_inertia_kg_m2: Option<Estimate>,
+    /// Everything that turns with the reducer output, clutch released
+    /// (drive side and shaft side in contact), from pushes at constant
+    /// torque, kg·m².
+    pub total_inertia_kg_m2: Option<Estimate>,
+    /// The shaft side (shaft, and the clutch rotor when mounted): the total
+    /// less the motor side, kg·m².
+    pub shaft_side_inertia_kg_m2: Option<Estimate>,
     /// Phases finished, in order.
     pub completed: Vec<&'static str>,
     /// Fits that could not be made (phase: why).
@@ -200,10 +208,11 @@ pub struct Progress {
 }
 
 /// The phases, in order.
-pub const PHASES: [&str; 7] = [
+pub const PHASES: [&str; 8] = [
     "transducer",
     "friction",
     "stiction",
+    "inertia",
     "position loop",
     "stiffness",
     "torsional mode",
@@ -356,9 +365,10 @@ impl Sequencer<'_> {
                 0 => self.transducer()?,
                 1 => self.friction(&caps)?,
                 2 => self.stiction()?,
-                3 => self.position_loop()?,
-                4 => self.stiffness()?,
-                5 => self.torsional_mode()?,
+                3 => self.inertia()?,
+                4 => self.position_loop()?,
+                5 => self.stiffness()?,
+                6 => self.torsional_mode()?,
                 _ => self.torque_loop()?,
             }
             self.out.completed.push(phase);
@@ -595,22 +605,7 @@ impl Sequencer<'_> {
         let limit = 2.0f64.min(self.options.max_torque_nm);
         let mut breakaways = Vec::new();
         for dir in [1.0, -1.0, 1.0, -1.0] {
-            // Come to rest: the output's reported angle unchanged for 0.2 s.
-            let mut t = self.driven(zero, None)?;
-            let mut still = 0;
-            for _ in 0..frames(2.0) {
-                let n = self.driven(zero, None)?;
-                still = if n.motor_angle_rad == t.motor_angle_rad {
-                    still + 1
-                } else {
-                    0
-                };
-                t = n;
-                if still >= 200 {
-                    break;
-                }
-            }
-            let start = t.motor_angle_rad;
+            let start = self.come_to_rest()?.motor_angle_rad;
             let mut tau = 0.0;
             let mut moved = None;
             while tau < limit {
@@ -636,6 +631,95 @@ impl Sequencer<'_> {
         }
         self.disable()?;
         self.fit_friction(&breakaways);
+        Ok(())
+    }
+
+    /// Come to rest at zero torque: the output's reported angle unchanged
+    /// for 0.2 s (at most 2 s).
+    fn come_to_rest(&mut self) -> Step<Telemetry> {
+        let zero = SetPoint::Torque { torque_nm: 0.0 };
+        let mut t = self.driven(zero, None)?;
+        let mut still = 0;
+        for _ in 0..frames(2.0) {
+            let n = self.driven(zero, None)?;
+            still = if n.motor_angle_rad == t.motor_angle_rad {
+                still + 1
+            } else {
+                0
+            };
+            t = n;
+            if still >= 200 {
+                break;
+            }
+        }
+        Ok(t)
+    }
+
+    /// Pushes at two constant torques above the drive side's breakaway,
+    /// both ways, clutch released: the inertia of everything that turns
+    /// with the reducer output. Each push's window starts once the shaft
+    /// has moved [`PUSH_CONTACT_RAD`] (the backlash closed) and
+    /// [`PUSH_SETTLE_S`] more, and ends at 80 % of the velocity maximum.
+    fn inertia(&mut self) -> Step<()> {
+        let Some(friction) = self.out.motor_friction else {
+            self.out
+                .fit_failures
+                .push("inertia: needs the friction phase's figures".into());
+            return Ok(());
+        };
+        let breakaway = friction
+            .stiction_nm
+            .map_or(friction.coulomb_nm.value, |s| s.value)
+            .max(friction.coulomb_nm.value);
+        let v_stop = 0.95 * self.options.max_velocity_rad_s;
+        let zero = SetPoint::Torque { torque_nm: 0.0 };
+        self.enable(DriveMode::Torque)?;
+        let mut pushes = Vec::new();
+        for extra_nm in PUSH_ABOVE_BREAKAWAY_NM {
+            let level = (breakaway + extra_nm).min(self.options.max_torque_nm);
+            for dir in [1.0, -1.0, 1.0, -1.0] {
+                self.come_to_rest()?;
+                let sp = SetPoint::Torque {
+                    torque_nm: (dir * level) as f32,
+                };
+                let start = self.driven(sp, None)?.shaft_angle_rad;
+                let (mut samples, mut torques) = (Vec::new(), Vec::new());
+                let mut in_contact = None;
+                for _ in 0..frames(PUSH_MAX_S) {
+                    let t = self.driven(sp, None)?;
+                    let moved = dir * f64::from(t.shaft_angle_rad - start);
+                    if in_contact.is_none() && moved > PUSH_CONTACT_RAD {
+                        in_contact = Some(t.time_us);
+                    }
+                    if let Some(t0_us) = in_contact
+                        && t.time_us.saturating_sub(t0_us) as f64 * 1e-6 >= PUSH_SETTLE_S
+                    {
+                        samples.push((t.time_us as f64 * 1e-6, f64::from(t.shaft_angle_rad)));
+                        torques.push(self.drive_torque_nm(&t));
+                    }
+                    if dir * f64::from(t.motor_velocity_rad_s) >= v_stop {
+                        break;
+                    }
+                }
+                for _ in 0..frames(0.5) {
+                    self.driven(zero, None)?;
+                }
+                if !torques.is_empty() {
+                    pushes.push(Push {
+                        torque_nm: torques.iter().sum::<f64>() / torques.len() as f64,
+                        samples,
+                    });
+                }
+            }
+        }
+        self.disable()?;
+        match inertia_fit(&pushes, friction.viscous_nm_s_per_rad.value) {
+            Ok(f) => {
+                self.out.total_inertia_kg_m2 = Some(f.inertia_kg_m2);
+                self.out.raw.inertia = Some(f);
+            }
+            Err(e) => self.fit_failed("inertia", e),
+        }
         Ok(())
     }
 
@@ -909,6 +993,15 @@ impl Sequencer<'_> {
             let rel = ((k.std / k.value).powi(2) + (2.0 * f.std / f.value).powi(2)).sqrt();
             self.out.motor_side_inertia_kg_m2 = Some(Estimate::new(j, j * rel));
         }
+        if let (Some(total), Some(j1)) = (
+            self.out.total_inertia_kg_m2,
+            self.out.motor_side_inertia_kg_m2,
+        ) {
+            self.out.shaft_side_inertia_kg_m2 = Some(Estimate::new(
+                total.value - j1.value,
+                total.std.hypot(j1.std),
+            ));
+        }
     }
 }
 
@@ -942,6 +1035,15 @@ fn command_value(c: &DriveCommand) -> f64 {
 }
 
 const STICTION_RAMP_NM_S: f64 = 0.5;
+/// The inertia phase's torques above the drive side's breakaway, N·m.
+const PUSH_ABOVE_BREAKAWAY_NM: [f64; 2] = [0.05, 0.15];
+/// Longest push, s.
+const PUSH_MAX_S: f64 = 0.6;
+/// The shaft's travel that shows the backlash closed, rad.
+const PUSH_CONTACT_RAD: f64 = 0.01;
+/// Time after contact before a push's window starts (the impact rings
+/// down), s.
+const PUSH_SETTLE_S: f64 = 0.03;
 const SPRING_RAMP_NM_S: f64 = 4.0;
 
 fn frames(seconds: f64) -> usize {

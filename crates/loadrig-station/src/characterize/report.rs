@@ -34,6 +34,8 @@ pub struct KnownRig {
     pub offset_nm: f64,
     pub noise_std_nm: f64,
     pub motor_side_inertia_kg_m2: f64,
+    pub total_inertia_kg_m2: f64,
+    pub shaft_side_inertia_kg_m2: f64,
 }
 
 impl KnownRig {
@@ -55,6 +57,8 @@ impl KnownRig {
             offset_nm: rig.torque_sensor.offset_nm,
             noise_std_nm: rig.torque_sensor.noise_std_nm,
             motor_side_inertia_kg_m2: rig.motor_side_inertia_kg_m2(),
+            total_inertia_kg_m2: rig.motor_side_inertia_kg_m2() + rig.shaft_side_inertia_kg_m2(),
+            shaft_side_inertia_kg_m2: rig.shaft_side_inertia_kg_m2(),
         }
     }
 }
@@ -422,6 +426,20 @@ pub fn rows(c: &Characterization, known: Option<&KnownRig>) -> Vec<Row> {
             1e3,
             c.motor_side_inertia_kg_m2,
             t(|k| k.motor_side_inertia_kg_m2),
+        ),
+        r(
+            "total inertia (clutch released)",
+            "g·m²",
+            1e3,
+            c.total_inertia_kg_m2,
+            t(|k| k.total_inertia_kg_m2),
+        ),
+        r(
+            "shaft-side inertia",
+            "g·m²",
+            1e3,
+            c.shaft_side_inertia_kg_m2,
+            t(|k| k.shaft_side_inertia_kg_m2),
         ),
         r(
             "transducer offset",

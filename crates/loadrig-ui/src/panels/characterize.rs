@@ -219,9 +219,9 @@ impl CharacterizePanel {
         ui.heading("Characterize the rig");
         ui.label(
             "A fixed sequence within the device's limits and the maxima below: transducer zero \
-             and noise, friction (clutch released), stiction, the position loop's response, \
-             stiffness and backlash (clutch holding), the torsional mode, the torque loop's \
-             response. About 90 s of rig time. The live session ends while it runs.",
+             and noise, friction (clutch released), stiction, the inertia, the position loop's \
+             response, stiffness and backlash (clutch holding), the torsional mode, the torque \
+             loop's response. About 95 s of rig time. The live session ends while it runs.",
         );
         let running = self.running();
         ui.add_enabled_ui(!running, |ui| {
