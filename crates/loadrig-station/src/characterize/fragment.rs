@@ -82,28 +82,19 @@ pub fn rig_fragment(c: &Characterization, base: &RigParams, extends: &str) -> St
         if base.clutch.mounted && rest > 0.0 {
             let _ = writeln!(
                 s,
-                "[clutch]
-# shaft-side inertia J2 = {:.3e} ± {:.1e} kg·m² from the pushes less J1, less the shaft's
-                 rotor_inertia_kg_m2 = {rest:.4e}
-",
+                "[clutch]\n# shaft-side inertia J2 = {:.3e} ± {:.1e} kg·m² from the pushes less J1, less the shaft's\n\
+                 rotor_inertia_kg_m2 = {rest:.4e}\n",
                 j2.value, j2.std
             );
         } else if j2.value > 0.0 {
             let _ = writeln!(
                 s,
-                "[shaft]
-# shaft-side inertia J2 = {:.3e} ± {:.1e} kg·m², all on the shaft
-                 inertia_kg_m2 = {:.4e}
-",
+                "[shaft]\n# shaft-side inertia J2 = {:.3e} ± {:.1e} kg·m², all on the shaft\n\
+                 inertia_kg_m2 = {:.4e}\n",
                 j2.value, j2.std, j2.value
             );
             if base.clutch.mounted {
-                let _ = writeln!(
-                    s,
-                    "[clutch]
-rotor_inertia_kg_m2 = 0.0
-"
-                );
+                let _ = writeln!(s, "[clutch]\nrotor_inertia_kg_m2 = 0.0\n");
             }
         }
     }
