@@ -254,9 +254,10 @@ fn the_fragment_loads_as_a_rig_with_the_identified_values() {
 fn the_shaft_sides_inertia_is_told_apart_across_the_clutch_catalogue_range() {
     // The clutch rotor is an estimate (2e-3 kg·m²; catalogues 1e-3 to
     // 1.3e-2), and the shipped VS-PID chatters at 1e-3: the sequence must
-    // tell such rigs apart.
+    // tell such rigs apart, and run to the end on the heaviest (whose
+    // position-loop excitation is scaled down by the identified inertia).
     let mut found = Vec::new();
-    for rotor_kg_m2 in [1.0e-3, 5.0e-3] {
+    for rotor_kg_m2 in [1.0e-3, 5.0e-3, 1.3e-2] {
         let mut sim = sim(1.0);
         sim.rig.clutch.rotor_inertia_kg_m2 = rotor_kg_m2;
         let c = run(&sim, 1);
@@ -270,7 +271,16 @@ fn the_shaft_sides_inertia_is_told_apart_across_the_clutch_catalogue_range() {
             &mut f,
         );
         assert!(f.is_empty(), "rotor {rotor_kg_m2} kg·m²: {f:?}");
+        let l = c.position_loop.as_ref().expect("position loop measured");
+        assert!(
+            l.bandwidth_hz.is_some(),
+            "rotor {rotor_kg_m2}: {:?}",
+            l.bandwidth_hz
+        );
         found.push(c.shaft_side_inertia_kg_m2.expect("J2").value);
     }
-    assert!(found[1] > 3.0 * found[0], "{found:?}");
+    assert!(
+        found[1] > 3.0 * found[0] && found[2] > 2.0 * found[1],
+        "{found:?}"
+    );
 }

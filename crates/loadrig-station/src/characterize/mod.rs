@@ -841,7 +841,12 @@ impl Sequencer<'_> {
 
     fn position_loop(&mut self) -> Step<()> {
         let config = self.options.gains.pd;
-        let ms = Multisine::log_spaced(2000, TELEMETRY_PERIOD_S, 0.5, 100.0, 30, 0.1);
+        // The reference's amplitude, scaled down for a rig heavier than the
+        // one it was chosen on (see EXCITATION_DESIGN_INERTIA_KG_M2).
+        let scale = self.out.total_inertia_kg_m2.map_or(1.0, |j| {
+            (EXCITATION_DESIGN_INERTIA_KG_M2 / j.value).clamp(0.1, 1.0)
+        });
+        let ms = Multisine::log_spaced(2000, TELEMETRY_PERIOD_S, 0.5, 100.0, 30, 0.1 * scale);
         // The loop broken at the PD's torque output.
         let inj = Multisine::log_spaced(2000, TELEMETRY_PERIOD_S, 0.5, 100.0, 30, 3.0);
         self.out.position_loop = self.measure_loop(
@@ -1035,6 +1040,14 @@ fn command_value(c: &DriveCommand) -> f64 {
 }
 
 const STICTION_RAMP_NM_S: f64 = 0.5;
+/// The inertia (reducer output, clutch released) the position loop's
+/// 0.1 rad reference multisine was chosen on: the rig file's HT04 rig, J1 +
+/// J2 ≈ 4.6e-3 kg·m². On a heavier rig the same amplitude demands more
+/// torque and the teeth strike harder across the backlash (with a 1.3e-2
+/// kg·m² clutch rotor the transducer over-ranged and the drive tripped), so
+/// the amplitude is scaled by this over the identified total inertia, never
+/// up, and not below a tenth.
+const EXCITATION_DESIGN_INERTIA_KG_M2: f64 = 4.6e-3;
 /// The inertia phase's torques above the drive side's breakaway, N·m.
 const PUSH_ABOVE_BREAKAWAY_NM: [f64; 2] = [0.05, 0.15];
 /// Longest push, s.
