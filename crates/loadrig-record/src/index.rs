@@ -82,7 +82,7 @@ impl IndexedRecording {
         let (summary_start, footer_at) = reader::summary_bounds(bytes)
             .ok_or_else(|| no_index("the file has no summary: it was not finished"))?;
 
-        let mut reading = Reading::new(path);
+        let mut reading = Reading::new(path, ChannelKind::ALL);
         let mut declarations = Vec::new();
         let mut chunks = Vec::new();
         let mut metadata_at = Vec::new();
@@ -247,11 +247,7 @@ impl IndexedRecording {
     /// channel list). A damaged chunk is skipped: the others are read, and
     /// [`ReadStatus::damage`](crate::ReadStatus::damage) names the first.
     pub fn read_range(&self, t0_s: f64, t1_s: f64, channels: &[ChannelKind]) -> Recording {
-        let mut reading = Reading::new(&self.head.path);
-        reading.decode = [false; crate::records::CHANNEL_COUNT];
-        for c in channels {
-            reading.decode[c.index()] = true;
-        }
+        let mut reading = Reading::new(&self.head.path, channels);
         let bytes: &[u8] = &self.map;
         for (opcode, body) in &self.declarations {
             // Parsed once already when the file was opened.

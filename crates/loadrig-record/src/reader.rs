@@ -142,11 +142,7 @@ impl Recording {
                 },
             });
         }
-        let mut reading = Reading::new(path);
-        reading.decode = [false; CHANNEL_COUNT];
-        for c in channels {
-            reading.decode[c.index()] = true;
-        }
+        let mut reading = Reading::new(path, channels);
         reading.recording.status.summary_present = summary_present(bytes);
 
         match read_data_section(bytes, &mut reading) {
@@ -214,12 +210,17 @@ pub(crate) struct Reading {
     records_after_header: u64,
     /// The channels whose messages are decoded (by [`ChannelKind::index`]);
     /// the others are counted only.
-    pub(crate) decode: [bool; CHANNEL_COUNT],
+    decode: [bool; CHANNEL_COUNT],
 }
 
 impl Reading {
-    /// A read of the file at `path` from nothing.
-    pub(crate) fn new(path: &Path) -> Reading {
+    /// A read of the file at `path` from nothing, decoding the messages of
+    /// `channels` (the others are counted only).
+    pub(crate) fn new(path: &Path, channels: &[ChannelKind]) -> Reading {
+        let mut decode = [false; CHANNEL_COUNT];
+        for c in channels {
+            decode[c.index()] = true;
+        }
         Reading {
             recording: Recording {
                 path: path.to_path_buf(),
@@ -228,7 +229,7 @@ impl Reading {
             channels: HashMap::new(),
             schemas: HashMap::new(),
             records_after_header: 0,
-            decode: [true; CHANNEL_COUNT],
+            decode,
         }
     }
 }

@@ -659,7 +659,8 @@ impl Sequencer<'_> {
     /// both ways, clutch released: the inertia of everything that turns
     /// with the reducer output. Each push's window starts once the shaft
     /// has moved [`PUSH_CONTACT_RAD`] (the backlash closed) and
-    /// [`PUSH_SETTLE_S`] more, and ends at 80 % of the velocity maximum.
+    /// [`PUSH_SETTLE_S`] more, and ends at 95 % of the velocity maximum
+    /// (or after [`PUSH_MAX_S`]).
     fn inertia(&mut self) -> Step<()> {
         let Some(friction) = self.out.motor_friction else {
             self.out

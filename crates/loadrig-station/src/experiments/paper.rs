@@ -889,9 +889,10 @@ fn hold_jobs(
 ) -> Vec<(String, bool, Job)> {
     let mut out = Vec::new();
     for (name, c) in [("PD", &g.pd), ("VS-PID", &g.vs_pid)] {
+        let template = position_jobs(sim, c).swap_remove(0);
         for &(mounted, inertia_kg_m2) in cases {
             for &d in targets_deg {
-                let mut j = position_jobs(sim, c).swap_remove(0);
+                let mut j = template.clone();
                 j.setup.sim.rig.clutch.mounted = mounted;
                 j.setup.sim.rig.clutch.rotor_inertia_kg_m2 = inertia_kg_m2;
                 j.target = TargetSpec::AngleStep {
@@ -929,52 +930,51 @@ fn hold_spread(
     let count_rad = 2.0 * PI / f64::from(sim.rig.shaft.encoder_counts_per_rev);
     let dead_zone_counts = proportional_stiffness_nm_per_rad(&first.controller)
         .map_or(f64::NAN, |k| hold_nm / k / count_rad);
-    let mut out = HoldSpread {
+    // Each finished run's hold; the runs the device stopped are counted.
+    let mut holds = Vec::with_capacity(jobs.len());
+    let (mut trips, mut first_trip) = (0, None);
+    for ((_, _, job), r) in jobs.iter().zip(runs) {
+        match r {
+            Ok(t) => {
+                holds.push(
+                    hold_ripple(name, *mounted, job, t).map_err(|e| RunError::Job {
+                        job: job.describe(),
+                        source: Box::new(metric_err(e)),
+                    })?,
+                )
+            }
+            Err(e) => {
+                trips += 1;
+                first_trip.get_or_insert_with(|| format!("{}: {e}", job.describe()));
+            }
+        }
+    }
+    // The first of the largest deviations.
+    let worst = holds.iter().reduce(|a, b| {
+        if b.shaft_max_dev_counts > a.shaft_max_dev_counts {
+            b
+        } else {
+            a
+        }
+    });
+    let mut devs: Vec<f64> = holds.iter().map(|h| h.shaft_max_dev_counts).collect();
+    devs.sort_by(f64::total_cmp);
+    let largest = |f: fn(&HoldRipple) -> f64| holds.iter().map(f).fold(0.0, f64::max);
+    Ok(HoldSpread {
         controller: name.clone(),
         clutch_mounted: *mounted,
         clutch_rotor_inertia_kg_m2: mounted.then_some(sim.rig.clutch.rotor_inertia_kg_m2),
         targets: jobs.len(),
-        trips: 0,
-        first_trip: None,
-        targets_over_one_count: 0,
-        shaft_median_dev_counts: f64::NAN,
-        shaft_max_dev_counts: f64::NAN,
-        worst_target_deg: f64::NAN,
-        torque_rms_max_nm: 0.0,
-        torque_rms_true_max_nm: 0.0,
+        trips,
+        first_trip,
+        targets_over_one_count: devs.iter().filter(|&&d| d > 1.0).count(),
+        shaft_median_dev_counts: devs.get(devs.len() / 2).copied().unwrap_or(f64::NAN),
+        shaft_max_dev_counts: worst.map_or(f64::NAN, |h| h.shaft_max_dev_counts),
+        worst_target_deg: worst.map_or(f64::NAN, |h| h.target_deg),
+        torque_rms_max_nm: largest(|h| h.torque_rms_nm),
+        torque_rms_true_max_nm: largest(|h| h.torque_rms_true_nm),
         dead_zone_counts,
-    };
-    let mut devs = Vec::with_capacity(jobs.len());
-    for ((_, _, job), r) in jobs.iter().zip(runs) {
-        let t = match r {
-            Ok(t) => t,
-            Err(e) => {
-                out.trips += 1;
-                out.first_trip
-                    .get_or_insert_with(|| format!("{}: {e}", job.describe()));
-                continue;
-            }
-        };
-        let h = hold_ripple(name, *mounted, job, t).map_err(|e| RunError::Job {
-            job: job.describe(),
-            source: Box::new(metric_err(e)),
-        })?;
-        if h.shaft_max_dev_counts > 1.0 {
-            out.targets_over_one_count += 1;
-        }
-        if out.shaft_max_dev_counts.is_nan() || h.shaft_max_dev_counts > out.shaft_max_dev_counts {
-            out.shaft_max_dev_counts = h.shaft_max_dev_counts;
-            out.worst_target_deg = h.target_deg;
-        }
-        out.torque_rms_max_nm = out.torque_rms_max_nm.max(h.torque_rms_nm);
-        out.torque_rms_true_max_nm = out.torque_rms_true_max_nm.max(h.torque_rms_true_nm);
-        devs.push(h.shaft_max_dev_counts);
-    }
-    if !devs.is_empty() {
-        devs.sort_by(f64::total_cmp);
-        out.shaft_median_dev_counts = devs[devs.len() / 2];
-    }
-    Ok(out)
+    })
 }
 
 /// How quiet a position controller holds its target over the run's last
