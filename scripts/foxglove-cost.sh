@@ -12,7 +12,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 runs=${1:-3}
 cargo build --release --quiet
-cargo build --release --quiet -p loadrig-station --example foxglove_subscribe
+cargo build --release --quiet -p loadrig-foxglove --example foxglove_subscribe
 bin=target/release/loadrig
 client=target/release/examples/foxglove_subscribe
 out=$(mktemp -d)

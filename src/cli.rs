@@ -1,11 +1,12 @@
 //! The `loadrig` command line: one file per subcommand under `cli/`; the
-//! libraries do the work (`loadrig_station`, `loadrig_ui` for `gui`).
+//! libraries do the work (`loadrig_session`, `loadrig_lab`, `loadrig_analysis`, `loadrig_foxglove`; `loadrig_ui` for `gui`).
 
 use clap::{Parser, Subcommand};
 
 pub use gui::GuiArgs;
 
 mod characterize;
+mod cpu;
 mod gui;
 mod ports;
 mod relay;

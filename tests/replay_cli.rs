@@ -8,10 +8,10 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use loadrig_lab::experiments::record_trace_with;
 use loadrig_record::{RecorderOptions, SessionMetadata};
+use loadrig_session::gains::GainSets;
 use loadrig_sim::RigParams;
-use loadrig_station::experiments::gains::GainSets;
-use loadrig_station::experiments::record_trace_with;
 
 mod common;
 

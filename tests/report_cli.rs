@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use loadrig_station::experiments::record_trace;
+use loadrig_lab::experiments::record_trace;
 
 mod common;
 

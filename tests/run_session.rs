@@ -10,15 +10,16 @@ use std::sync::mpsc::{self, Receiver};
 use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
+use loadrig_analysis::report::Report;
 use loadrig_link::{ConnectOptions, Link, LinkError, SerialTransport};
 use loadrig_proto::{DeviceMsg, DriveState, PROTOCOL_VERSION, fault};
 use loadrig_record::Recording;
-use loadrig_sim::{SimConfig, start_simulated_pty};
-use loadrig_station::experiments::gains::GainSets;
-use loadrig_station::report::Report;
-use loadrig_station::session::{
-    Command, ControlMode, EventKind, Port, Session, SessionConfig, SessionEvent, SessionState,
+use loadrig_session::gains::GainSets;
+use loadrig_session::{
+    Command, ControlMode, CoreCommand, EventKind, Port, Session, SessionConfig, SessionEvent,
+    SessionState,
 };
+use loadrig_sim::{SimConfig, start_simulated_pty};
 
 static PTY: Mutex<()> = Mutex::new(());
 
@@ -499,7 +500,7 @@ fn armed_position_session(dir: &Path, path: &str) -> Option<(Session, Receiver<S
         .expect("connect");
     let deadline = Instant::now() + Duration::from_secs(2);
     loop {
-        match session.request(Command::Arm, wait) {
+        match session.request(CoreCommand::Arm, wait) {
             Ok(()) => break,
             Err(_) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(50)),
             Err(e) => panic!("cannot arm: {e}"),
@@ -626,7 +627,7 @@ fn the_device_watchdog_disables_the_drive_of_a_silent_host() {
             "cleared without the operator: {kinds:?}"
         );
         session
-            .request(Command::ClearFault, Duration::from_secs(5))
+            .request(CoreCommand::ClearFault, Duration::from_secs(5))
             .expect("the operator clears the trip");
         let cleared = Instant::now() + Duration::from_secs(3);
         while !kinds.contains(&EventKind::FaultCleared) {

@@ -4,7 +4,7 @@
 
 use std::process::Command;
 
-use loadrig_station::experiments::gains::GainSets;
+use loadrig_session::gains::GainSets;
 
 #[test]
 fn ports_json_lists_the_simulated_rig_first() {

@@ -1,4 +1,4 @@
-//! `loadrig characterize`: identify the rig (see `loadrig_station::characterize` for
+//! `loadrig characterize`: identify the rig (see `loadrig_lab::characterize` for
 //! the sequence), print or write the results, record the run.
 
 use std::path::{Path, PathBuf};
@@ -8,10 +8,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::{Context, bail};
 use loadrig_sim::SimConfig;
 
-use loadrig_station::characterize::job::{self, JobRig};
-use loadrig_station::characterize::report::{KnownRig, rows, write_report};
-use loadrig_station::characterize::{Characterization, Options, fragment};
-use loadrig_station::experiments::gains::GainSets;
+use loadrig_lab::characterize::job::{self, JobRig};
+use loadrig_lab::characterize::report::{KnownRig, rows, write_report};
+use loadrig_lab::characterize::{Characterization, Options, fragment};
+use loadrig_session::gains::GainSets;
 
 #[derive(Debug, clap::Args)]
 #[command(group(clap::ArgGroup::new("device").required(true).args(["lockstep", "sim", "port"])))]
@@ -27,7 +27,7 @@ pub struct CharacterizeArgs {
     #[arg(long, value_name = "PATH")]
     pub port: Option<String>,
     /// Baud rate of --port.
-    #[arg(long, default_value_t = loadrig_station::session::DEFAULT_BAUD)]
+    #[arg(long, default_value_t = loadrig_session::DEFAULT_BAUD)]
     pub baud: u32,
     /// Rig file (or fragment): the simulated rig, and for every rig the
     /// motor's torque constant and encoder resolution the fits need.
@@ -104,7 +104,7 @@ pub fn run(args: CharacterizeArgs) -> anyhow::Result<()> {
             eprintln!("warning: Ctrl-C will not stop the sequence cleanly: {e}");
         }
     }
-    let mut progress = |p: loadrig_station::characterize::Progress| {
+    let mut progress = |p: loadrig_lab::characterize::Progress| {
         if p.index < p.count {
             eprintln!(
                 "[{}/{}] {} (rig time {:.1} s)",
@@ -155,7 +155,7 @@ pub fn run(args: CharacterizeArgs) -> anyhow::Result<()> {
 
     match job::record(
         &c,
-        &loadrig_station::dirs::recordings_dir(args.log_dir.as_deref()),
+        &loadrig_session::dirs::recordings_dir(args.log_dir.as_deref()),
         &rig_toml,
         &json_text,
     ) {

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use loadrig_station::session::ControlMode;
+use loadrig_session::ControlMode;
 
 #[derive(Debug, Clone, Default, clap::Args)]
 #[command(group(clap::ArgGroup::new("device").args(["sim", "port", "no_connect"])))]

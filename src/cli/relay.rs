@@ -30,7 +30,7 @@ pub struct RelayArgs {
     #[arg(long, value_name = "PATH")]
     pub port: Option<String>,
     /// Baud rate of --to and --port.
-    #[arg(long, default_value_t = loadrig_station::session::DEFAULT_BAUD)]
+    #[arg(long, default_value_t = loadrig_session::DEFAULT_BAUD)]
     pub baud: u32,
     /// Probability per byte that one of its bits is inverted.
     #[arg(long, value_name = "P", default_value_t = 0.0)]

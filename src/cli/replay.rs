@@ -7,8 +7,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 use loadrig_record::Recording;
 
-use loadrig_station::experiments::replay::replay_recording;
-use loadrig_station::report::Report;
+use loadrig_analysis::report::Report;
+use loadrig_lab::experiments::replay::replay_recording;
 
 #[derive(Debug, clap::Args)]
 pub struct ReplayArgs {

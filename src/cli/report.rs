@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 
-use loadrig_station::report::{
+use loadrig_analysis::report::{
     DEFAULT_HOLD_S, DEFAULT_MIN_SEGMENT_S, LinkFigures, Quantity, Report, ReportOptions,
 };
 

@@ -8,11 +8,11 @@ use std::path::PathBuf;
 use anyhow::Context;
 use loadrig_sim::SimConfig;
 
-use loadrig_station::experiments::gains::GainSets;
-use loadrig_station::experiments::paper::{
+use loadrig_lab::experiments::paper::{
     self, Options, Reproduction, TorqueHold, paper_figures as pf,
 };
-use loadrig_station::experiments::plots;
+use loadrig_lab::experiments::plots;
+use loadrig_session::gains::GainSets;
 
 #[derive(Debug, clap::Args)]
 pub struct ReproduceArgs {

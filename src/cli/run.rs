@@ -1,5 +1,5 @@
 //! `loadrig run`: one headless run in real time on the session runtime
-//! (`loadrig_station::session`): connect, prepare (clutch and tare for torque
+//! (`loadrig_session`): connect, prepare (clutch and tare for torque
 //! loading), arm, follow a target or a profile for `--duration` seconds,
 //! disarm, and print the paper-style error figures of the recording.
 
@@ -14,13 +14,13 @@ use loadrig_control::profile_file::{parse_profile_csv, parse_profile_toml};
 use loadrig_control::{ProfileDefinition, Quantity, Target};
 use loadrig_sim::{RigParams, SimConfig};
 
-use loadrig_station::cpu;
-use loadrig_station::experiments::gains::GainSets;
-use loadrig_station::experiments::paper::{CLUTCH_HOLD_NM, CLUTCH_SETTLE_S};
-use loadrig_station::report::Report;
-use loadrig_station::session::{
-    Command, CommandError, ControlMode, EventKind, Port, Session, SessionConfig, SessionEvent,
-    Snapshot,
+use super::cpu;
+use loadrig_analysis::report::Report;
+use loadrig_lab::experiments::paper::{CLUTCH_HOLD_NM, CLUTCH_SETTLE_S};
+use loadrig_session::gains::GainSets;
+use loadrig_session::{
+    Command, CommandError, ControlMode, CoreCommand, EventKind, Port, Session, SessionConfig,
+    SessionEvent, Snapshot,
 };
 
 #[derive(Debug, clap::Args)]
@@ -35,7 +35,7 @@ pub struct RunArgs {
     #[arg(long, value_name = "PATH")]
     pub port: Option<String>,
     /// Baud rate of --port.
-    #[arg(long, default_value_t = loadrig_station::session::DEFAULT_BAUD)]
+    #[arg(long, default_value_t = loadrig_session::DEFAULT_BAUD)]
     pub baud: u32,
     /// The controller.
     #[arg(long, value_parser = ["position-pd", "position-vspid", "torque-arc"])]
@@ -149,10 +149,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             })?,
             None => SimConfig::ht04(),
         };
-        Port::Simulated {
-            config: Box::new(config),
-            seed: args.seed,
-        }
+        loadrig_lab::builtin::simulated_port(config, args.seed)
     } else {
         Port::Serial {
             path: args.port.clone().unwrap_or_default(),
@@ -180,12 +177,12 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             String::new()
         }
     });
-    config.recording.log_dir = loadrig_station::dirs::recordings_dir(args.log_dir.as_deref());
+    config.recording.log_dir = loadrig_session::dirs::recordings_dir(args.log_dir.as_deref());
     config.recording.path = args.record.clone();
     config.live_capacity = 0;
     let bridge = match &args.foxglove {
         Some(addr) => {
-            let (mirror, bridge) = loadrig_station::foxglove::start_with_mirror(addr)?;
+            let (mirror, bridge) = loadrig_foxglove::start_with_mirror(addr)?;
             config.recording.options.mirror = Some(mirror);
             eprintln!("Foxglove bridge on ws://{}", bridge.local_addr());
             Some(bridge)
@@ -212,7 +209,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
 
     let result = drive(&session, &mut out, &args, mode, profile);
     // Whatever happened: drive off, recording finished.
-    let _ = session.request(Command::Disarm, REQUEST_TIMEOUT);
+    let _ = session.request(CoreCommand::Disarm, REQUEST_TIMEOUT);
     let recording_path = session.recording_path().to_path_buf();
     let report = session
         .shutdown()
@@ -362,7 +359,7 @@ fn drive(
     if let Some(torque_nm) = clutch {
         session
             .request(
-                Command::SetClutch {
+                CoreCommand::SetClutch {
                     engaged: true,
                     torque_nm,
                 },
@@ -379,7 +376,7 @@ fn drive(
     }
     if mode.is_torque() {
         session
-            .request(Command::Tare, REQUEST_TIMEOUT)
+            .request(CoreCommand::Tare, REQUEST_TIMEOUT)
             .map_err(|e| not_ready("cannot tare the transducer", e))?;
         if !out.pump(session, Instant::now() + Duration::from_millis(50)) {
             return Ok(RunOutcome::stopped());
@@ -388,7 +385,7 @@ fn drive(
     // The device may still be acknowledging the drive mode: retry briefly.
     let arm_deadline = Instant::now() + Duration::from_secs(2);
     loop {
-        match session.request(Command::Arm, REQUEST_TIMEOUT) {
+        match session.request(CoreCommand::Arm, REQUEST_TIMEOUT) {
             Ok(()) => break,
             Err(CommandError::NotReady { .. }) if Instant::now() < arm_deadline => {
                 if !out.pump(session, Instant::now() + Duration::from_millis(50)) {
@@ -402,11 +399,11 @@ fn drive(
     let cpu_before = cpu::sample();
     out.armed_at = Some(armed_at);
     let target = if let Some(deg) = args.target_deg {
-        Command::SetTargetDeg(deg)
+        CoreCommand::SetTargetDeg(deg)
     } else if let Some(nm) = args.target_nm {
-        Command::SetTargetTorqueNm(nm)
+        CoreCommand::SetTargetTorqueNm(nm)
     } else if let Some((name, definition, text)) = profile {
-        Command::StartProfile {
+        CoreCommand::StartProfile {
             name,
             definition,
             text,

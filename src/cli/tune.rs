@@ -6,8 +6,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 use loadrig_sim::SimConfig;
 
-use loadrig_station::experiments::gains::GainSets;
-use loadrig_station::experiments::tune::{self, Tunable};
+use loadrig_lab::experiments::tune::{self, Tunable};
+use loadrig_session::gains::GainSets;
 
 /// The names `tune` takes (clap checks the argument against them before
 /// the map runs, so the map's fallback is never used).
@@ -52,7 +52,7 @@ pub fn run(args: TuneArgs) -> anyhow::Result<()> {
     // The sweep tunes `device`: put the gains of the rig's lower-loop
     // strategy there, and back after.
     let strategy = sim.device.lower_loop;
-    let start = start.swap_device(strategy);
+    let start = start.swap_device(loadrig_lab::builtin::device_loop(strategy));
     println!("device lower loop: {}", strategy.as_str());
     let started = std::time::Instant::now();
     // Each step as it is found (a sweep takes seconds to minutes).
@@ -79,9 +79,9 @@ pub fn run(args: TuneArgs) -> anyhow::Result<()> {
         threads,
         &mut progress,
     );
-    let best = best.swap_device(strategy);
+    let best = best.swap_device(loadrig_lab::builtin::device_loop(strategy));
     println!("\nbest cost {cost:.5}; gains:");
-    let shown = best.swap_device(strategy);
+    let shown = best.swap_device(loadrig_lab::builtin::device_loop(strategy));
     for p in tune::params(args.controller) {
         println!("  {:<30} = {:.6}", p.name, (p.get)(&shown));
     }

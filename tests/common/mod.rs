@@ -5,10 +5,10 @@
 
 use std::path::PathBuf;
 
+use loadrig_lab::experiments::Trace;
+use loadrig_lab::experiments::paper::{self, TargetSpec};
+use loadrig_session::gains::GainSets;
 use loadrig_sim::SimConfig;
-use loadrig_station::experiments::Trace;
-use loadrig_station::experiments::gains::GainSets;
-use loadrig_station::experiments::paper::{self, TargetSpec};
 
 /// A fresh, empty folder `<target tmp>/<suite>/<pid>-<name>`.
 pub fn tmp_dir(suite: &str, name: &str) -> PathBuf {

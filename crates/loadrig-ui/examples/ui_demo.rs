@@ -11,11 +11,11 @@
 use std::path::PathBuf;
 
 use anyhow::Context as _;
+use loadrig_lab::experiments::paper::{self, run_jobs};
+use loadrig_lab::experiments::record_trace;
+use loadrig_session::gains::GainSets;
+use loadrig_session::{ArcLower, ControlMode, CoreCommand};
 use loadrig_sim::SimConfig;
-use loadrig_station::experiments::gains::GainSets;
-use loadrig_station::experiments::paper::{self, run_jobs};
-use loadrig_station::experiments::record_trace;
-use loadrig_station::session::{ArcLower, Command, ControlMode};
 use loadrig_ui::panels::review::Slot;
 use loadrig_ui::{AppOptions, RunOptions, StationApp, View};
 
@@ -82,7 +82,7 @@ fn main() -> anyhow::Result<()> {
                 let plan = [(1.5, 0), (2.0, 1), (6.0, 2), (10.0, 3)];
                 while step < plan.len() && t >= plan[step].0 {
                     match plan[step].1 {
-                        0 => a.send(Command::Arm),
+                        0 => a.send(CoreCommand::Arm),
                         1 => {
                             a.panels.operate.target_deg = "100".into();
                             go_angle(a);
@@ -115,17 +115,17 @@ fn main() -> anyhow::Result<()> {
                 let plan = [1.0, 3.0, 3.5, 4.0];
                 while step < plan.len() && t >= plan[step] {
                     match step {
-                        0 => a.send(Command::SetClutch {
+                        0 => a.send(CoreCommand::SetClutch {
                             engaged: true,
                             torque_nm: 15.0,
                         }),
-                        1 => a.send(Command::Tare),
-                        2 => a.send(Command::Arm),
+                        1 => a.send(CoreCommand::Tare),
+                        2 => a.send(CoreCommand::Arm),
                         _ => {
                             if let Ok(definition) = a.panels.profile.editor.definition() {
                                 let name = a.panels.profile.editor.name.clone();
                                 let text = a.panels.profile.editor.to_toml().unwrap_or_default();
-                                a.send(Command::StartProfile {
+                                a.send(CoreCommand::StartProfile {
                                     name,
                                     definition,
                                     text,

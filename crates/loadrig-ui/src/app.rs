@@ -9,12 +9,12 @@ use std::sync::mpsc::Receiver;
 use std::time::{Duration, Instant};
 
 use egui::{Key, Ui};
-use loadrig_sim::SimConfig;
-use loadrig_station::experiments::gains::GainSets;
-use loadrig_station::session::{
+use loadrig_session::gains::GainSets;
+use loadrig_session::{
     ArcLower, Command, ControlMode, EventKind, LiveSample, Session, SessionConfig, SessionEvent,
     SessionState, Snapshot,
 };
+use loadrig_sim::SimConfig;
 
 use crate::history::History;
 use crate::panels::connection::ConnectionState;
@@ -25,7 +25,7 @@ use crate::signals::{self, Row};
 #[derive(Debug, Clone)]
 pub struct AppOptions {
     /// Where sessions are recorded and review looks (default:
-    /// [`loadrig_station::dirs::recordings_dir`]).
+    /// [`loadrig_session::dirs::recordings_dir`]).
     pub logs_dir: PathBuf,
     /// The gain set at the start: a folder of the six gain files, or None
     /// for the shipped set compiled in (the default: the same gains as
@@ -77,12 +77,12 @@ pub struct AppOptions {
 
 impl Default for AppOptions {
     fn default() -> Self {
-        let logs_dir = loadrig_station::dirs::recordings_dir(None);
+        let logs_dir = loadrig_session::dirs::recordings_dir(None);
         AppOptions {
-            export_dir: loadrig_station::dirs::exports_dir(&logs_dir),
+            export_dir: loadrig_session::dirs::exports_dir(&logs_dir),
             logs_dir,
             gains_dir: None,
-            presets_dir: loadrig_station::dirs::presets_dir(),
+            presets_dir: loadrig_session::dirs::presets_dir(),
             profiles_dir: "configs/profiles".into(),
             mode: ControlMode::PositionVsPid,
             sim_seed: 1,
@@ -375,7 +375,7 @@ impl StationApp {
     }
 
     /// Queue a command; a stopped session is an error message.
-    pub fn send(&mut self, command: Command) {
+    pub fn send(&mut self, command: impl Into<Command>) {
         self.context().send(command);
     }
 

@@ -101,7 +101,7 @@ pub struct GuiOptions {
     pub baud: Option<u32>,
     /// Open without connecting.
     pub no_connect: bool,
-    pub mode: Option<loadrig_station::session::ControlMode>,
+    pub mode: Option<loadrig_session::ControlMode>,
     pub log_dir: Option<std::path::PathBuf>,
     pub gains: Option<std::path::PathBuf>,
     pub rig: Option<std::path::PathBuf>,
@@ -130,8 +130,8 @@ pub fn run_gui(args: GuiOptions) -> anyhow::Result<()> {
         }
         None => remember::Remembered::default(),
     };
-    app.logs_dir = loadrig_station::dirs::recordings_dir(args.log_dir.as_deref());
-    app.export_dir = loadrig_station::dirs::exports_dir(&app.logs_dir);
+    app.logs_dir = loadrig_session::dirs::recordings_dir(args.log_dir.as_deref());
+    app.export_dir = loadrig_session::dirs::exports_dir(&app.logs_dir);
     if args.gains.is_some() {
         app.gains_dir = args.gains.clone();
     }
@@ -146,7 +146,7 @@ pub fn run_gui(args: GuiOptions) -> anyhow::Result<()> {
     let baud = args
         .baud
         .or(remembered.baud)
-        .unwrap_or(loadrig_station::session::DEFAULT_BAUD);
+        .unwrap_or(loadrig_session::DEFAULT_BAUD);
     if args.no_connect {
         app.auto_connect = false;
     } else if let Some(port) = &args.port {

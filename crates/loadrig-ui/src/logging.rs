@@ -80,7 +80,7 @@ impl<S: Subscriber> Layer<S> for MessagesLayer {
 /// The log file's default place: the platform's state directory (data
 /// directory where there is none), else None.
 pub fn default_log_file() -> Option<PathBuf> {
-    Some(loadrig_station::dirs::state_dir()?.join("loadrig.log"))
+    Some(loadrig_session::dirs::state_dir()?.join("loadrig.log"))
 }
 
 /// Install the window's subscriber: the log file (appended; its folder

@@ -235,7 +235,7 @@ impl ProfileEditor {
             .collect()
     }
 
-    /// What `Command::StartProfile` carries (start: the present target).
+    /// What `CoreCommand::StartProfile` carries (start: the present target).
     pub fn definition(&self) -> Result<ProfileDefinition, RowError> {
         let segments = self.segments()?;
         Ok(ProfileDefinition {

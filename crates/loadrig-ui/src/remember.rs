@@ -7,7 +7,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use loadrig_station::session::ControlMode;
+use loadrig_session::ControlMode;
 use serde::{Deserialize, Serialize};
 
 use crate::app::{StationApp, View};
@@ -76,7 +76,7 @@ impl Layout {
 
 /// The file's default place, if the platform has a state folder.
 pub fn default_path() -> Option<PathBuf> {
-    Some(loadrig_station::dirs::state_dir()?.join("window.toml"))
+    Some(loadrig_session::dirs::state_dir()?.join("window.toml"))
 }
 
 impl Remembered {

@@ -6,9 +6,9 @@ use std::sync::Arc;
 use std::sync::mpsc::{Receiver, TryRecvError, channel};
 use std::time::SystemTime;
 
+use loadrig_analysis::report::Report;
 use loadrig_record::overview::{Overview, OverviewSignal};
 use loadrig_record::{ChannelKind, IndexedRecording, Recording};
-use loadrig_station::report::Report;
 use plotters::prelude::*;
 
 use crate::history::History;
@@ -528,7 +528,7 @@ fn draw_png(
         return Err("the visible range is empty".into());
     }
     let (w, h) = (1200u32, 800u32);
-    let mut canvas = loadrig_station::png_canvas::PngCanvas::new(path, (w, h));
+    let mut canvas = loadrig_analysis::png_canvas::PngCanvas::new(path, (w, h));
     {
         let root = canvas.root();
         root.fill(&WHITE)?;

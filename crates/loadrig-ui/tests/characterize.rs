@@ -9,7 +9,7 @@ mod common;
 use std::time::Duration;
 
 use egui_kittest::kittest::Queryable;
-use loadrig_station::session::ControlMode;
+use loadrig_session::ControlMode;
 use loadrig_ui::StationApp;
 
 use common::*;
@@ -48,7 +48,7 @@ fn characterize_from_the_window_and_save_the_report() {
         .as_deref()
         .expect("result");
     assert!(c.stopped.is_none(), "{:?}", c.stopped);
-    assert_eq!(c.completed, loadrig_station::characterize::PHASES);
+    assert_eq!(c.completed, loadrig_lab::characterize::PHASES);
     assert!(shows(&h, "characterization finished"));
     assert!(shows(&h, "stiffness"));
     assert!(shows(&h, "N·m/rad"));
@@ -88,9 +88,9 @@ fn characterize_from_the_window_and_save_the_report() {
 /// the notes say what the replay could not take from the recording.
 #[test]
 fn what_if_replays_a_with_other_gains_as_b() {
+    use loadrig_lab::experiments::paper::{self, TargetSpec};
     use loadrig_record::{RecorderOptions, SessionMetadata};
-    use loadrig_station::experiments::gains::GainSets;
-    use loadrig_station::experiments::paper::{self, TargetSpec};
+    use loadrig_session::gains::GainSets;
     use loadrig_ui::View;
     use loadrig_ui::panels::review::Slot;
 
@@ -115,7 +115,7 @@ fn what_if_replays_a_with_other_gains_as_b() {
     let rec = dir.path().join("a.mcap");
     let mut meta = SessionMetadata::new("torque-arc");
     meta.rig_config_toml = loadrig_sim::RigParams::ht04_toml().to_string();
-    loadrig_station::experiments::record_trace_with(&trace, &rec, meta, RecorderOptions::default())
+    loadrig_lab::experiments::record_trace_with(&trace, &rec, meta, RecorderOptions::default())
         .expect("recorded");
     let mut soft = g;
     if let Some(u) = soft.arc.upper.as_mut() {

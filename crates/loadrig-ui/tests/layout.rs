@@ -4,7 +4,7 @@
 mod common;
 
 use common::*;
-use loadrig_station::session::ControlMode;
+use loadrig_session::ControlMode;
 use loadrig_ui::StationApp;
 use loadrig_ui::remember::Layout;
 

@@ -8,7 +8,7 @@ use std::time::Duration;
 use egui::Key;
 use egui_kittest::kittest::Queryable;
 use loadrig_control::LowerConfig;
-use loadrig_station::session::{ArcLower, ControlMode, SessionState};
+use loadrig_session::{ArcLower, ControlMode, SessionState};
 use loadrig_ui::StationApp;
 use loadrig_ui::signals::col;
 

@@ -3,7 +3,7 @@
 
 mod common;
 
-use loadrig_station::session::ControlMode;
+use loadrig_session::ControlMode;
 use loadrig_ui::StationApp;
 use loadrig_ui::app::Level;
 use loadrig_ui::logging::MessagesLayer;

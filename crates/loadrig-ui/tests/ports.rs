@@ -5,7 +5,7 @@
 mod common;
 
 use loadrig_link::PortEntry;
-use loadrig_station::session::ControlMode;
+use loadrig_session::ControlMode;
 use loadrig_ui::StationApp;
 
 use common::*;

@@ -12,7 +12,7 @@ use std::time::Duration;
 use common::*;
 use egui_kittest::kittest::Queryable;
 use loadrig_record::{Recorder, RecorderOptions, SessionMetadata, SetPointSample, TelemetrySample};
-use loadrig_station::session::ControlMode;
+use loadrig_session::ControlMode;
 use loadrig_ui::StationApp;
 use loadrig_ui::signals::col;
 

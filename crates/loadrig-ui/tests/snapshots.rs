@@ -14,11 +14,11 @@ use std::time::Duration;
 
 use egui_kittest::SnapshotOptions;
 use egui_kittest::kittest::Queryable;
+use loadrig_lab::experiments::paper::{self, run_jobs};
+use loadrig_lab::experiments::record_trace;
+use loadrig_session::ControlMode;
+use loadrig_session::gains::GainSets;
 use loadrig_sim::SimConfig;
-use loadrig_station::experiments::gains::GainSets;
-use loadrig_station::experiments::paper::{self, run_jobs};
-use loadrig_station::experiments::record_trace;
-use loadrig_station::session::ControlMode;
 use loadrig_ui::panels::review::Slot;
 use loadrig_ui::{StationApp, View};
 

@@ -12,11 +12,11 @@ use std::path::PathBuf;
 
 use egui::{Color32, RichText, Ui};
 use egui_plot::{Legend, Line, Plot, PlotPoints, Points};
-use loadrig_station::characterize::job::{Job, JobRig, JobUpdate};
-use loadrig_station::characterize::report::{KnownRig, rows, write_report};
-use loadrig_station::characterize::{Characterization, Options, PHASES, Progress, fragment};
-use loadrig_station::session::Port;
+use loadrig_lab::characterize::job::{Job, JobRig, JobUpdate};
+use loadrig_lab::characterize::report::{KnownRig, rows, write_report};
+use loadrig_lab::characterize::{Characterization, Options, PHASES, Progress, fragment};
 
+use crate::panels::connection::PortChoice;
 use crate::panels::{PanelContext, PanelView};
 
 /// The characterize view: the maxima typed, the sequence running, its
@@ -149,15 +149,11 @@ impl CharacterizePanel {
             }
         };
         let rig = match port {
-            Port::Simulated { config, seed } if self.real_time => {
+            PortChoice::Simulated { config, seed } if self.real_time => {
                 JobRig::SimulatedPty { sim: config, seed }
             }
-            Port::Simulated { config, seed } => JobRig::Lockstep { sim: config, seed },
-            Port::Serial { path, baud } => JobRig::Serial { path, baud },
-            Port::Opener { name, .. } => {
-                self.message = Some(Err(format!("cannot characterize over {name}")));
-                return;
-            }
+            PortChoice::Simulated { config, seed } => JobRig::Lockstep { sim: config, seed },
+            PortChoice::Serial { path, baud } => JobRig::Serial { path, baud },
         };
         let sim = ctx.options.sim_config.rig.clone();
         let options = Options {
@@ -167,12 +163,9 @@ impl CharacterizePanel {
             ..Options::for_rig(&sim, *ctx.gain_sets)
         };
         // The drive is the sequence's now: end the live session first.
-        let was_connected = ctx.snapshot.is_some_and(|s| {
-            !matches!(
-                s.state,
-                loadrig_station::session::SessionState::Disconnected
-            )
-        });
+        let was_connected = ctx
+            .snapshot
+            .is_some_and(|s| !matches!(s.state, loadrig_session::SessionState::Disconnected));
         match ctx.end_session() {
             Some(path) => ctx.info(format!(
                 "live session ended for characterization (recorded to {})",

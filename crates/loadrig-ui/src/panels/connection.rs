@@ -6,9 +6,43 @@ use std::time::{Duration, Instant};
 
 use egui::{RichText, Ui};
 use loadrig_link::PortEntry;
-use loadrig_station::session::{Command, Port, SessionState};
+use loadrig_session::{Command, Port, SessionState};
 
 use crate::app::AppOptions;
+
+/// What the connection panel's fields select: the built-in simulated rig
+/// or a serial port.
+pub enum PortChoice {
+    /// The built-in simulated rig with these parameters and noise seed.
+    Simulated {
+        config: Box<loadrig_sim::SimConfig>,
+        seed: u64,
+    },
+    /// A serial port.
+    Serial { path: String, baud: u32 },
+}
+
+impl PortChoice {
+    /// The session's port for it.
+    pub fn into_port(self) -> Port {
+        match self {
+            PortChoice::Simulated { config, seed } => {
+                loadrig_lab::builtin::simulated_port(*config, seed)
+            }
+            PortChoice::Serial { path, baud } => Port::Serial { path, baud },
+        }
+    }
+
+    /// For messages.
+    pub fn describe(&self) -> String {
+        match self {
+            PortChoice::Simulated { seed, .. } => {
+                format!("the built-in simulated rig (seed {seed})")
+            }
+            PortChoice::Serial { path, baud } => format!("{path} at {baud} baud"),
+        }
+    }
+}
 use crate::panels::{PanelContext, PanelView};
 
 /// How often the port list is read again while disconnected.
@@ -43,11 +77,7 @@ impl ConnectionState {
                 path.clone(),
                 baud.to_string(),
             ),
-            None => (
-                0,
-                String::new(),
-                loadrig_station::session::DEFAULT_BAUD.to_string(),
-            ),
+            None => (0, String::new(), loadrig_session::DEFAULT_BAUD.to_string()),
         };
         ConnectionState {
             ports,
@@ -70,20 +100,20 @@ impl ConnectionState {
 
     /// The port the fields describe (the simulated rig as `options` set
     /// it), or what is wrong with them.
-    pub fn selected_port(&self, options: &AppOptions) -> Result<Port, String> {
+    pub fn selected_port(&self, options: &AppOptions) -> Result<PortChoice, String> {
         let baud = self.baud.trim();
         let baud: u32 = baud.parse().ok().filter(|b| *b > 0).ok_or_else(|| {
             format!("the baud rate {baud:?} is not a whole number above 0: type e.g. 921600")
         })?;
         match self.selected_path() {
-            None => Ok(Port::Simulated {
+            None => Ok(PortChoice::Simulated {
                 config: Box::new(options.sim_config.clone()),
                 seed: options.sim_seed,
             }),
             Some(path) if path.is_empty() => {
                 Err("type the path of the serial port (e.g. /dev/ttyACM0 or /dev/pts/3)".into())
             }
-            Some(path) => Ok(Port::Serial { path, baud }),
+            Some(path) => Ok(PortChoice::Serial { path, baud }),
         }
     }
 
@@ -201,7 +231,7 @@ impl PanelView for ConnectionPanel {
 }
 
 /// The port and the device's handshake, once connected.
-fn handshake(ui: &mut Ui, s: &loadrig_station::session::Snapshot) {
+fn handshake(ui: &mut Ui, s: &loadrig_session::Snapshot) {
     if let Some(port) = &s.port {
         ui.weak(port.to_string());
     }

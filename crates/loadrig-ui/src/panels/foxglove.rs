@@ -1,13 +1,13 @@
 //! The Foxglove switch: serve the session's channels live over the
-//! Foxglove WebSocket protocol (`loadrig_station::foxglove`), fed from the
+//! Foxglove WebSocket protocol (`loadrig_foxglove`), fed from the
 //! recorder's mirror, never from the control thread.
 
 use std::sync::atomic::Ordering;
 use std::sync::mpsc::Receiver;
 
 use egui::Ui;
+use loadrig_foxglove::{Bridge, MIRROR_CAPACITY};
 use loadrig_record::{Mirror, Record};
-use loadrig_station::foxglove::{Bridge, MIRROR_CAPACITY};
 
 use crate::panels::{PanelContext, PanelView};
 

@@ -1,5 +1,5 @@
 //! Gains: a slider with a numeric field for every gain of the controllers
-//! in use, applied live (`Command::SetGains`, recorded by the session as a
+//! in use, applied live (`CoreCommand::SetGains`, recorded by the session as a
 //! gain change) when a slider is released or a value typed; reset to the
 //! shipped defaults; presets saved to and loaded from the presets folder
 //! (the platform's config directory), the shipped files offered read-only.
@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 
 use egui::{Color32, Ui};
 use loadrig_control::{ChainConfig, LowerConfig};
-use loadrig_station::experiments::gains::{DeviceGainsFile, GainSets, ServoGainsToml};
-use loadrig_station::session::{Command, ControlMode, GainUpdate};
+use loadrig_session::gains::{DeviceGainsFile, GainSets, ServoGainsToml};
+use loadrig_session::{ControlMode, CoreCommand, GainUpdate};
 
 use crate::panels::{PanelContext, PanelView};
 
@@ -422,7 +422,7 @@ pub const SHIPPED_NAMES: [&str; 6] = ["pd", "vs_pid", "arc", "device", "arc_pd",
 
 /// The shipped gain files, compiled in (read-only: the same the CLI uses).
 pub fn shipped_files() -> [(&'static str, &'static str); 6] {
-    use loadrig_station::experiments::gains as g;
+    use loadrig_session::gains as g;
     [
         ("pd.toml", g::PD_TOML),
         ("vs_pid.toml", g::VS_PID_TOML),
@@ -543,7 +543,7 @@ impl GainsPanel {
             Ok(u) => {
                 self.applied = self.gains;
                 self.message = Some(Ok("applied".into()));
-                ctx.send(Command::SetGains(Box::new(u)));
+                ctx.send(CoreCommand::SetGains(Box::new(u)));
             }
             Err(e) => self.message = Some(Err(format!("not applied: {e}"))),
         }

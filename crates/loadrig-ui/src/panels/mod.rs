@@ -20,8 +20,8 @@ pub mod xy;
 use std::path::PathBuf;
 
 use egui::Ui;
-use loadrig_station::experiments::gains::GainSets;
-use loadrig_station::session::{Command, ControlMode, Port, Session, Snapshot};
+use loadrig_session::gains::GainSets;
+use loadrig_session::{Command, ControlMode, CoreCommand, Session, Snapshot};
 
 use crate::app::{AppOptions, FrameStats, Messages, View};
 use crate::history::History;
@@ -77,11 +77,12 @@ pub struct PanelContext<'a> {
 impl PanelContext<'_> {
     /// Queue a command to the session; a stopped session is an error
     /// message.
-    pub fn send(&mut self, command: Command) {
+    pub fn send(&mut self, command: impl Into<Command>) {
+        let command = command.into();
         let name = command.name();
         let result = match &*self.session {
             Some(s) => s.send(command),
-            None => Err(loadrig_station::session::CommandError::Stopped),
+            None => Err(loadrig_session::CommandError::Stopped),
         };
         if let Err(e) = result {
             self.messages.error(format!("{name}: {e}"));
@@ -94,7 +95,7 @@ impl PanelContext<'_> {
         match &*self.session {
             Some(s) => {
                 let running = s.estop();
-                let _ = s.send(Command::EStop);
+                let _ = s.send(CoreCommand::EStop);
                 if running {
                     self.messages.error("E-STOP pressed: sent to the device, latched until you clear it (the top bar says when the device confirms it)");
                 } else {
@@ -109,7 +110,7 @@ impl PanelContext<'_> {
 
     /// The port the connection panel's fields describe, or what is wrong
     /// with them.
-    pub fn selected_port(&self) -> Result<Port, String> {
+    pub fn selected_port(&self) -> Result<connection::PortChoice, String> {
         self.connection.selected_port(self.options)
     }
 
@@ -118,7 +119,7 @@ impl PanelContext<'_> {
         match self.selected_port() {
             Ok(port) => {
                 self.info(format!("connecting to {}", port.describe()));
-                self.send(Command::Connect(port));
+                self.send(Command::Connect(port.into_port()));
             }
             Err(e) => self.error(e),
         }

@@ -3,7 +3,7 @@
 //! the clutch and the tare.
 
 use egui::{Color32, RichText, Ui};
-use loadrig_station::session::{Command, ControlMode, SessionState};
+use loadrig_session::{ControlMode, CoreCommand, SessionState};
 
 use crate::app::{MODES, mode_label};
 use crate::panels::{PanelContext, PanelView};
@@ -48,11 +48,11 @@ impl OperatePanel {
 
     /// The command for the typed angle target, or None with the field's
     /// error shown.
-    pub fn angle_command(&mut self) -> Option<Command> {
+    pub fn angle_command(&mut self) -> Option<CoreCommand> {
         match parse_number(&self.target_deg, "target angle", "degrees") {
             Ok(deg) => {
                 self.field_error = None;
-                Some(Command::SetTargetDeg(deg))
+                Some(CoreCommand::SetTargetDeg(deg))
             }
             Err(e) => {
                 self.field_error = Some(e);
@@ -63,11 +63,11 @@ impl OperatePanel {
 
     /// The command for the typed torque target, or None with the field's
     /// error shown.
-    pub fn torque_command(&mut self) -> Option<Command> {
+    pub fn torque_command(&mut self) -> Option<CoreCommand> {
         match parse_number(&self.target_nm, "target torque", "N·m") {
             Ok(nm) => {
                 self.field_error = None;
-                Some(Command::SetTargetTorqueNm(nm))
+                Some(CoreCommand::SetTargetTorqueNm(nm))
             }
             Err(e) => {
                 self.field_error = Some(e);
@@ -119,7 +119,7 @@ impl PanelView for OperatePanel {
                     .response
                     .labelled_by(l.id);
                 if self.mode != before {
-                    ctx.send(Command::SetMode(self.mode));
+                    ctx.send(CoreCommand::SetMode(self.mode));
                 }
             });
         });
@@ -139,13 +139,13 @@ impl PanelView for OperatePanel {
             };
             if armed {
                 if ui.button("Disarm").clicked() {
-                    ctx.send(Command::Disarm);
+                    ctx.send(CoreCommand::Disarm);
                 }
             } else if ui
                 .add_enabled(connected, egui::Button::new("Arm"))
                 .clicked()
             {
-                ctx.send(Command::Arm);
+                ctx.send(CoreCommand::Arm);
             }
             ui.label(RichText::new(text).color(color).strong());
         });
@@ -186,7 +186,7 @@ impl PanelView for OperatePanel {
                         p.name, p.elapsed_s, p.duration_s
                     ));
                     if ui.button("Stop profile").clicked() {
-                        ctx.send(Command::StopProfile);
+                        ctx.send(CoreCommand::StopProfile);
                     }
                 });
             }
@@ -242,7 +242,7 @@ impl OperatePanel {
                     .add_enabled(!armed, egui::Button::new("Release"))
                     .clicked()
                 {
-                    ctx.send(Command::SetClutch {
+                    ctx.send(CoreCommand::SetClutch {
                         engaged: false,
                         torque_nm: 0.0,
                     });
@@ -254,7 +254,7 @@ impl OperatePanel {
                 match parse_number(&self.clutch_nm, "clutch torque", "N·m") {
                     Ok(t) => {
                         self.field_error = None;
-                        ctx.send(Command::SetClutch {
+                        ctx.send(CoreCommand::SetClutch {
                             engaged: true,
                             torque_nm: t,
                         });
@@ -278,7 +278,7 @@ impl OperatePanel {
                 .on_hover_text("Take the present torque reading as zero (disarmed, shaft at rest)")
                 .clicked()
             {
-                ctx.send(Command::Tare);
+                ctx.send(CoreCommand::Tare);
             }
             ui.label(if tared {
                 "tared"
@@ -292,7 +292,7 @@ impl OperatePanel {
                 )
                 .clicked()
             {
-                ctx.send(Command::ZeroMotor);
+                ctx.send(CoreCommand::ZeroMotor);
             }
         });
         ui.horizontal(|ui| {

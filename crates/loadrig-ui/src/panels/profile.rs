@@ -6,7 +6,7 @@
 use egui::{Color32, Ui};
 use egui_plot::{HLine, Line, Plot, PlotPoints, Points};
 use loadrig_control::{Quantity, Target};
-use loadrig_station::session::{Command, ControlMode, Snapshot};
+use loadrig_session::{ControlMode, CoreCommand, Snapshot};
 
 use crate::dialog::PendingPick;
 use crate::panels::{PanelContext, PanelView};
@@ -50,7 +50,7 @@ fn start_value(q: Quantity, snapshot: Option<&Snapshot>) -> f64 {
 fn limits(q: Quantity, ctx: &PanelContext<'_>) -> Option<loadrig_control::ProfileLimits> {
     let l = ctx.snapshot?.limits?;
     // The session's own defaults for the approach of angle targets and the torque slew.
-    let cfg = loadrig_station::session::SessionConfig::new(ctx.mode, *ctx.gain_sets);
+    let cfg = loadrig_session::SessionConfig::new(ctx.mode, *ctx.gain_sets);
     Some(l.profile_limits(q, &cfg.angle_motion, cfg.torque_slew_nm_per_s))
 }
 
@@ -256,7 +256,7 @@ impl PanelView for ProfilePanel {
                         let name = ed.name.clone();
                         // What Save would write: attached to the recording.
                         let text = ed.to_toml().unwrap_or_default();
-                        ctx.send(Command::StartProfile {
+                        ctx.send(CoreCommand::StartProfile {
                             name,
                             definition,
                             text,
@@ -269,7 +269,7 @@ impl PanelView for ProfilePanel {
                 ui.weak("arm to start");
             }
             if ctx.snapshot.is_some_and(|s| s.profile.is_some()) && ui.button("Stop").clicked() {
-                ctx.send(Command::StopProfile);
+                ctx.send(CoreCommand::StopProfile);
             }
         });
         if let Some(p) = problem {

@@ -1,13 +1,13 @@
 //! Review: the recordings in `logs/` (or any file), their metadata, their
 //! channels on one synchronised time cursor, an overlay of a second
 //! recording, the paper-style error table and step metrics
-//! (`loadrig_station::report`), and exports of the visible range (CSV, PNG).
+//! (`loadrig_analysis::report`), and exports of the visible range (CSV, PNG).
 
 use std::path::{Path, PathBuf};
 
 use egui::{Color32, Ui};
 
-use loadrig_station::experiments::replay::{Replayed, replay_to_file};
+use loadrig_lab::experiments::replay::{Replayed, replay_to_file};
 
 use crate::panels::plots::{self, PlotView, Trace};
 use crate::panels::{PanelContext, PanelView};

@@ -3,7 +3,7 @@
 //! with the latest message so that errors are seen in the window.
 
 use egui::{Color32, RichText, Ui};
-use loadrig_station::session::{Command, SessionState};
+use loadrig_session::{Command, CoreCommand, SessionState};
 
 use crate::app::{Level, View};
 use crate::panels::{PanelContext, PanelView};
@@ -91,7 +91,7 @@ impl PanelView for TopBar {
                     ui.label(RichText::new(text).color(Color32::RED).strong())
                         .on_hover_text(hover);
                     if ui.button("Clear fault / e-stop").clicked() {
-                        ctx.send(Command::ClearFault);
+                        ctx.send(CoreCommand::ClearFault);
                     }
                 }
                 ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {

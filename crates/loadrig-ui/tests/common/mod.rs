@@ -8,7 +8,7 @@ use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use egui_kittest::Harness;
-use loadrig_station::session::ControlMode;
+use loadrig_session::ControlMode;
 use loadrig_ui::{AppOptions, StationApp};
 
 /// The live tests run the simulated rig in real time on a pty: one at a

@@ -1,0 +1,8 @@
+//! The figures of a loading run, from plain SI series: [`metrics`] (levels
+//! at constant targets, hold windows, step metrics, summaries), the
+//! [`report`] of a recording (the same figures from an MCAP file alone),
+//! and [`png_canvas`], the PNG surface the plots are drawn on.
+
+pub mod metrics;
+pub mod png_canvas;
+pub mod report;

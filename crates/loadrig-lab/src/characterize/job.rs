@@ -1,0 +1,211 @@
+//! The sequence on a thread of its own, for the window: progress and the
+//! result come back over a channel, an abort is one flag. The run is
+//! recorded when it ends (finished, aborted or failed).
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, Sender, channel};
+use std::thread::JoinHandle;
+
+use loadrig_link::SerialTransport;
+use loadrig_sim::SimConfig;
+use loadrig_sim::start_simulated_pty;
+
+use super::io::{LinkIo, LockstepIo, RigIo};
+use super::report::KnownRig;
+use super::{Characterization, Options, Progress, characterize, record};
+
+/// Where a job runs.
+#[derive(Debug, Clone)]
+pub enum JobRig {
+    /// The simulated rig in virtual time.
+    Lockstep { sim: Box<SimConfig>, seed: u64 },
+    /// The simulated rig on a pseudo-terminal in real time.
+    SimulatedPty { sim: Box<SimConfig>, seed: u64 },
+    /// A serial port.
+    Serial { path: String, baud: u32 },
+}
+
+impl JobRig {
+    pub fn describe(&self) -> String {
+        match self {
+            JobRig::Lockstep { seed, .. } => {
+                format!("the simulated rig in virtual time (seed {seed})")
+            }
+            JobRig::SimulatedPty { seed, .. } => {
+                format!("the simulated rig in real time (seed {seed})")
+            }
+            JobRig::Serial { path, .. } => format!("the rig on {path}"),
+        }
+    }
+
+    /// The rig file's values, where the rig is simulated.
+    pub fn known(&self) -> Option<KnownRig> {
+        match self {
+            JobRig::Lockstep { sim, .. } | JobRig::SimulatedPty { sim, .. } => {
+                Some(KnownRig::from_rig(&sim.rig))
+            }
+            JobRig::Serial { .. } => None,
+        }
+    }
+}
+
+/// What a job reports.
+#[derive(Debug)]
+pub enum JobUpdate {
+    Progress(Progress),
+    /// The run ended: its results and where it was recorded (or why not).
+    Done {
+        result: Box<Characterization>,
+        recording: Result<PathBuf, String>,
+    },
+}
+
+/// A running characterization.
+pub struct Job {
+    abort: Arc<AtomicBool>,
+    rx: Receiver<JobUpdate>,
+    thread: Option<JoinHandle<()>>,
+    spawn_failed: bool,
+    pub source: String,
+    pub known: Option<KnownRig>,
+}
+
+impl Job {
+    /// Start the sequence on `rig`; the recording goes to `log_dir` with
+    /// `rig_toml` (the rig file's text) in its metadata.
+    pub fn start(rig: JobRig, options: Options, log_dir: PathBuf, rig_toml: String) -> Job {
+        let abort = Arc::new(AtomicBool::new(false));
+        let (tx, rx) = channel();
+        let source = rig.describe();
+        let known = rig.known();
+        let flag = abort.clone();
+        let thread = std::thread::Builder::new()
+            .name("characterize".into())
+            .spawn(move || run(rig, &options, &flag, &tx, &log_dir, &rig_toml))
+            .ok();
+        Job {
+            abort,
+            rx,
+            spawn_failed: thread.is_none(),
+            thread,
+            source,
+            known,
+        }
+    }
+
+    /// Ask the sequence to stop (drive off, clutch released, results kept).
+    pub fn abort(&self) {
+        self.abort.store(true, Ordering::SeqCst);
+    }
+
+    /// What arrived since the last call (never blocks).
+    pub fn poll(&mut self) -> Vec<JobUpdate> {
+        let updates: Vec<JobUpdate> = self.rx.try_iter().collect();
+        if updates.iter().any(|u| matches!(u, JobUpdate::Done { .. }))
+            && let Some(t) = self.thread.take()
+        {
+            let _ = t.join();
+        }
+        updates
+    }
+
+    /// Whether the thread could not even start (then no update comes).
+    pub fn failed_to_start(&self) -> bool {
+        self.spawn_failed
+    }
+}
+
+impl Drop for Job {
+    fn drop(&mut self) {
+        self.abort();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn run(
+    rig: JobRig,
+    options: &Options,
+    abort: &Arc<AtomicBool>,
+    tx: &Sender<JobUpdate>,
+    log_dir: &std::path::Path,
+    rig_toml: &str,
+) {
+    let c = rig.run(options, abort, &mut |p: Progress| {
+        let _ = tx.send(JobUpdate::Progress(p));
+    });
+    let recording = serde_json::to_string_pretty(&c)
+        .map_err(|e| e.to_string())
+        .and_then(|json| record(&c, log_dir, rig_toml, &json));
+    let _ = tx.send(JobUpdate::Done {
+        result: Box::new(c),
+        recording,
+    });
+}
+
+impl JobRig {
+    /// Run the sequence here on this thread; `abort` stops it safely. A rig
+    /// that cannot be opened is a result stopped before its first phase.
+    pub fn run(
+        self,
+        options: &Options,
+        abort: &Arc<AtomicBool>,
+        progress: &mut dyn FnMut(Progress),
+    ) -> Characterization {
+        let failed = |why: String| Characterization {
+            stopped: Some(why),
+            ..Characterization::default()
+        };
+        let on_link = |t: SerialTransport, progress: &mut dyn FnMut(Progress)| {
+            let mut io = LinkIo::new(t, abort.clone());
+            characterize(&mut io as &mut dyn RigIo, options, progress)
+        };
+        match self {
+            JobRig::Lockstep { sim, seed } => match LockstepIo::new(&sim, seed) {
+                Ok(io) => {
+                    let flag = abort.clone();
+                    let mut io = io.with_abort(move || flag.load(Ordering::SeqCst));
+                    characterize(&mut io, options, progress)
+                }
+                Err(e) => failed(format!("the simulated rig cannot be built: {e}")),
+            },
+            JobRig::SimulatedPty { sim, seed } => match start_simulated_pty(*sim, seed) {
+                Ok(pty) => {
+                    match SerialTransport::open(&pty.path_str(), loadrig_session::DEFAULT_BAUD) {
+                        Ok(t) => on_link(t, progress),
+                        Err(e) => failed(format!("cannot open the simulated rig's pty: {e}")),
+                    }
+                }
+                Err(e) => failed(format!("cannot start the simulated rig: {e}")),
+            },
+            JobRig::Serial { path, baud } => match SerialTransport::open(&path, baud) {
+                Ok(t) => on_link(t, progress),
+                Err(e) => failed(format!(
+                    "cannot open {path}: {e}; `loadrig ports` lists the ports"
+                )),
+            },
+        }
+    }
+}
+
+/// Record `c` to a new `<time>-characterize.mcap` in `log_dir` (created if
+/// missing), with `rig_toml` and the results `json` in its metadata.
+pub fn record(
+    c: &Characterization,
+    log_dir: &std::path::Path,
+    rig_toml: &str,
+    json: &str,
+) -> Result<PathBuf, String> {
+    if c.frames.is_empty() {
+        return Err("nothing to record: no frame was received".into());
+    }
+    std::fs::create_dir_all(log_dir)
+        .map_err(|e| format!("cannot create the log folder {}: {e}", log_dir.display()))?;
+    let path = loadrig_record::default_path(log_dir, "characterize");
+    record::record_run(c, &path, rig_toml, json)
+        .map(|s| s.path)
+        .map_err(|e| format!("the run could not be recorded to {}: {e}", path.display()))
+}

@@ -1,0 +1,277 @@
+//! The tuned gain sets in `configs/gains/`, one per controller, and how the
+//! torque experiments compose them.
+
+use std::path::Path;
+
+use loadrig_control::{ChainConfig, ConfigFileError, PositionFeedback};
+use loadrig_proto::ServoGains;
+
+/// The gain files the station ships (`configs/gains/*.toml`), embedded so
+/// that the binary works from any directory.
+pub const PD_TOML: &str = include_str!("../../../configs/gains/pd.toml");
+pub const VS_PID_TOML: &str = include_str!("../../../configs/gains/vs_pid.toml");
+pub const ARC_TOML: &str = include_str!("../../../configs/gains/arc.toml");
+pub const DEVICE_TOML: &str = include_str!("../../../configs/gains/device.toml");
+pub const ARC_PD_TOML: &str = include_str!("../../../configs/gains/arc_pd.toml");
+pub const ARC_VS_PID_TOML: &str = include_str!("../../../configs/gains/arc_vs_pid.toml");
+
+/// The device's lower-loop strategy, which has gains of its own
+/// ([`GainSets::device`], [`GainSets::device_cascade`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DeviceLoop {
+    /// The HT04's own PD on its rotor encoder (the default).
+    MotorPd,
+    /// The device's velocity and current cascade.
+    Cascade,
+}
+
+/// The device servo's gains as written in `configs/gains/device.toml`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DeviceGainsFile {
+    /// For the device's default lower loop, the HT04's own PD
+    /// (`lower_loop = "motor_pd"` in the rig file).
+    pub servo: ServoGainsToml,
+    /// For the cascade on the STM32 (`lower_loop = "cascade"`); absent:
+    /// `servo`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub servo_cascade: Option<ServoGainsToml>,
+}
+
+/// [`ServoGains`] with serde (the wire type has no TOML shape of its own).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServoGainsToml {
+    pub pos_kp_per_s: f64,
+    pub vel_kp_nm_s_per_rad: f64,
+    pub vel_ki_nm_per_rad: f64,
+    pub inertia_ff_kg_m2: f64,
+}
+
+impl ServoGainsToml {
+    /// From the wire form.
+    pub fn from_wire(g: &ServoGains) -> Self {
+        ServoGainsToml {
+            pos_kp_per_s: f64::from(g.pos_kp_per_s),
+            vel_kp_nm_s_per_rad: f64::from(g.vel_kp_nm_s_per_rad),
+            vel_ki_nm_per_rad: f64::from(g.vel_ki_nm_per_rad),
+            inertia_ff_kg_m2: f64::from(g.inertia_ff_kg_m2),
+        }
+    }
+
+    /// The wire form.
+    pub fn to_wire(&self) -> ServoGains {
+        ServoGains {
+            pos_kp_per_s: self.pos_kp_per_s as f32,
+            vel_kp_nm_s_per_rad: self.vel_kp_nm_s_per_rad as f32,
+            vel_ki_nm_per_rad: self.vel_ki_nm_per_rad as f32,
+            inertia_ff_kg_m2: self.inertia_ff_kg_m2 as f32,
+        }
+    }
+}
+
+/// One gain set per controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GainSets {
+    /// Conventional PD (position loading).
+    pub pd: ChainConfig,
+    /// Velocity-sensitive PID (position loading).
+    pub vs_pid: ChainConfig,
+    /// ARC + observer over the device's own servo loop (torque loading).
+    pub arc: ChainConfig,
+    /// The device's own servo loops with the motor's PD as lower loop.
+    pub device: ServoGainsToml,
+    /// The device's own servo loops as a cascade on the STM32.
+    pub device_cascade: ServoGainsToml,
+    /// PD as the ARC's lower loop (torque loading, figure 15).
+    pub arc_pd: ChainConfig,
+    /// VS-PID as the ARC's lower loop (torque loading, figure 15).
+    pub arc_vs_pid: ChainConfig,
+}
+
+/// Why a gain set could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum GainsError {
+    #[error("gain file {file}: {source}")]
+    File {
+        file: String,
+        source: ConfigFileError,
+    },
+    #[error("gain file {file}: {message}")]
+    Device { file: String, message: String },
+    #[error("gain file {file} has no [upper] table: the ARC set needs one")]
+    NoUpper { file: String },
+}
+
+impl GainSets {
+    /// Every controller slot holding `chain`, the device servo loops
+    /// `servo`: the gains of a session that runs one chain and never
+    /// changes its mode (the lockstep harness).
+    pub fn one_chain(chain: ChainConfig, servo: ServoGainsToml) -> Self {
+        GainSets {
+            pd: chain,
+            vs_pid: chain,
+            arc: chain,
+            device: servo,
+            device_cascade: servo,
+            arc_pd: chain,
+            arc_vs_pid: chain,
+        }
+    }
+
+    /// The shipped gain sets.
+    pub fn shipped() -> Result<Self, GainsError> {
+        Self::from_texts(
+            ("configs/gains/pd.toml", PD_TOML),
+            ("configs/gains/vs_pid.toml", VS_PID_TOML),
+            ("configs/gains/arc.toml", ARC_TOML),
+            ("configs/gains/device.toml", DEVICE_TOML),
+            ("configs/gains/arc_pd.toml", ARC_PD_TOML),
+            ("configs/gains/arc_vs_pid.toml", ARC_VS_PID_TOML),
+        )
+    }
+
+    /// Gain sets from a folder holding pd.toml, vs_pid.toml, arc.toml,
+    /// device.toml, arc_pd.toml and arc_vs_pid.toml.
+    pub fn load_dir(dir: &Path) -> Result<Self, GainsError> {
+        let read = |name: &str| {
+            let path = dir.join(name);
+            std::fs::read_to_string(&path).map_err(|e| GainsError::File {
+                file: path.display().to_string(),
+                source: ConfigFileError::Io {
+                    path: path.display().to_string(),
+                    message: e.to_string(),
+                },
+            })
+        };
+        let (pd, vs, arc) = (read("pd.toml")?, read("vs_pid.toml")?, read("arc.toml")?);
+        let dev = read("device.toml")?;
+        let (apd, avs) = (read("arc_pd.toml")?, read("arc_vs_pid.toml")?);
+        Self::from_texts(
+            ("pd.toml", &pd),
+            ("vs_pid.toml", &vs),
+            ("arc.toml", &arc),
+            ("device.toml", &dev),
+            ("arc_pd.toml", &apd),
+            ("arc_vs_pid.toml", &avs),
+        )
+    }
+
+    fn from_texts(
+        pd: (&str, &str),
+        vs: (&str, &str),
+        arc: (&str, &str),
+        dev: (&str, &str),
+        arc_pd: (&str, &str),
+        arc_vs_pid: (&str, &str),
+    ) -> Result<Self, GainsError> {
+        let parse = |(file, text): (&str, &str)| {
+            ChainConfig::from_toml_str(text).map_err(|source| GainsError::File {
+                file: file.to_string(),
+                source,
+            })
+        };
+        let device = toml::from_str::<DeviceGainsFile>(dev.1).map_err(|e| GainsError::Device {
+            file: dev.0.to_string(),
+            message: e.to_string(),
+        })?;
+        let sets = Self {
+            pd: parse(pd)?,
+            vs_pid: parse(vs)?,
+            arc: parse(arc)?,
+            device: device.servo,
+            device_cascade: device.servo_cascade.unwrap_or(device.servo),
+            arc_pd: parse(arc_pd)?,
+            arc_vs_pid: parse(arc_vs_pid)?,
+        };
+        if sets.arc.upper.is_none() {
+            return Err(GainsError::NoUpper {
+                file: arc.0.to_string(),
+            });
+        }
+        Ok(sets)
+    }
+
+    /// Write the six gain files into `dir` (created if missing), in the
+    /// form [`GainSets::load_dir`] reads; `header` goes on top of each as
+    /// comment lines (where the gains came from).
+    pub fn write_dir(&self, dir: &Path, header: &str) -> Result<(), GainsError> {
+        let io = |file: &Path, e: std::io::Error| GainsError::File {
+            file: file.display().to_string(),
+            source: ConfigFileError::Io {
+                path: file.display().to_string(),
+                message: e.to_string(),
+            },
+        };
+        std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
+        let comment: String = header.lines().map(|l| format!("# {l}\n")).collect();
+        let device = DeviceGainsFile {
+            servo: self.device,
+            servo_cascade: Some(self.device_cascade),
+        };
+        let files: [(&str, Result<String, toml::ser::Error>); 6] = [
+            ("pd.toml", toml::to_string(&self.pd)),
+            ("vs_pid.toml", toml::to_string(&self.vs_pid)),
+            ("arc.toml", toml::to_string(&self.arc)),
+            ("device.toml", toml::to_string(&device)),
+            ("arc_pd.toml", toml::to_string(&self.arc_pd)),
+            ("arc_vs_pid.toml", toml::to_string(&self.arc_vs_pid)),
+        ];
+        for (name, text) in files {
+            let path = dir.join(name);
+            let text = text.map_err(|e| GainsError::Device {
+                file: path.display().to_string(),
+                message: e.to_string(),
+            })?;
+            std::fs::write(&path, format!("{comment}{text}")).map_err(|e| io(&path, e))?;
+        }
+        Ok(())
+    }
+
+    /// The device servo's gains for a lower-loop strategy.
+    pub fn device_for(&self, strategy: DeviceLoop) -> ServoGainsToml {
+        match strategy {
+            DeviceLoop::MotorPd => self.device,
+            DeviceLoop::Cascade => self.device_cascade,
+        }
+    }
+
+    /// With the device gains of `strategy` in [`GainSets::device`] (the
+    /// sweep tunes that field), and back.
+    pub fn swap_device(mut self, strategy: DeviceLoop) -> Self {
+        if strategy == DeviceLoop::Cascade {
+            core::mem::swap(&mut self.device, &mut self.device_cascade);
+        }
+        self
+    }
+
+    /// ARC and its observer over a PC lower loop (the paper's figure 15):
+    /// `lower` is `arc_pd` or `arc_vs_pid`, tracking the reducer output angle.
+    pub fn arc_over(&self, lower: &ChainConfig) -> ChainConfig {
+        ChainConfig {
+            upper: self.arc.upper,
+            observer: self.arc.observer,
+            lower: lower.lower,
+            position_feedback: PositionFeedback::Motor,
+            max_dt_s: self.arc.max_dt_s,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn written_gain_files_load_back_as_the_same_sets() {
+        let mut g = GainSets::shipped().expect("shipped gains");
+        g.device_cascade.pos_kp_per_s *= 1.5;
+        let dir = std::env::temp_dir().join(format!("loadrig-gains-{}", std::process::id()));
+        g.write_dir(&dir, "a test\nof two lines").expect("written");
+        let back = GainSets::load_dir(&dir).expect("loads");
+        assert_eq!(back, g);
+        let pd = std::fs::read_to_string(dir.join("pd.toml")).expect("read");
+        assert!(pd.starts_with("# a test\n# of two lines\n"), "{pd}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
