@@ -63,6 +63,7 @@ impl IndexedRecording {
         // SAFETY: the map is read only, and a finished recording is not
         // modified by loadrig (the recorder creates a new file per session
         // and never reopens one); see the note above on other programs.
+        #[allow(unsafe_code)]
         let map = unsafe { memmap2::Mmap::map(&file) }.map_err(io)?;
         Self::from_map(path, map)
     }

@@ -916,6 +916,7 @@ fn metadata_cmd(name: String, metadata: BTreeMap<String, String>) -> Result<Cmd,
 /// control thread (a new file at a mode change) would otherwise compress
 /// and fsync at `SCHED_FIFO`, ahead of everything else on a two-core
 /// machine. Lowering a thread's priority needs no privilege.
+#[allow(unsafe_code)]
 pub fn normal_scheduling() {
     #[cfg(target_os = "linux")]
     {

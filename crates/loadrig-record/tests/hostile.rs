@@ -2,6 +2,8 @@
 //! CRC, a record cut short. Each gives a typed error (never a panic or an
 //! abort), and reading one allocates a bounded amount, measured by a
 //! counting allocator in this test binary.
+// Unsafe here only for a counting global allocator.
+#![allow(unsafe_code)]
 
 mod common;
 

@@ -2,6 +2,8 @@
 //! created from a real-time thread (the station's control thread starts a
 //! new file at a mode change).
 #![cfg(target_os = "linux")]
+// Unsafe here only for a real-time scheduling call, as the control thread makes.
+#![allow(unsafe_code)]
 
 mod common;
 

@@ -4,6 +4,8 @@
 //!
 //! Real threads and real time (the session runtime has no injected clock
 //! yet): the tests are short and run one at a time.
+// Unsafe here only for a resource limit set in a child process before exec.
+#![allow(unsafe_code)]
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -200,7 +200,10 @@ fn renderer_name(cc: &eframe::CreationContext<'_>) -> Option<String> {
         use eframe::glow::HasContext as _;
         // SAFETY: a plain string query on the context eframe created and
         // made current for this callback; no state is changed.
-        unsafe { gl.get_parameter_string(eframe::glow::RENDERER) }
+        #[allow(unsafe_code)]
+        unsafe {
+            gl.get_parameter_string(eframe::glow::RENDERER)
+        }
     })
 }
 
