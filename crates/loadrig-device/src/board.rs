@@ -272,7 +272,8 @@ impl BoardConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct BoardStats {
     pub replies: ReplyStats,
-    /// Frames the bus would not take (all mailboxes full).
+    /// Frames the bus would not take (a stale frame in a mailbox, the
+    /// controller off the bus or bus-off).
     pub bus_busy: u32,
     /// Frames received from other ids than the motor's reply id.
     pub foreign_frames: u32,
@@ -286,6 +287,8 @@ pub struct Firmware {
     replies: ReplyFilter,
     encoder: EncoderCounter,
     stats: BoardStats,
+    /// The frame the last tick computed, sent at the start of the next.
+    next_frame: Option<CanFrame>,
 }
 
 impl Firmware {
@@ -300,6 +303,7 @@ impl Firmware {
             encoder: EncoderCounter::new(board.encoder_counts_per_rev, board.encoder_inverted),
             cfg: board,
             stats: BoardStats::default(),
+            next_frame: None,
         })
     }
 
@@ -328,9 +332,23 @@ impl Firmware {
         self.device.poll_transmit(out)
     }
 
-    /// One servo step: take the motor's replies, read the sensors, run the
-    /// device core, send its motor frame, set the clutch.
+    /// One servo step: send the frame the previous step computed, take the
+    /// motor's replies, read the sensors, run the device core (its frame
+    /// waits for the next step), set the clutch.
+    ///
+    /// The frame leaves first, at a fixed phase of the period (the start),
+    /// not after the soft-float work of the tick: its exchange (~206-250
+    /// µs at 1 Mbit/s) is then over before the next step reads the replies,
+    /// whatever the tick's length, and every reply is exactly one step old
+    /// when it is used. A command thus reaches the motor one period after
+    /// the readings it was computed from.
     pub fn servo_tick(&mut self, board: &mut impl Board) {
+        if let Some(frame) = self.next_frame.take()
+            && board.transmit(&frame).is_err()
+        {
+            self.stats.bus_busy = self.stats.bus_busy.wrapping_add(1);
+            self.device.motor_frame_not_sent();
+        }
         let now_us = board.now_us();
         let mut feedback = None;
         while let Some(frame) = board.receive() {
@@ -355,10 +373,10 @@ impl Firmware {
                 torque_saturated,
             },
         );
-        let frame = CanFrame::new(u16::from(self.cfg.motor.motor_id), &out.motor_frame);
-        if board.transmit(&frame).is_err() {
-            self.stats.bus_busy = self.stats.bus_busy.wrapping_add(1);
-        }
+        self.next_frame = Some(CanFrame::new(
+            u16::from(self.cfg.motor.motor_id),
+            &out.motor_frame,
+        ));
         board.set_duty(out.clutch_duty);
     }
 }

@@ -261,6 +261,40 @@ pub struct DeviceStats {
     pub clock_backwards: u64,
     /// Ticks with a non-finite reading (the reading was not taken).
     pub non_finite_inputs: u64,
+    /// Mode frames (enter, exit, set zero) sent again because the motor's
+    /// reply to the previous one did not come (or a zero did not show).
+    pub mode_frame_repeats: u64,
+    /// Zero requests given up after [`ZERO_ATTEMPTS`] set-zero frames whose
+    /// replies never read the angle as zero.
+    pub zero_failures: u64,
+}
+
+/// Ticks from a frame's tick to the tick that reads its reply: the frame
+/// [`Device::tick`] returns on tick k leaves at the start of tick k+1
+/// ([`crate::Firmware::servo_tick`]) and its reply, within ~270 µs, is read
+/// on tick k+2. A mode frame is sent again when its reply is not in by then.
+pub const MODE_ANSWER_TICKS: u8 = 2;
+
+/// Set-zero frames sent for one zero request before it is given up.
+pub const ZERO_ATTEMPTS: u8 = 5;
+
+/// A zero is confirmed when a reply after the set-zero frame reads the
+/// motor's angle within this many LSBs of the position field of 0.
+const ZERO_TOLERANCE_LSB: f32 = 4.0;
+
+/// Which frame went to the motor on a tick (for matching its reply).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Sent {
+    Nothing,
+    Command,
+    Mode(ModeFrame),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum ModeFrame {
+    Enter,
+    Exit,
+    Zero,
 }
 
 /// Messages the device can hold for the UART (about 2 KiB of the F103's 20 KiB RAM).
@@ -309,9 +343,23 @@ pub struct Device {
     /// The motor has answered since power-up.
     motor_seen: bool,
     ticks_since_reply: u32,
-    /// The enter frame has been sent and the exit frame not yet.
+    /// The motor's reply to an enter frame came, and none to an exit frame
+    /// since: the driver is in motor mode.
     motor_mode: bool,
+    /// An enter frame may have reached the driver since its last confirmed
+    /// exit: exit frames go out (repeated) until one is answered.
+    exit_needed: bool,
     zero_requested: bool,
+    /// Set-zero frames sent for the present zero request.
+    zero_attempts: u8,
+    /// Ticks left to see the angle read zero after a set-zero frame was
+    /// answered (0: not checking).
+    zero_verify_ticks: u8,
+    /// The mode frame waited for and the ticks since it was sent.
+    mode_wait: Option<(ModeFrame, u8)>,
+    /// The frames of the last two ticks, newest first: a reply read on this
+    /// tick answers `sent[1]` (see [`MODE_ANSWER_TICKS`]).
+    sent: [Sent; 2],
     motor_angle_rad: f32,
     motor_velocity_rad_s: f32,
     motor_torque_nm: f32,
@@ -371,7 +419,12 @@ impl Device {
             motor_seen: false,
             ticks_since_reply: 0,
             motor_mode: false,
+            exit_needed: false,
             zero_requested: false,
+            zero_attempts: 0,
+            zero_verify_ticks: 0,
+            mode_wait: None,
+            sent: [Sent::Nothing; 2],
             motor_angle_rad: 0.0,
             motor_velocity_rad_s: 0.0,
             motor_torque_nm: 0.0,
@@ -449,6 +502,19 @@ impl Device {
         &self.motor_cfg
     }
 
+    /// The board could not queue the frame the previous [`Device::tick`]
+    /// returned (bus busy, off or not running): no reply will answer it.
+    /// Called before the next tick.
+    pub fn motor_frame_not_sent(&mut self) {
+        self.sent[0] = Sent::Nothing;
+    }
+
+    /// The driver is in motor mode: the motor answered an enter frame and no
+    /// exit frame since (what `status::MOTOR_MODE` reports).
+    pub fn motor_mode(&self) -> bool {
+        self.motor_mode
+    }
+
     /// One servo tick at `now_us` with fresh readings; returns what to apply.
     pub fn tick(&mut self, now_us: u64, inputs: &Inputs) -> Outputs {
         let dt_s = self.dt_s;
@@ -467,6 +533,11 @@ impl Device {
             self.stats.non_finite_inputs += 1;
             self.raise(fault::NOT_FINITE);
         }
+        // A reply this tick answers the frame of two ticks ago.
+        let answered = match (inputs.motor, self.sent[1]) {
+            (Some(_), Sent::Mode(f)) => Some(f),
+            _ => None,
+        };
         match inputs.motor.filter(|_| finite) {
             Some(m) => {
                 self.motor_seen = true;
@@ -497,6 +568,7 @@ impl Device {
         self.check_watchdog();
         self.check_limits(self.motor_velocity_rad_s);
 
+        self.confirm(answered, inputs.motor.is_some() && finite);
         let mut request = self.motor_request(dt_s);
         let frame = match self.pack(&mut request) {
             Some(frame) => frame,
@@ -504,10 +576,18 @@ impl Device {
                 // Not finite: never send it; leave motor mode instead.
                 self.raise(fault::NOT_FINITE);
                 request = MotorRequest::ExitMotorMode;
-                self.motor_mode = false;
+                self.exit_needed = true;
+                self.mode_wait = Some((ModeFrame::Exit, 1));
                 EXIT_MOTOR_MODE
             }
         };
+        let sent = match request {
+            MotorRequest::Command(_) => Sent::Command,
+            MotorRequest::EnterMotorMode => Sent::Mode(ModeFrame::Enter),
+            MotorRequest::ExitMotorMode => Sent::Mode(ModeFrame::Exit),
+            MotorRequest::SetZero => Sent::Mode(ModeFrame::Zero),
+        };
+        self.sent = [sent, self.sent[0]];
         if self.motor_mode {
             self.status |= status::MOTOR_MODE;
         } else {
@@ -541,29 +621,100 @@ impl Device {
         }
     }
 
+    /// What the motor's reply to a mode frame confirms (`answered`), and
+    /// the check that a zero shows in the replies (`fresh`: this tick's
+    /// reply was taken).
+    fn confirm(&mut self, answered: Option<ModeFrame>, fresh: bool) {
+        match answered {
+            Some(ModeFrame::Enter) if self.state == DriveState::Enabled => {
+                if !self.motor_mode {
+                    self.motor_mode = true;
+                    self.servo.reset();
+                    self.pd_ref_rad = None;
+                }
+            }
+            // Entered after the drive was disabled: the exit cycle follows.
+            Some(ModeFrame::Enter) => {}
+            Some(ModeFrame::Exit) => {
+                self.motor_mode = false;
+                self.exit_needed = false;
+            }
+            Some(ModeFrame::Zero) => self.zero_verify_ticks = MODE_ANSWER_TICKS,
+            None => {}
+        }
+        if matches!(answered, Some(_)) {
+            self.mode_wait = None;
+        }
+        if self.zero_verify_ticks > 0 {
+            // The reply to the set-zero frame itself may still carry the old
+            // angle (the reference driver packs it before its loop re-reads
+            // the encoder): the next reply counts too.
+            let lsb = self.motor_cfg.limits.p_rad.lsb(loadrig_mit::POSITION_BITS);
+            let tolerance_rad = ZERO_TOLERANCE_LSB * lsb / self.motor_cfg.gear;
+            if fresh && libm::fabsf(self.motor_angle_rad) <= tolerance_rad {
+                self.zero_requested = false;
+                self.zero_attempts = 0;
+                self.zero_verify_ticks = 0;
+            } else {
+                self.zero_verify_ticks -= 1;
+            }
+        }
+    }
+
+    /// `frame` for the motor, unless the previous one is still waiting for
+    /// its reply: then a zero-torque command, which applies nothing whether
+    /// or not the driver is in motor mode. Sent again once its reply is
+    /// overdue ([`MODE_ANSWER_TICKS`]).
+    fn mode_frame(&mut self, frame: ModeFrame) -> MotorRequest {
+        match self.mode_wait {
+            Some((f, ticks)) if f == frame && ticks < MODE_ANSWER_TICKS => {
+                self.mode_wait = Some((f, ticks + 1));
+                return MotorRequest::Command(Command::ZERO_TORQUE);
+            }
+            Some((f, _)) if f == frame => {
+                self.stats.mode_frame_repeats += 1;
+            }
+            _ => {}
+        }
+        self.mode_wait = Some((frame, 1));
+        match frame {
+            ModeFrame::Enter => {
+                self.exit_needed = true;
+                MotorRequest::EnterMotorMode
+            }
+            ModeFrame::Exit => MotorRequest::ExitMotorMode,
+            ModeFrame::Zero => {
+                self.zero_attempts += 1;
+                MotorRequest::SetZero
+            }
+        }
+    }
+
     /// The frame for the motor this tick: one per tick, since the bus
-    /// carries one exchange per command period.
+    /// carries one exchange per command period. Mode frames are repeated
+    /// until the motor's replies confirm them ([`Device::confirm`]).
     fn motor_request(&mut self, dt_s: f32) -> MotorRequest {
         let enabled = self.state == DriveState::Enabled;
         if !enabled {
             self.torque_cmd_nm = 0.0;
-            if self.motor_mode {
-                self.motor_mode = false;
-                return MotorRequest::ExitMotorMode;
+            if self.exit_needed {
+                return self.mode_frame(ModeFrame::Exit);
             }
-            if core::mem::take(&mut self.zero_requested) {
-                return MotorRequest::SetZero;
+            if self.zero_requested && self.zero_verify_ticks == 0 {
+                if self.zero_attempts >= ZERO_ATTEMPTS {
+                    self.zero_requested = false;
+                    self.zero_attempts = 0;
+                    self.stats.zero_failures += 1;
+                } else {
+                    return self.mode_frame(ModeFrame::Zero);
+                }
             }
             // Out of motor mode the driver ignores commands but answers
-            // them: a zero-torque command keeps the motor's state fresh
-            // (and applies nothing if the exit frame was lost).
+            // them: a zero-torque command keeps the motor's state fresh.
             return MotorRequest::Command(Command::ZERO_TORQUE);
         }
         if !self.motor_mode {
-            self.motor_mode = true;
-            self.servo.reset();
-            self.pd_ref_rad = None;
-            return MotorRequest::EnterMotorMode;
+            return self.mode_frame(ModeFrame::Enter);
         }
         let out = self.servo_output(self.motor_velocity_rad_s, dt_s);
         MotorRequest::Command(self.motor_cfg.command(out))
@@ -1106,6 +1257,7 @@ impl Device {
                     self.reject(seq, RejectReason::NotDisabled);
                 } else {
                     self.zero_requested = true;
+                    self.zero_attempts = 0;
                     self.ack(seq);
                 }
             }

@@ -37,6 +37,16 @@ pub struct SimRig {
     telemetry_time_us: Option<u64>,
     /// CAN frames since the last [`SimRig::drain_can_log`], when logging.
     can_log: Option<Vec<BusFrame>>,
+    /// Frames to the motor its driver loses (see [`SimRig::drop_to_motor`]).
+    drops: Option<FrameDrops>,
+}
+
+/// Which frames to the motor the driver loses: the next `count` whose data
+/// `matches` says so.
+#[derive(Debug, Clone, Copy)]
+struct FrameDrops {
+    matches: fn(&CanFrame) -> bool,
+    count: u32,
 }
 
 /// Why a rig cannot be simulated with a configuration.
@@ -151,6 +161,7 @@ impl SimRig {
             truth_at_telemetry: None,
             telemetry_time_us: None,
             can_log: None,
+            drops: None,
         })
     }
 
@@ -206,6 +217,18 @@ impl SimRig {
         self.can_log.iter_mut().flat_map(|log| log.drain(..))
     }
 
+    /// The next `count` frames to the motor for which `matches` is true
+    /// cross the bus (and are logged) but the driver loses them: it neither
+    /// applies nor answers them, as when its receive path drops a frame.
+    pub fn drop_to_motor(&mut self, matches: fn(&CanFrame) -> bool, count: u32) {
+        self.drops = Some(FrameDrops { matches, count });
+    }
+
+    /// Frames still to be dropped by [`SimRig::drop_to_motor`].
+    pub fn drops_left(&self) -> u32 {
+        self.drops.map_or(0, |d| d.count)
+    }
+
     /// True state behind the sensors.
     pub fn truth(&self) -> Truth {
         self.physics.truth()
@@ -233,8 +256,9 @@ impl SimRig {
         self.firmware.uart_receive(self.now_us, bytes);
     }
 
-    /// One servo tick: read the sensors, run the firmware (which sends its
-    /// motor frame on the bus), apply the clutch, then advance the bus, the
+    /// One servo tick: read the sensors, run the firmware (which first sends
+    /// the motor frame of the previous tick on the bus, at the tick's start
+    /// as the board does), apply the clutch, then advance the bus, the
     /// motor's driver and the physics by one servo period, one physics step
     /// at a time.
     pub fn step_servo(&mut self) {
@@ -264,11 +288,12 @@ impl SimRig {
         }
         for k in 0..self.physics_steps_per_servo {
             let t_s = (self.now_us as f64 + k as f64 * self.step_us) * 1e-6;
-            let (motor, rx_fifo, physics, log) = (
+            let (motor, rx_fifo, physics, log, drops) = (
                 &mut self.motor,
                 &mut self.rx_fifo,
                 &self.physics,
                 &mut self.can_log,
+                &mut self.drops,
             );
             self.bus.advance(t_s, |bus, bf: BusFrame| {
                 if let Some(log) = log.as_mut() {
@@ -276,6 +301,13 @@ impl SimRig {
                 }
                 match bf.direction {
                     Direction::ToMotor => {
+                        if let Some(d) = drops.as_mut()
+                            && d.count > 0
+                            && (d.matches)(&bf.frame)
+                        {
+                            d.count -= 1;
+                            return;
+                        }
                         if let Some(reply) = motor.on_frame(bf.t_s, &bf.frame, physics) {
                             bus.transmit_from_motor(bf.t_s + motor.settings().reply_delay_s, reply);
                         }
