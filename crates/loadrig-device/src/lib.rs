@@ -25,6 +25,7 @@
 
 pub mod board;
 mod device;
+pub mod drivers;
 mod servo;
 
 pub use board::{
