@@ -322,6 +322,11 @@ impl Firmware {
         }
     }
 
+    /// The board's reset cause and counters, reported in the handshake.
+    pub fn set_board_health(&mut self, health: loadrig_proto::BoardHealth) {
+        self.device.set_board_health(health);
+    }
+
     /// Bytes from the host's UART.
     pub fn uart_receive(&mut self, now_us: u64, bytes: &[u8]) {
         self.device.receive(now_us, bytes);

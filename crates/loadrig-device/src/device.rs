@@ -1,9 +1,9 @@
 //! Protocol handling, drive state machine, watchdog, limits and telemetry.
 
 use loadrig_proto::{
-    Capabilities, DecodeStats, Decoder, DeviceMsg, DriveMode, DriveState, FirmwareVersion,
-    HandshakeReply, HostFrame, HostMsg, MAX_FRAME_LEN, RejectReason, ServoGains, SetPoint,
-    Telemetry, capability, encode_frame, fault, status,
+    BoardHealth, Capabilities, DecodeStats, Decoder, DeviceMsg, DriveMode, DriveState,
+    FirmwareVersion, HandshakeReply, HostFrame, HostMsg, MAX_FRAME_LEN, RejectReason, ServoGains,
+    SetPoint, Telemetry, capability, encode_frame, fault, status,
 };
 
 use loadrig_mit::{Command, ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO};
@@ -381,6 +381,9 @@ pub struct Device {
     telemetry_seq: u32,
     clutch_engaged: bool,
     clutch_torque_nm: f32,
+    /// What the board reports about its resets (sent with every handshake
+    /// reply).
+    board_health: BoardHealth,
 }
 
 impl Device {
@@ -442,6 +445,7 @@ impl Device {
             telemetry_seq: 0,
             clutch_engaged: false,
             clutch_torque_nm: 0.0,
+            board_health: BoardHealth::POWER_ON,
             cfg,
         })
     }
@@ -500,6 +504,12 @@ impl Device {
     /// The motor's configuration.
     pub fn motor_config(&self) -> &MotorConfig {
         &self.motor_cfg
+    }
+
+    /// The board's reset cause and counters, for the next handshake replies
+    /// (the board keeps them across resets; see `BoardHealth`).
+    pub fn set_board_health(&mut self, health: BoardHealth) {
+        self.board_health = health;
     }
 
     /// The board could not queue the frame the previous [`Device::tick`]
@@ -1137,6 +1147,7 @@ impl Device {
                     firmware: self.cfg.firmware,
                     device_id: self.cfg.device_id,
                     capabilities: self.capabilities(),
+                    board: self.board_health,
                 };
                 self.queue(DeviceMsg::HelloReply(reply));
                 return;

@@ -932,3 +932,32 @@ fn leaving_the_angle_range_or_overspeeding_trips_the_drive() {
         assert_eq!(b.last_current_a, 0.0);
     }
 }
+
+#[test]
+fn the_handshake_reports_the_boards_reset_cause_and_counters() {
+    let mut b = Bench::new();
+    let reply = |b: &mut Bench| {
+        b.send(HostMsg::Hello {
+            protocol_version: PROTOCOL_VERSION,
+        });
+        b.run_ms(1)
+            .into_iter()
+            .find_map(|m| match m {
+                DeviceMsg::HelloReply(r) => Some(r.board),
+                _ => None,
+            })
+            .expect("a handshake reply")
+    };
+    assert_eq!(reply(&mut b), loadrig_proto::BoardHealth::POWER_ON);
+    let health = loadrig_proto::BoardHealth {
+        reset_cause: loadrig_proto::ResetCause::Watchdog,
+        boots: 3,
+        watchdog_resets: 2,
+        tick_overruns: 0,
+        tick_overruns_previous_boot: 12,
+        tick_cycles_max: 15_000,
+        tick_cycles_max_previous_boot: 40_100,
+    };
+    b.dev.set_board_health(health);
+    assert_eq!(reply(&mut b), health, "the present figures at every Hello");
+}

@@ -463,6 +463,7 @@ const NO_HANDSHAKE: HandshakeReply = HandshakeReply {
         clutch_max_nm: 0.0,
         flags: 0,
     },
+    board: loadrig_proto::BoardHealth::POWER_ON,
 };
 
 fn period_of(rate_hz: u16) -> Duration {

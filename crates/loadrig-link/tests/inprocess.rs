@@ -41,6 +41,7 @@ fn reply(protocol_version: u16, telemetry_rate_hz: u16) -> HandshakeReply {
             clutch_max_nm: 5.0,
             flags: 0,
         },
+        board: loadrig_proto::BoardHealth::POWER_ON,
     }
 }
 

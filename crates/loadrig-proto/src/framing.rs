@@ -24,9 +24,9 @@ pub type CrcTable = crc::Table<1>;
 pub const CRC_LEN: usize = 4;
 
 /// Largest postcard payload of any message (CRC excluded). The largest
-/// messages, `DeviceMsg::Telemetry` and `DeviceMsg::HelloReply`, are at most
-/// 53 bytes with worst-case varints (`tests/sizes.rs` checks every message);
-/// the rest is headroom.
+/// message, `DeviceMsg::HelloReply`, is at most 84 bytes with worst-case
+/// varints (`DeviceMsg::Telemetry` 53; `tests/sizes.rs` checks every
+/// message); the rest is headroom.
 pub const MAX_PAYLOAD_LEN: usize = 96;
 
 /// Largest frame on the wire, delimiter included.

@@ -145,13 +145,84 @@ pub struct FirmwareVersion {
     pub patch: u8,
 }
 
-/// Handshake reply: who the device is and what it can do.
+/// Handshake reply: who the device is, what it can do, and how its board
+/// has been since power-on.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct HandshakeReply {
     pub protocol_version: u16,
     pub firmware: FirmwareVersion,
     pub device_id: u32,
     pub capabilities: Capabilities,
+    pub board: BoardHealth,
+}
+
+/// Why the board last started and what it counted before, kept in RAM that
+/// survives a reset (not a power cycle). A host that sees a reset it did
+/// not ask for can tell a watchdog reset after overrunning ticks from a
+/// panic or a power dip. Sent with every handshake reply, so a `Hello`
+/// reads the present figures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct BoardHealth {
+    /// Why this boot started.
+    pub reset_cause: ResetCause,
+    /// Boots since power-on, this one included.
+    pub boots: u32,
+    /// Of the resets since power-on, those by the independent watchdog
+    /// (panics and faults end in one too).
+    pub watchdog_resets: u32,
+    /// Servo ticks that ran past their period, this boot.
+    pub tick_overruns: u32,
+    /// The same in the previous boot (the one the reset ended).
+    pub tick_overruns_previous_boot: u32,
+    /// Longest servo tick this boot, CPU cycles (72 per µs on the
+    /// STM32F103, a period is 36 000 at 2 kHz); 0 when not measured (the
+    /// simulated rig).
+    pub tick_cycles_max: u32,
+    /// The same in the previous boot.
+    pub tick_cycles_max_previous_boot: u32,
+}
+
+impl BoardHealth {
+    /// A board powered on just now, nothing counted.
+    pub const POWER_ON: BoardHealth = BoardHealth {
+        reset_cause: ResetCause::PowerOn,
+        boots: 1,
+        watchdog_resets: 0,
+        tick_overruns: 0,
+        tick_overruns_previous_boot: 0,
+        tick_cycles_max: 0,
+        tick_cycles_max_previous_boot: 0,
+    };
+}
+
+impl Default for BoardHealth {
+    fn default() -> Self {
+        Self::POWER_ON
+    }
+}
+
+/// Why the board started.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ResetCause {
+    /// Power-on (or brown-out): nothing was kept.
+    PowerOn,
+    /// The reset pin (button, debug probe).
+    Pin,
+    /// The independent watchdog: the servo tick stopped (overrunning ticks,
+    /// a hang, a stack overflow's lockup).
+    Watchdog,
+    /// A software reset request.
+    Software,
+    /// A low-power-mode reset.
+    LowPower,
+    /// The panic handler stopped the board (safe stop), the watchdog reset it.
+    Panic,
+    /// The HardFault handler stopped the board, the watchdog reset it.
+    HardFault,
+    /// An interrupt without a handler stopped the board, the watchdog reset it.
+    UnexpectedInterrupt,
+    /// None of the reset flags was set.
+    Unknown,
 }
 
 /// What the device can do and the limits it enforces whatever the host sends.
@@ -265,8 +336,9 @@ pub mod status {
     /// enabled: the device holds the motor where it was (its own position
     /// loop) until the next set point, instead of keeping a stale command.
     pub const SETPOINT_STALE: u16 = 1 << 3;
-    /// The motor's driver is in motor mode (the device has sent its enter
-    /// frame and not yet its exit frame).
+    /// The motor's driver is in motor mode: it answered the device's enter
+    /// frame and has not answered an exit frame since (the device repeats
+    /// both until answered).
     pub const MOTOR_MODE: u16 = 1 << 4;
 }
 

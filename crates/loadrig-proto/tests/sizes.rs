@@ -102,7 +102,7 @@ fn every_message_fits_max_payload_len() {
     assert_eq!(largest, reg.size("DeviceMsg").1);
     // The figure quoted in the MAX_PAYLOAD_LEN doc comment.
     assert_eq!(
-        largest, 53,
+        largest, 84,
         "the largest message changed size: update the MAX_PAYLOAD_LEN comment in framing.rs"
     );
 }

@@ -145,6 +145,7 @@ fn examples() -> String {
             },
             device_id: 0x00C0_FFEE,
             capabilities: capabilities_example(),
+            board: board_health_example(),
         }),
     );
     render_example(

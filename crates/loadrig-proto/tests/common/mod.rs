@@ -7,9 +7,9 @@
 pub mod layout;
 
 use loadrig_proto::{
-    Capabilities, Decoder, DeviceMsg, DriveMode, DriveState, FirmwareVersion, HandshakeReply,
-    HostFrame, HostMsg, MAX_FRAME_LEN, MAX_PAYLOAD_LEN, RejectReason, ServoGains, SetPoint,
-    Telemetry, WireMessage, encode_frame, fault, status,
+    BoardHealth, Capabilities, Decoder, DeviceMsg, DriveMode, DriveState, FirmwareVersion,
+    HandshakeReply, HostFrame, HostMsg, MAX_FRAME_LEN, MAX_PAYLOAD_LEN, RejectReason, ResetCause,
+    ServoGains, SetPoint, Telemetry, WireMessage, encode_frame, fault, status,
 };
 use proptest::prelude::*;
 use serde::{Serialize, de::DeserializeOwned};
@@ -131,6 +131,19 @@ pub fn telemetry_example() -> Telemetry {
     }
 }
 
+/// A board reset by its watchdog after its previous boot overran ticks.
+pub fn board_health_example() -> BoardHealth {
+    BoardHealth {
+        reset_cause: ResetCause::Watchdog,
+        boots: 2,
+        watchdog_resets: 1,
+        tick_overruns: 0,
+        tick_overruns_previous_boot: 3,
+        tick_cycles_max: 14_210,
+        tick_cycles_max_previous_boot: 41_870,
+    }
+}
+
 pub fn capabilities_example() -> Capabilities {
     Capabilities {
         telemetry_rate_hz: 1000,
@@ -212,6 +225,15 @@ pub fn worst_case_device() -> Vec<DeviceMsg> {
                 velocity_limit_rad_s: f,
                 clutch_max_nm: f,
                 flags: u16::MAX,
+            },
+            board: BoardHealth {
+                reset_cause: ResetCause::Unknown,
+                boots: u32::MAX,
+                watchdog_resets: u32::MAX,
+                tick_overruns: u32::MAX,
+                tick_overruns_previous_boot: u32::MAX,
+                tick_cycles_max: u32::MAX,
+                tick_cycles_max_previous_boot: u32::MAX,
             },
         }),
         DeviceMsg::Telemetry(Telemetry {
@@ -321,6 +343,7 @@ pub fn representative_device() -> Vec<DeviceMsg> {
             },
             device_id: 0x00C0_FFEE,
             capabilities: capabilities_example(),
+            board: board_health_example(),
         }),
         DeviceMsg::Fault {
             time_us: 5_000_000,
@@ -449,19 +472,50 @@ pub fn capabilities(f: BoxedStrategy<f32>) -> impl Strategy<Value = Capabilities
         )
 }
 
-pub fn handshake_reply(f: BoxedStrategy<f32>) -> impl Strategy<Value = HandshakeReply> {
-    (var_u16(), any::<[u8; 3]>(), var_u32(), capabilities(f)).prop_map(
-        |(protocol_version, [major, minor, patch], device_id, capabilities)| HandshakeReply {
-            protocol_version,
-            firmware: FirmwareVersion {
-                major,
-                minor,
-                patch,
-            },
-            device_id,
-            capabilities,
-        },
+pub fn board_health() -> impl Strategy<Value = BoardHealth> {
+    (
+        proptest::sample::select(all_variants::<ResetCause>()),
+        (var_u32(), var_u32(), var_u32()),
+        (var_u32(), var_u32(), var_u32()),
     )
+        .prop_map(
+            |(reset_cause, (boots, watchdog_resets, tick_overruns), (prev, max, prev_max))| {
+                BoardHealth {
+                    reset_cause,
+                    boots,
+                    watchdog_resets,
+                    tick_overruns,
+                    tick_overruns_previous_boot: prev,
+                    tick_cycles_max: max,
+                    tick_cycles_max_previous_boot: prev_max,
+                }
+            },
+        )
+}
+
+pub fn handshake_reply(f: BoxedStrategy<f32>) -> impl Strategy<Value = HandshakeReply> {
+    (
+        var_u16(),
+        any::<[u8; 3]>(),
+        var_u32(),
+        capabilities(f),
+        board_health(),
+    )
+        .prop_map(
+            |(protocol_version, [major, minor, patch], device_id, capabilities, board)| {
+                HandshakeReply {
+                    protocol_version,
+                    firmware: FirmwareVersion {
+                        major,
+                        minor,
+                        patch,
+                    },
+                    device_id,
+                    capabilities,
+                    board,
+                }
+            },
+        )
 }
 
 pub fn telemetry(f: BoxedStrategy<f32>) -> impl Strategy<Value = Telemetry> {
@@ -552,6 +606,18 @@ pub fn protocol_registry() -> layout::Registry {
     for reason in all_variants::<RejectReason>() {
         reg.add_value(&DeviceMsg::Reject { seq: 0, reason });
     }
+    for reset_cause in all_variants::<ResetCause>() {
+        let Some(DeviceMsg::HelloReply(h)) = all_variants::<DeviceMsg>().into_iter().next() else {
+            panic!("HelloReply is variant 0 of DeviceMsg");
+        };
+        reg.add_value(&DeviceMsg::HelloReply(HandshakeReply {
+            board: BoardHealth {
+                reset_cause,
+                ..h.board
+            },
+            ..h
+        }));
+    }
     for (name, def) in &reg.types {
         if let layout::TypeDef::Enum(variants) = def {
             let count = match *name {
@@ -561,6 +627,7 @@ pub fn protocol_registry() -> layout::Registry {
                 "DeviceMsg" => variant_count::<DeviceMsg>(),
                 "DriveState" => variant_count::<DriveState>(),
                 "RejectReason" => variant_count::<RejectReason>(),
+                "ResetCause" => variant_count::<ResetCause>(),
                 other => panic!(
                     "enum {other} is new: trace all its variants in protocol_registry() (tests/common/mod.rs)"
                 ),

@@ -23,10 +23,10 @@
 use std::time::{Duration, Instant};
 
 use loadrig_proto::{
-    CRC, Capabilities, DecodeError, DecodeStats, Decoder, DeviceMsg, DriveMode, DriveState,
-    FirmwareVersion, HandshakeReply, HostFrame, HostMsg, MAX_FRAME_LEN, MAX_PAYLOAD_LEN,
-    PROTOCOL_VERSION, RejectReason, ServoGains, SetPoint, Telemetry, WireMessage, cobs,
-    encode_frame,
+    BoardHealth, CRC, Capabilities, DecodeError, DecodeStats, Decoder, DeviceMsg, DriveMode,
+    DriveState, FirmwareVersion, HandshakeReply, HostFrame, HostMsg, MAX_FRAME_LEN,
+    MAX_PAYLOAD_LEN, PROTOCOL_VERSION, RejectReason, ResetCause, ServoGains, SetPoint, Telemetry,
+    WireMessage, cobs, encode_frame,
 };
 use proptest::prelude::RngExt;
 use proptest::test_runner::{RngAlgorithm, TestRng};
@@ -132,6 +132,21 @@ impl Gen {
         ][self.below(4)]
     }
 
+    fn reset_cause(&mut self) -> ResetCause {
+        use ResetCause::*;
+        [
+            PowerOn,
+            Pin,
+            Watchdog,
+            Software,
+            LowPower,
+            Panic,
+            HardFault,
+            UnexpectedInterrupt,
+            Unknown,
+        ][self.below(9)]
+    }
+
     fn reject_reason(&mut self) -> RejectReason {
         use RejectReason::*;
         [
@@ -224,6 +239,15 @@ impl Gen {
                     velocity_limit_rad_s: self.f32(),
                     clutch_max_nm: self.f32(),
                     flags: self.u16v(),
+                },
+                board: BoardHealth {
+                    reset_cause: self.reset_cause(),
+                    boots: self.u32v(),
+                    watchdog_resets: self.u32v(),
+                    tick_overruns: self.u32v(),
+                    tick_overruns_previous_boot: self.u32v(),
+                    tick_cycles_max: self.u32v(),
+                    tick_cycles_max_previous_boot: self.u32v(),
                 },
             }),
             1 => DeviceMsg::Telemetry(Telemetry {
