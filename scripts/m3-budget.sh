@@ -157,7 +157,7 @@ END {
     print ""
     printf "CPU load at %d MHz, assuming %s-%s cycles per instruction (flash wait states, loads, branches);\n", f_cpu / 1e6, cpi_low, cpi_high
     printf "telemetry %d Hz and set points %d Hz; mean = mean costs, worst = every call at its max in the same millisecond.\n", tel_hz, sp_hz
-    printf "Interrupt entry/exit, UART and CAN drivers and the motor bus timing are not included.\n"
+    printf "The CAN send rules are included; interrupt entry/exit, the UART DMA, the CAN receive path and the motor bus timing are not.\n"
     # Per second: ticks (telemetry on tel_hz of them), received set-point
     # frames, encoded telemetry frames, one empty poll per tick.
     split("MotorPd:2:3:15 Cascade:11:12:16", loops, " ")

@@ -636,14 +636,13 @@ impl Device {
     /// reply was taken).
     fn confirm(&mut self, answered: Option<ModeFrame>, fresh: bool) {
         match answered {
-            Some(ModeFrame::Enter) if self.state == DriveState::Enabled => {
-                if !self.motor_mode {
-                    self.motor_mode = true;
-                    self.servo.reset();
-                    self.pd_ref_rad = None;
-                }
+            Some(ModeFrame::Enter) if self.state == DriveState::Enabled && !self.motor_mode => {
+                self.motor_mode = true;
+                self.servo.reset();
+                self.pd_ref_rad = None;
             }
-            // Entered after the drive was disabled: the exit cycle follows.
+            // Already in motor mode, or entered after the drive was
+            // disabled (the exit cycle follows).
             Some(ModeFrame::Enter) => {}
             Some(ModeFrame::Exit) => {
                 self.motor_mode = false;
@@ -652,7 +651,7 @@ impl Device {
             Some(ModeFrame::Zero) => self.zero_verify_ticks = MODE_ANSWER_TICKS,
             None => {}
         }
-        if matches!(answered, Some(_)) {
+        if answered.is_some() {
             self.mode_wait = None;
         }
         if self.zero_verify_ticks > 0 {

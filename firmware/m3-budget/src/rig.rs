@@ -10,7 +10,60 @@
 //! between ticks, outside the measured regions.
 
 use loadrig_device::board::{BusBusy, CanFrame, Clock, Clutch, MotorBus, ShaftEncoder, Transducer};
+use loadrig_device::drivers::{CanTx, CanTxRegs, ControllerStatus};
 use loadrig_device::mit::{self, Limits, MotorFrame, Reply};
+
+/// bxCAN's MSR, ESR and TSR as words in RAM, read and written volatile as
+/// the firmware's `Mailboxes` does on the peripheral: the mailbox rules
+/// (`loadrig_device::drivers::CanTx`) run in the measured tick at the cost
+/// of their register accesses.
+pub struct FakeCanRegs {
+    msr: u32,
+    esr: u32,
+    tsr: u32,
+    mailbox: [u32; 4],
+    pub loaded: Option<CanFrame>,
+}
+
+impl CanTxRegs for FakeCanRegs {
+    fn status(&mut self) -> ControllerStatus {
+        // SAFETY: volatile reads of plain fields.
+        let (msr, esr) = unsafe {
+            (
+                core::ptr::read_volatile(&self.msr),
+                core::ptr::read_volatile(&self.esr),
+            )
+        };
+        ControllerStatus {
+            offline: msr & 0b11 != 0,
+            bus_off: esr & 0b100 != 0,
+        }
+    }
+    fn pending(&mut self) -> u8 {
+        // SAFETY: as above.
+        let tsr = unsafe { core::ptr::read_volatile(&self.tsr) };
+        (!(tsr >> 26) & 0b111) as u8
+    }
+    fn request_abort(&mut self, mask: u8) {
+        // SAFETY: as above.
+        unsafe { core::ptr::write_volatile(&mut self.tsr, u32::from(mask) << 7) };
+    }
+    fn load(&mut self, frame: &CanFrame) {
+        // The mailbox's four words (identifier, length, two data words).
+        let d = &frame.data;
+        let words = [
+            (u32::from(frame.id) << 21) | 1,
+            u32::from(frame.len),
+            u32::from_le_bytes([d[0], d[1], d[2], d[3]]),
+            u32::from_le_bytes([d[4], d[5], d[6], d[7]]),
+        ];
+        for (slot, w) in self.mailbox.iter_mut().zip(words) {
+            // SAFETY: as above.
+            unsafe { core::ptr::write_volatile(slot, w) };
+        }
+        self.loaded = Some(*frame);
+    }
+}
 
 /// What the firmware's servo tick talks to.
 pub struct FakeBoard {
@@ -19,6 +72,8 @@ pub struct FakeBoard {
     pub rx: Option<CanFrame>,
     /// The frame the firmware sent this tick.
     pub tx: Option<CanFrame>,
+    pub can_tx: CanTx,
+    pub can_regs: FakeCanRegs,
     pub adc_code: u16,
     pub encoder_count: u16,
     pub clutch_duty: f32,
@@ -30,6 +85,15 @@ impl FakeBoard {
             now_us: 0,
             rx: None,
             tx: None,
+            can_tx: CanTx::new(),
+            // Running, error-free, all three mailboxes empty.
+            can_regs: FakeCanRegs {
+                msr: 0,
+                esr: 0,
+                tsr: 0b111 << 26,
+                mailbox: [0; 4],
+                loaded: None,
+            },
             adc_code: 2048,
             encoder_count: 0,
             clutch_duty: 0.0,
@@ -39,7 +103,10 @@ impl FakeBoard {
 
 impl MotorBus for FakeBoard {
     fn transmit(&mut self, frame: &CanFrame) -> Result<(), BusBusy> {
-        self.tx = Some(*frame);
+        self.can_tx
+            .transmit(&mut self.can_regs, frame)
+            .map_err(|_| BusBusy)?;
+        self.tx = self.can_regs.loaded.take();
         Ok(())
     }
 

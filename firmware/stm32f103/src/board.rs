@@ -7,6 +7,7 @@ use core::cell::UnsafeCell;
 use bxcan::{Data, Frame, Id, StandardId};
 use cortex_m::peripheral::DWT;
 use loadrig_device::board::BusBusy;
+use loadrig_device::drivers::{CanTx, CanTxRegs, ControllerStatus};
 use loadrig_device::{CanFrame, board};
 use stm32f1xx_hal::{
     adc::AdcDma,
@@ -86,43 +87,78 @@ pub struct Hw {
     pub clutch: PwmChannel<pac::TIM3, 0>,
     pub clutch_max: u16,
     pub clock: CycleClock,
-    /// Stale frames to the motor aborted in the mailboxes (see `transmit`).
-    pub can_aborted: u32,
+    /// The mailbox rules and their counters (see `transmit`).
+    pub can_tx: CanTx,
     /// Receive FIFO overruns (frames lost by the controller).
     pub can_overruns: u32,
 }
 
-impl board::MotorBus for Hw {
-    /// bxcan keeps frames of one id in FIFO order: it refuses a frame while
-    /// an earlier one to the same id is still pending, which only happens
-    /// when the previous servo period's command never got out (no motor
-    /// ACKing, bus off, or a bus hogged by higher-priority traffic). That
-    /// stale command is then worth nothing: it is aborted so that it cannot
-    /// reach the motor late, and this frame is refused (`BusBusy`, counted by
-    /// the core); the next tick's frame finds the mailboxes free.
-    fn transmit(&mut self, frame: &CanFrame) -> Result<(), BusBusy> {
-        let Some(id) = StandardId::new(frame.id) else {
-            return Err(BusBusy);
-        };
-        let Some(data) = Data::new(frame.payload()) else {
-            return Err(BusBusy);
-        };
-        match self.can.transmit(&Frame::new_data(id, data)) {
-            Ok(_) => Ok(()),
-            Err(nb::Error::WouldBlock) => {
-                for mb in [
-                    bxcan::Mailbox::Mailbox0,
-                    bxcan::Mailbox::Mailbox1,
-                    bxcan::Mailbox::Mailbox2,
-                ] {
-                    if self.can.abort(mb) {
-                        self.can_aborted = self.can_aborted.wrapping_add(1);
-                    }
-                }
-                Err(BusBusy)
-            }
-            Err(nb::Error::Other(never)) => match never {},
+/// Register bits (RM0008).
+const CAN_MSR_INAK: u32 = 1 << 0;
+const CAN_MSR_SLAK: u32 = 1 << 1;
+const CAN_ESR_BOFF: u32 = 1 << 2;
+/// TME0 is bit 26, TME1 27, TME2 28.
+const CAN_TSR_TME0_SHIFT: u32 = 26;
+/// ABRQ0, ABRQ1, ABRQ2.
+const CAN_TSR_ABRQ: [u32; 3] = [1 << 7, 1 << 15, 1 << 23];
+
+/// bxCAN's registers as the mailbox rules (`loadrig_device::drivers::
+/// can_tx`, host-tested) read and write them: MSR, ESR and TSR through the
+/// PAC, the mailbox loaded by bxcan.
+struct Mailboxes<'a>(&'a mut Can);
+
+impl CanTxRegs for Mailboxes<'_> {
+    fn status(&mut self) -> ControllerStatus {
+        // SAFETY: reads of status registers; `Can` owns the peripheral and
+        // is borrowed here, so nothing else touches it meanwhile.
+        let can = unsafe { &*pac::CAN::ptr() };
+        let msr = can.msr().read().bits();
+        ControllerStatus {
+            offline: msr & (CAN_MSR_INAK | CAN_MSR_SLAK) != 0,
+            bus_off: can.esr().read().bits() & CAN_ESR_BOFF != 0,
         }
+    }
+    fn pending(&mut self) -> u8 {
+        // SAFETY: as above.
+        let tsr = unsafe { (*pac::CAN::ptr()).tsr().read().bits() };
+        // TME0-2 set = empty.
+        (!(tsr >> CAN_TSR_TME0_SHIFT) & 0b111) as u8
+    }
+    fn request_abort(&mut self, mask: u8) {
+        let bits = (0..3)
+            .filter(|i| mask & (1 << i) != 0)
+            .fold(0, |b, i| b | CAN_TSR_ABRQ[i]);
+        // SAFETY: ABRQx are set-only, the other TSR bits written 0 are
+        // write-1-to-clear flags (left alone) or read-only. Not waited for.
+        unsafe { (*pac::CAN::ptr()).tsr().write(|w| w.bits(bits)) };
+    }
+    fn load(&mut self, frame: &CanFrame) {
+        let (Some(id), Some(data)) = (StandardId::new(frame.id), Data::new(frame.payload())) else {
+            return;
+        };
+        // All three mailboxes are empty (the rules call this only then), so
+        // bxcan takes the frame at once.
+        let _ = self.0.transmit(&Frame::new_data(id, data));
+    }
+}
+
+impl board::MotorBus for Hw {
+    /// One frame per tick to the motor, all on the same id, queued at the
+    /// tick's start. The rules (`loadrig_device::drivers::CanTx`): a
+    /// controller not on the bus (init or sleep mode: it never saw 11
+    /// recessive bits) refuses at once; a frame still in a mailbox a period
+    /// later never got out (no motor acknowledging, bus-off, a bus hogged by
+    /// higher-priority traffic) and is worth nothing, so its abort is
+    /// requested, not waited for, and this frame is refused (`BusBusy`,
+    /// counted by the core, which sends a mode frame again); the next tick
+    /// finds the mailbox free.
+    fn transmit(&mut self, frame: &CanFrame) -> Result<(), BusBusy> {
+        if StandardId::new(frame.id).is_none() || frame.len > 8 {
+            return Err(BusBusy);
+        }
+        self.can_tx
+            .transmit(&mut Mailboxes(&mut self.can), frame)
+            .map_err(|_| BusBusy)
     }
 
     fn receive(&mut self) -> Option<CanFrame> {

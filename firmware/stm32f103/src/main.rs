@@ -8,12 +8,15 @@
 //!   frames from `uart_transmit` into the TX DMA buffers.
 //! - `DMA1_CHANNEL4` interrupt: chains the next TX buffer.
 //! - `main` after init: feeds the independent watchdog while ticks happen.
-//! - panic / HardFault: clutch off, motor exit frame, halt (`panic.rs`).
+//! - panic / HardFault / an interrupt without handler: clutch off, motor
+//!   exit frame, halt (`panic.rs`); the reason is kept across the
+//!   watchdog's reset (`health.rs`) and reported in the next handshake.
 #![no_std]
 #![no_main]
 
 mod board;
 mod config;
+mod health;
 mod panic;
 mod uart;
 
@@ -27,6 +30,8 @@ use cortex_m::peripheral::DWT;
 use cortex_m_rt::entry;
 use loadrig_device::Firmware;
 use loadrig_device::board::Clock as _;
+use loadrig_device::drivers::CanTx;
+use loadrig_proto::BoardHealth;
 use stm32f1xx_hal::{
     adc::{Adc, SampleTime},
     dma::TransferPayload,
@@ -41,7 +46,7 @@ use stm32f1xx_hal::{
 
 use board::{ADC_BUF, ADC_SAMPLES, CycleClock, Hw};
 use config::*;
-use uart::{TX, TxFiller, UartRx, UartTx};
+use uart::{TX, TxPump, UartRx, UartTx};
 
 /// bxCAN bit timing for 1 Mbit/s from PCLK1 = 36 MHz: prescaler 2 → one
 /// time quantum = 55.6 ns, 18 tq per bit = 1 (sync) + 15 (BS1) + 2 (BS2),
@@ -69,7 +74,9 @@ struct App {
     fw: Firmware,
     hw: Hw,
     rx: UartRx,
-    tx: TxFiller,
+    tx: TxPump,
+    /// Reset cause and counters for the handshake (`health`).
+    health: BoardHealth,
     tick: CounterHz<pac::TIM2>,
 }
 
@@ -106,6 +113,8 @@ fn main() -> ! {
 /// core is built in this frame, which is gone once it returns.
 #[inline(never)]
 fn init() -> IndependentWatchdog {
+    // First, before anything can reset again: why this boot started.
+    let health = health::take_boot();
     let mut cp = cortex_m::Peripherals::take().unwrap();
     let dp = pac::Peripherals::take().unwrap();
 
@@ -154,16 +163,19 @@ fn init() -> IndependentWatchdog {
 
     // Motor bus: bxCAN (its SRAM is shared with USB, which stays off), RX
     // pulled up (recessive) should the transceiver be missing.
-    #[cfg(not(feature = "can-remap"))]
-    let can = dp.CAN.can::<PullUp>(
-        dp.USB,
-        (gpioa.pa12, gpioa.pa11.into_pull_up_input(&mut gpioa.crh)),
-        &mut rcc,
-    );
-    #[cfg(feature = "can-remap")]
+    // PB8 (RX) / PB9 (TX) through the remap by default: PA11 / PA12 are
+    // USB D- / D+, which the PC drives while it enumerates a board powered
+    // through its USB connector, against CAN_TX and the transceiver's RXD.
+    #[cfg(not(feature = "can-usb-pins"))]
     let can = dp.CAN.remap::<2>(&mut afio.mapr).can::<PullUp>(
         dp.USB,
         (gpiob.pb9, gpiob.pb8.into_pull_up_input(&mut gpiob.crh)),
+        &mut rcc,
+    );
+    #[cfg(feature = "can-usb-pins")]
+    let can = dp.CAN.can::<PullUp>(
+        dp.USB,
+        (gpioa.pa12, gpioa.pa11.into_pull_up_input(&mut gpioa.crh)),
         &mut rcc,
     );
     let mut can = bxcan::Can::builder(can)
@@ -196,9 +208,9 @@ fn init() -> IndependentWatchdog {
     let encoder = dp
         .TIM4
         .qei((gpiob.pb6, gpiob.pb7), QeiOptions::default(), &mut rcc);
-    // Input filter on both channels: fDTS/16 (4.5 MHz), 8 samples: edges
-    // shorter than ~1.8 µs are ignored (the encoder's 4096 counts/rev at the
-    // 25 rad/s velocity limit are 16 kHz).
+    // Input filter on both channels, ICxF = 0b1010: fDTS/16 (4.5 MHz), 5
+    // samples: a level must hold for ~1.1 µs to count (the encoder's 4096
+    // counts/rev at the 25 rad/s velocity limit are 16 kHz, 61 µs apart).
     // SAFETY: TIM4 is owned by `encoder`; only the filter fields change
     // (the timer counts while they do, which RM0008 allows).
     unsafe {
@@ -252,11 +264,12 @@ fn init() -> IndependentWatchdog {
             clutch,
             clutch_max,
             clock: CycleClock::new(),
-            can_aborted: 0,
+            can_tx: CanTx::new(),
             can_overruns: 0,
         },
         rx: uart_rx,
-        tx: TxFiller::new(),
+        tx: TxPump::new(),
+        health,
         tick,
     };
     // SAFETY: the TIM2 interrupt, the only other user, is still masked.
@@ -264,9 +277,19 @@ fn init() -> IndependentWatchdog {
     APP.ready.store(true, Ordering::Release);
     cortex_m::interrupt::free(|cs| *TX.borrow(cs).borrow_mut() = Some(uart_tx));
 
-    let mut iwdg = IndependentWatchdog::new(dp.IWDG);
-    iwdg.stop_on_debug(&dp.DBGMCU, true);
-    iwdg.start(IWDG_TIMEOUT_MS.millis());
+    // While a debugger halts the core, the watchdog keeps counting (the
+    // board resets ~100 ms into a halt: bring-up step 7), and TIM3 stops,
+    // so that the clutch's PWM does not run on under a halted core. A
+    // stopped timer holds its output at the level it had (high with the
+    // probability of the duty) until that reset releases PA6. DBGMCU_CR
+    // survives a system reset: both bits are written every boot.
+    let iwdg = {
+        let mut iwdg = IndependentWatchdog::new(dp.IWDG);
+        iwdg.stop_on_debug(&dp.DBGMCU, false);
+        dp.DBGMCU.cr().modify(|_, w| w.dbg_tim3_stop().set_bit());
+        iwdg.start(IWDG_TIMEOUT_MS.millis());
+        iwdg
+    };
 
     // SAFETY: the handlers' state is in place. The DMA interrupt may
     // preempt the tick (it only chains a TX buffer).
@@ -293,8 +316,15 @@ fn TIM2() {
     let app = unsafe { (*APP.app.get()).assume_init_mut() };
     app.tick.clear_interrupt(Event::Update);
 
-    // The motor exchange first, at a fixed phase of the period.
+    // The motor exchange first: `servo_tick` sends the frame the previous
+    // tick computed before anything else, at a fixed phase of the period.
     app.fw.servo_tick(&mut app.hw);
+    #[cfg(feature = "deliberate-hang")]
+    deliberate_hang(&app.fw);
+
+    app.health.tick_overruns = TICK_OVERRUNS.load(Ordering::Relaxed);
+    app.health.tick_cycles_max = TICK_CYCLES_MAX.load(Ordering::Relaxed);
+    app.fw.set_board_health(app.health);
 
     let now_us = app.hw.now_us();
     let fw = &mut app.fw;
@@ -314,6 +344,31 @@ fn TIM2() {
     let cycles = DWT::cycle_count().wrapping_sub(start);
     if cycles > TICK_CYCLES_MAX.load(Ordering::Relaxed) {
         TICK_CYCLES_MAX.store(cycles, Ordering::Relaxed);
+    }
+    // Kept across a reset: after a watchdog reset the next boot's handshake
+    // reports what this one counted.
+    health::keep_tick_counters(
+        TICK_OVERRUNS.load(Ordering::Relaxed),
+        TICK_CYCLES_MAX.load(Ordering::Relaxed),
+    );
+}
+
+/// The bench's watchdog check (`--features deliberate-hang`, never for a
+/// test run): 2 s after the drive was enabled the tick hangs. The motor
+/// gets no more commands (it must leave motor mode after its own CAN
+/// timeout), the main loop no longer feeds the IWDG, and the board resets
+/// 67-133 ms later; its next handshake reports `ResetCause::Watchdog`.
+#[cfg(feature = "deliberate-hang")]
+fn deliberate_hang(fw: &Firmware) {
+    static ENABLED_TICKS: AtomicU32 = AtomicU32::new(0);
+    if fw.device().state() != loadrig_proto::DriveState::Enabled {
+        ENABLED_TICKS.store(0, Ordering::Relaxed);
+        return;
+    }
+    if ENABLED_TICKS.fetch_add(1, Ordering::Relaxed) >= 2 * SERVO_RATE_HZ {
+        loop {
+            cortex_m::asm::nop();
+        }
     }
 }
 

@@ -1,4 +1,5 @@
-//! The last thing the firmware does when it breaks: release the clutch,
+//! The last thing the firmware does when it breaks (panic, HardFault, an
+//! interrupt without handler): note why (`health`), release the clutch,
 //! take the motor out of motor mode, halt. The independent watchdog then
 //! resets the MCU (67-133 ms later), which boots disabled.
 //!
@@ -14,6 +15,7 @@ use loadrig_mit::EXIT_MOTOR_MODE;
 use stm32f1xx_hal::pac;
 
 use crate::config::MOTOR_ID;
+use crate::health::{self, Stop};
 
 /// Register bits (RM0008).
 const RCC_APB2ENR_IOPAEN: u32 = 1 << 2;
@@ -93,6 +95,7 @@ pub fn safe_stop() {
 #[panic_handler]
 fn panic(_info: &PanicInfo) -> ! {
     cortex_m::interrupt::disable();
+    health::note_stop(Stop::Panic);
     safe_stop();
     // Halt; the IWDG (if started) resets the MCU.
     loop {
@@ -102,6 +105,23 @@ fn panic(_info: &PanicInfo) -> ! {
 
 #[exception]
 unsafe fn HardFault(_frame: &ExceptionFrame) -> ! {
+    health::note_stop(Stop::HardFault);
+    safe_stop();
+    loop {
+        cortex_m::asm::nop();
+    }
+}
+
+/// Every exception and interrupt without a handler of its own (an
+/// interrupt unmasked by mistake, a fault handler not enabled): the same
+/// safe stop, then the watchdog's reset. Without it cortex-m-rt's default
+/// spins forever, and with the IWDG fed by the main loop the stray
+/// interrupt (of higher priority than the tick) would starve the tick
+/// while the clutch and the motor's last command stayed applied.
+#[exception]
+unsafe fn DefaultHandler(_irqn: i16) {
+    cortex_m::interrupt::disable();
+    health::note_stop(Stop::UnexpectedInterrupt);
     safe_stop();
     loop {
         cortex_m::asm::nop();

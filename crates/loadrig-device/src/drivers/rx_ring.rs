@@ -59,7 +59,7 @@ impl RxRing {
     /// A ring of `len` bytes (even, at least 4 × `RACE_MARGIN`), the DMA
     /// started at its beginning.
     pub const fn new(len: usize) -> Self {
-        assert!(len % 2 == 0 && len >= 4 * RACE_MARGIN);
+        assert!(len.is_multiple_of(2) && len >= 4 * RACE_MARGIN);
         Self {
             len,
             read: 0,
