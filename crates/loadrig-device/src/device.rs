@@ -1186,6 +1186,11 @@ impl Device {
                 }
                 DriveState::Disabled => {
                     self.state = DriveState::Enabled;
+                    // A zero not confirmed by now is dropped: it must not
+                    // run when this session ends.
+                    self.zero_requested = false;
+                    self.zero_attempts = 0;
+                    self.zero_verify_ticks = 0;
                     self.servo.reset();
                     self.setpoint = self.holding_setpoint();
                     self.restart_setpoint_timer();
