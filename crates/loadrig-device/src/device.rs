@@ -300,11 +300,84 @@ enum ModeFrame {
 /// Messages the device can hold for the UART (about 2 KiB of the F103's 20 KiB RAM).
 const TX_QUEUE: usize = 32;
 
+/// A message waiting for the UART. A handshake reply waits without its
+/// board health, which is filled in when it is encoded (the present
+/// figures): a `DeviceMsg` slot would be 28 bytes larger, 0.9 KiB over
+/// the queue.
+#[derive(Debug, Clone, Copy)]
+enum Queued {
+    Hello {
+        protocol_version: u16,
+        firmware: FirmwareVersion,
+        device_id: u32,
+        capabilities: Capabilities,
+    },
+    Other(SmallMsg),
+}
+
+/// The device messages other than the handshake reply.
+#[derive(Debug, Clone, Copy)]
+enum SmallMsg {
+    Telemetry(Telemetry),
+    Ack { seq: u32 },
+    Reject { seq: u32, reason: RejectReason },
+    Fault { time_us: u64, faults: u16 },
+    HeartbeatEcho { seq: u32, host_time_us: u64 },
+}
+
+impl Queued {
+    fn of(msg: DeviceMsg) -> Self {
+        match msg {
+            DeviceMsg::HelloReply(r) => Queued::Hello {
+                protocol_version: r.protocol_version,
+                firmware: r.firmware,
+                device_id: r.device_id,
+                capabilities: r.capabilities,
+            },
+            DeviceMsg::Telemetry(t) => Queued::Other(SmallMsg::Telemetry(t)),
+            DeviceMsg::Ack { seq } => Queued::Other(SmallMsg::Ack { seq }),
+            DeviceMsg::Reject { seq, reason } => Queued::Other(SmallMsg::Reject { seq, reason }),
+            DeviceMsg::Fault { time_us, faults } => {
+                Queued::Other(SmallMsg::Fault { time_us, faults })
+            }
+            DeviceMsg::HeartbeatEcho { seq, host_time_us } => {
+                Queued::Other(SmallMsg::HeartbeatEcho { seq, host_time_us })
+            }
+        }
+    }
+
+    fn message(self, board: BoardHealth) -> DeviceMsg {
+        match self {
+            Queued::Hello {
+                protocol_version,
+                firmware,
+                device_id,
+                capabilities,
+            } => DeviceMsg::HelloReply(HandshakeReply {
+                protocol_version,
+                firmware,
+                device_id,
+                capabilities,
+                board,
+            }),
+            Queued::Other(SmallMsg::Telemetry(t)) => DeviceMsg::Telemetry(t),
+            Queued::Other(SmallMsg::Ack { seq }) => DeviceMsg::Ack { seq },
+            Queued::Other(SmallMsg::Reject { seq, reason }) => DeviceMsg::Reject { seq, reason },
+            Queued::Other(SmallMsg::Fault { time_us, faults }) => {
+                DeviceMsg::Fault { time_us, faults }
+            }
+            Queued::Other(SmallMsg::HeartbeatEcho { seq, host_time_us }) => {
+                DeviceMsg::HeartbeatEcho { seq, host_time_us }
+            }
+        }
+    }
+}
+
 /// The device core. See the crate docs.
 pub struct Device {
     cfg: DeviceConfig,
     decoder: Decoder<HostFrame>,
-    tx: [Option<DeviceMsg>; TX_QUEUE],
+    tx: [Option<Queued>; TX_QUEUE],
     tx_head: usize,
     tx_len: usize,
     stats: DeviceStats,
@@ -797,7 +870,9 @@ impl Device {
     /// Encode the next queued message into `out`; returns the frame bytes.
     pub fn poll_transmit<'a>(&mut self, out: &'a mut [u8; MAX_FRAME_LEN]) -> Option<&'a [u8]> {
         while self.tx_len > 0 {
-            let msg = self.tx[self.tx_head].take();
+            let msg = self.tx[self.tx_head]
+                .take()
+                .map(|q| q.message(self.board_health));
             self.tx_head = (self.tx_head + 1) % TX_QUEUE;
             self.tx_len -= 1;
             if let Some(msg) = msg {
@@ -822,7 +897,7 @@ impl Device {
             return;
         }
         let idx = (self.tx_head + self.tx_len) % TX_QUEUE;
-        self.tx[idx] = Some(msg);
+        self.tx[idx] = Some(Queued::of(msg));
         self.tx_len += 1;
     }
 
