@@ -118,6 +118,7 @@ fn handshake() -> HandshakeReply {
             clutch_max_nm: 25.0,
             flags: capability::TORQUE_SENSOR | capability::CLUTCH | capability::SERVO_LOOPS,
         },
+        board: loadrig_proto::BoardHealth::POWER_ON,
     }
 }
 
