@@ -6,7 +6,7 @@
 
 use std::path::PathBuf;
 use std::sync::mpsc::Receiver;
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 
 use egui::{Key, Ui};
 use loadrig_sim::SimConfig;
@@ -144,15 +144,113 @@ pub enum Level {
     Error,
 }
 
-/// A line of the message log shown in the window.
+/// A line of the message log shown in the window: one condition, however
+/// often it repeated (`count`), with when it first and last happened and,
+/// for a condition the window can watch end (the device holding the drive
+/// on its own), when it cleared and after how long.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Message {
+    /// The last time it happened.
     pub at: Instant,
+    /// The same, on the wall clock (shown as UTC time of day).
+    pub wall: SystemTime,
+    /// The first time it happened (of the `count`), on the wall clock.
+    pub first_wall: SystemTime,
     pub level: Level,
     pub text: String,
+    /// How many times it happened in a row (1: once).
+    pub count: u32,
+    /// A condition with an end the window watches.
+    pub condition: Option<Condition>,
+    /// When the condition (its last occurrence) cleared, and how long it
+    /// had lasted.
+    pub cleared: Option<Cleared>,
 }
 
-/// The message log shown in the window (the newest 150 to 200).
+/// A condition that starts with a message and ends later on its own.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Condition {
+    /// The device holds the drive on its own: its set points are late
+    /// (`SETPOINT_STALE` in the telemetry's status).
+    DeviceHolding,
+}
+
+impl Condition {
+    /// The condition a message of the session starts, if any.
+    pub fn of_text(text: &str) -> Option<Condition> {
+        text.contains("SETPOINT_STALE")
+            .then_some(Condition::DeviceHolding)
+    }
+}
+
+/// When a condition cleared.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cleared {
+    pub wall: SystemTime,
+    /// From its last start to its end.
+    pub lasted: Duration,
+}
+
+/// `SystemTime` as `HH:MM:SS` UTC (the recordings' names are UTC too).
+pub fn utc_time_of_day(t: SystemTime) -> String {
+    let s = t
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let (h, m, sec) = ((s / 3600) % 24, (s / 60) % 60, s % 60);
+    format!("{h:02}:{m:02}:{sec:02}")
+}
+
+/// A duration for people: "0.35 s", "12.4 s", "3 min 5 s".
+pub fn human_duration(d: Duration) -> String {
+    let s = d.as_secs_f64();
+    if s < 1.0 {
+        format!("{s:.2} s")
+    } else if s < 60.0 {
+        format!("{s:.1} s")
+    } else {
+        format!("{} min {} s", (s / 60.0).floor(), (s % 60.0).floor())
+    }
+}
+
+impl Message {
+    /// The line as the window shows it: time, text, count, and the end of
+    /// a condition (or that it goes on).
+    pub fn display(&self) -> String {
+        let mut line = format!("{} UTC  {}", utc_time_of_day(self.first_wall), self.text);
+        if self.count > 1 {
+            line.push_str(&format!(
+                "  (×{}, last at {})",
+                self.count,
+                utc_time_of_day(self.wall)
+            ));
+        }
+        match (self.condition, self.cleared) {
+            (Some(_), Some(c)) => line.push_str(&format!(
+                "  — cleared at {} after {}",
+                utc_time_of_day(c.wall),
+                human_duration(c.lasted)
+            )),
+            (Some(_), None) => line.push_str("  — still going on"),
+            _ => {}
+        }
+        line
+    }
+}
+
+/// The session's words for its commands (it serves the command line too)
+/// as the window's buttons that send them.
+pub fn window_words(text: &str) -> String {
+    text.replace("(SetClutch)", "(the Engage button)")
+        .replace("(ClearFault)", "(Clear fault / e-stop, in the top bar)")
+        .replace("(Tare)", "(the Tare button)")
+}
+
+/// How many of the newest lines a repeated message is looked for in (a
+/// line of the same level and text there counts once more).
+const MERGE_WITHIN: usize = 20;
+
+/// The message log shown in the window (the newest 150 to 200 lines; a
+/// message repeated is one line with a count).
 #[derive(Debug, Clone, Default)]
 pub struct Messages {
     list: Vec<Message>,
@@ -160,14 +258,73 @@ pub struct Messages {
 
 impl Messages {
     pub fn push(&mut self, level: Level, text: String) {
+        self.push_at(level, text, Instant::now());
+    }
+
+    /// A message of something that happened at `at` (an event noticed by
+    /// the control thread a little before the window takes it).
+    pub fn push_at(&mut self, level: Level, text: String, at: Instant) {
+        let text = window_words(&text);
+        let now = Instant::now();
+        let wall = SystemTime::now()
+            .checked_sub(now.saturating_duration_since(at))
+            .unwrap_or_else(SystemTime::now);
+        let from = self.list.len().saturating_sub(MERGE_WITHIN);
+        if let Some(i) = self.list[from..]
+            .iter()
+            .rposition(|m| m.level == level && m.text == text)
+        {
+            let mut m = self.list.remove(from + i);
+            m.count = m.count.saturating_add(1);
+            m.at = at;
+            m.wall = wall;
+            m.cleared = None;
+            self.list.push(m);
+            return;
+        }
         self.list.push(Message {
-            at: Instant::now(),
+            at,
+            wall,
+            first_wall: wall,
             level,
+            condition: Condition::of_text(&text),
             text,
+            count: 1,
+            cleared: None,
         });
         if self.list.len() > 200 {
             self.list.drain(..50);
         }
+    }
+
+    /// `condition` ended at `at`: its newest line says so (when, and how
+    /// long its last occurrence lasted). Nothing if no line of it is open.
+    pub fn clear_condition(&mut self, condition: Condition, at: Instant) {
+        let now = Instant::now();
+        if let Some(m) = self
+            .list
+            .iter_mut()
+            .rev()
+            .find(|m| m.condition == Some(condition))
+            .filter(|m| m.cleared.is_none())
+        {
+            let wall = SystemTime::now()
+                .checked_sub(now.saturating_duration_since(at))
+                .unwrap_or_else(SystemTime::now);
+            m.cleared = Some(Cleared {
+                wall,
+                lasted: at.saturating_duration_since(m.at),
+            });
+        }
+    }
+
+    /// Whether a line of `condition` is open (not cleared).
+    pub fn condition_open(&self, condition: Condition) -> bool {
+        self.list
+            .iter()
+            .rev()
+            .find(|m| m.condition == Some(condition))
+            .is_some_and(|m| m.cleared.is_none())
     }
 
     pub fn info(&mut self, text: impl Into<String>) {
@@ -191,6 +348,7 @@ impl Messages {
         self.list.last()
     }
 
+    /// Lines (a repeated message is one).
     pub fn len(&self) -> usize {
         self.list.len()
     }
@@ -330,6 +488,7 @@ impl StationApp {
     /// everything of the app but the panels).
     fn split(&mut self) -> (&mut Panels, PanelContext<'_>) {
         let mode = self.mode();
+        let characterizing = self.panels.characterize.running();
         let ctx = PanelContext {
             snapshot: self.snapshot.as_ref(),
             history: &self.history,
@@ -337,6 +496,7 @@ impl StationApp {
             gain_sets: &self.gain_sets,
             frame_stats: &self.frame_stats,
             mode,
+            characterizing,
             view: &mut self.view,
             layout: &mut self.layout,
             connection: &mut self.connection,
@@ -414,6 +574,9 @@ impl StationApp {
             self.messages.push(level, m.text);
         }
         let Some(session) = &self.session else {
+            // No session (ended for a characterization): nothing of the
+            // last one is shown as if it were live.
+            self.snapshot = None;
             return;
         };
         let snapshot = session.snapshot();
@@ -435,11 +598,18 @@ impl StationApp {
                     | EventKind::EStop => Level::Error,
                     _ => Level::Info,
                 };
-                new_messages.push((level, format!("{}: {}", e.kind.as_str(), e.detail)));
+                new_messages.push((level, format!("{}: {}", e.kind.as_str(), e.detail), e.at));
             }
         }
-        for (level, text) in new_messages {
-            self.messages.push(level, text);
+        for (level, text, at) in new_messages {
+            self.messages.push_at(level, text, at);
+        }
+        // The device holding the drive on its own ends when the snapshot
+        // says so; an episode that began and ended between two frames
+        // ends now.
+        if !snapshot.device_holding && self.messages.condition_open(Condition::DeviceHolding) {
+            self.messages
+                .clear_condition(Condition::DeviceHolding, Instant::now());
         }
         if let Some(err) = snapshot.last_error.as_deref()
             && self.last_error_seen.as_deref() != Some(err)

@@ -6,6 +6,7 @@
 //! and to post messages. [`StationApp`](crate::app::StationApp) holds the
 //! panels ([`Panels`]) and builds the context each frame.
 
+pub mod axes;
 pub mod characterize;
 pub mod connection;
 pub mod foxglove;
@@ -62,6 +63,8 @@ pub struct PanelContext<'a> {
     /// The mode the session runs (as of this frame), else the one
     /// selected in the operate panel.
     pub mode: ControlMode,
+    /// A characterization runs (the live session is ended meanwhile).
+    pub characterizing: bool,
     /// Which view fills the window (the top bar switches it).
     pub view: &'a mut View,
     /// Window and panel sizes, noted as they are drawn, remembered on exit.

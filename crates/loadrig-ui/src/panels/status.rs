@@ -49,7 +49,7 @@ impl PanelView for TopBar {
                 .min_size(egui::vec2(120.0, 30.0));
                 if ui
                     .add(estop)
-                    .on_hover_text("Emergency stop (key: Esc). Latches until cleared.")
+                    .on_hover_text("Emergency stop (key: Esc, while this window has the keyboard focus). Latches until cleared.")
                     .clicked()
                 {
                     ctx.estop();
@@ -95,7 +95,9 @@ impl PanelView for TopBar {
                     }
                 }
                 ui.with_layout(egui::Layout::right_to_left(egui::Align::Center), |ui| {
-                    ui.weak("Esc = E-STOP");
+                    ui.weak("Esc = E-STOP (window focused)").on_hover_text(
+                        "The Esc key e-stops only while this window has the keyboard focus; with another window in front, click E-STOP.",
+                    );
                 });
             });
         });
@@ -113,7 +115,7 @@ impl PanelView for StatusBar {
                     Level::Info => ui.visuals().weak_text_color(),
                 };
                 ui.horizontal(|ui| {
-                    ui.colored_label(color, &m.text);
+                    // The menu first: it keeps its place whatever the line says.
                     ui.menu_button(format!("messages ({})", messages.len()), |ui| {
                         egui::ScrollArea::vertical()
                             .max_height(300.0)
@@ -124,16 +126,21 @@ impl PanelView for StatusBar {
                                         Level::Warning => Color32::from_rgb(220, 150, 0),
                                         Level::Info => ui.visuals().text_color(),
                                     };
-                                    ui.colored_label(c, &m.text);
+                                    ui.colored_label(c, m.display());
                                 }
                             });
                     });
+                    ui.add(egui::Label::new(RichText::new(m.display()).color(color)).truncate());
                 });
             }
             let mut new_recording = false;
             ui.horizontal_wrapped(|ui| {
                 let Some(s) = ctx.snapshot else {
-                    ui.label("no session");
+                    ui.label(if ctx.characterizing {
+                        "live session ended while the characterization runs (it has its own link: see Characterize)"
+                    } else {
+                        "no session"
+                    });
                     return;
                 };
                 ui.label(format!("link: {}", s.state.label()));
