@@ -194,72 +194,93 @@ impl PanelView for ConnectionPanel {
             }
             ui.label(RichText::new(state.label()).strong());
         });
-        if let Some(s) = ctx.snapshot {
-            handshake(ui, s);
-        }
+        handshake(ui, ctx.snapshot);
     }
 }
 
-/// The port and the device's handshake, once connected.
-fn handshake(ui: &mut Ui, s: &loadrig_station::session::Snapshot) {
-    if let Some(port) = &s.port {
-        ui.weak(port.to_string());
-    }
-    if let Some(h) = &s.handshake {
-        let c = &h.capabilities;
-        egui::Grid::new("handshake").num_columns(2).show(ui, |ui| {
-            ui.label("Protocol");
-            ui.label(format!(
-                "v{} (station v{})",
-                h.protocol_version,
-                loadrig_proto::PROTOCOL_VERSION
-            ));
-            ui.end_row();
-            ui.label("Firmware");
-            ui.label(format!(
-                "{}.{}.{}",
-                h.firmware.major, h.firmware.minor, h.firmware.patch
-            ));
-            ui.end_row();
-            ui.label("Device id");
+/// The port and the device's handshake: the same rows in every state
+/// ("–" until a device answers), so that what is below never moves when
+/// the link comes, goes, or shakes hands again to clear a fault.
+fn handshake(ui: &mut Ui, s: Option<&loadrig_station::session::Snapshot>) {
+    let port = s.and_then(|s| s.port.as_deref());
+    ui.add(egui::Label::new(RichText::new(port.unwrap_or("no port open")).weak()).truncate());
+    let h = s.and_then(|s| s.handshake.as_ref());
+    let dash = || "–".to_string();
+    let rows: [(&str, String); 9] = match h {
+        Some(h) => {
+            let c = &h.capabilities;
             let sim = c.flags & loadrig_proto::capability::SIMULATED != 0;
-            ui.label(format!(
-                "{:#010x}{}",
-                h.device_id,
-                if sim { " (simulated)" } else { "" }
-            ));
+            [
+                (
+                    "Protocol",
+                    format!(
+                        "v{} (station v{})",
+                        h.protocol_version,
+                        loadrig_proto::PROTOCOL_VERSION
+                    ),
+                ),
+                (
+                    "Firmware",
+                    format!(
+                        "{}.{}.{}",
+                        h.firmware.major, h.firmware.minor, h.firmware.patch
+                    ),
+                ),
+                (
+                    "Device id",
+                    format!(
+                        "{:#010x}{}",
+                        h.device_id,
+                        if sim { " (simulated)" } else { "" }
+                    ),
+                ),
+                (
+                    "Telemetry",
+                    format!(
+                        "{} Hz (max {}), servo {} Hz",
+                        c.telemetry_rate_hz, c.max_telemetry_rate_hz, c.servo_rate_hz
+                    ),
+                ),
+                ("Watchdog", format!("{} ms", c.watchdog_ms)),
+                (
+                    "Torque limit",
+                    format!(
+                        "±{:.1} N·m (trip {:.1} N·m)",
+                        c.torque_limit_nm, c.torque_trip_nm
+                    ),
+                ),
+                (
+                    "Angle range",
+                    format!(
+                        "{:.1}° … {:.1}°",
+                        f64::from(c.angle_min_rad).to_degrees(),
+                        f64::from(c.angle_max_rad).to_degrees()
+                    ),
+                ),
+                (
+                    "Velocity limit",
+                    format!("{:.0} °/s", f64::from(c.velocity_limit_rad_s).to_degrees()),
+                ),
+                ("Clutch", format!("up to {:.1} N·m", c.clutch_max_nm)),
+            ]
+        }
+        None => [
+            ("Protocol", dash()),
+            ("Firmware", dash()),
+            ("Device id", dash()),
+            ("Telemetry", dash()),
+            ("Watchdog", dash()),
+            ("Torque limit", dash()),
+            ("Angle range", dash()),
+            ("Velocity limit", dash()),
+            ("Clutch", dash()),
+        ],
+    };
+    egui::Grid::new("handshake").num_columns(2).show(ui, |ui| {
+        for (name, value) in rows {
+            ui.label(name);
+            ui.label(value);
             ui.end_row();
-            ui.label("Telemetry");
-            ui.label(format!(
-                "{} Hz (max {}), servo {} Hz",
-                c.telemetry_rate_hz, c.max_telemetry_rate_hz, c.servo_rate_hz
-            ));
-            ui.end_row();
-            ui.label("Watchdog");
-            ui.label(format!("{} ms", c.watchdog_ms));
-            ui.end_row();
-            ui.label("Torque limit");
-            ui.label(format!(
-                "±{:.1} N·m (trip {:.1} N·m)",
-                c.torque_limit_nm, c.torque_trip_nm
-            ));
-            ui.end_row();
-            ui.label("Angle range");
-            ui.label(format!(
-                "{:.1}° … {:.1}°",
-                f64::from(c.angle_min_rad).to_degrees(),
-                f64::from(c.angle_max_rad).to_degrees()
-            ));
-            ui.end_row();
-            ui.label("Velocity limit");
-            ui.label(format!(
-                "{:.0} °/s",
-                f64::from(c.velocity_limit_rad_s).to_degrees()
-            ));
-            ui.end_row();
-            ui.label("Clutch");
-            ui.label(format!("up to {:.1} N·m", c.clutch_max_nm));
-            ui.end_row();
-        });
-    }
+        }
+    });
 }

@@ -86,6 +86,7 @@ impl PanelView for FoxglovePanel {
             )
             .labelled_by(l.id);
         });
+        // A status line in every state: nothing below moves when it starts.
         if let Some(b) = &self.bridge {
             let s = b.stats();
             ui.weak(format!(
@@ -96,9 +97,10 @@ impl PanelView for FoxglovePanel {
                 s.messages_lagged.load(Ordering::Relaxed),
                 self.mirror.dropped()
             ));
-        }
-        if let Some(e) = &self.error {
+        } else if let Some(e) = &self.error {
             ui.colored_label(egui::Color32::RED, e);
+        } else {
+            ui.weak("off");
         }
     }
 }

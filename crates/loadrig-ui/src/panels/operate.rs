@@ -123,31 +123,51 @@ impl PanelView for OperatePanel {
                 }
             });
         });
-        if self.mode != mode && snap.is_some() {
-            ui.weak(format!("running: {}", mode_label(mode)));
-        }
+        // Every line below is drawn in every state (empty or "–" when it
+        // has nothing to say), so that nothing under it moves when the
+        // drive is armed, a fault is cleared or a profile starts.
+        ui.weak(if snap.is_some() {
+            format!("running: {}", mode_label(mode))
+        } else {
+            "running: no session".to_string()
+        });
 
         // Arm / disarm.
         ui.horizontal(|ui| {
-            let (text, color) = match state {
-                SessionState::Connected { armed: true } => {
-                    ("ARMED", Color32::from_rgb(200, 120, 0))
+            let holding = snap.is_some_and(|s| s.device_holding);
+            let (text, color, hover) = match state {
+                SessionState::Connected { armed: true } if holding => (
+                    "ARMED, DEVICE HOLDING",
+                    Color32::from_rgb(220, 40, 200),
+                    "The device holds the drive where it is on its own: the station's set points reach it late (SETPOINT_STALE), so the controller is not in charge. It ends by itself when they arrive on time again; see the user guide (Messages) if it repeats.",
+                ),
+                SessionState::Connected { armed: true } => (
+                    "ARMED",
+                    Color32::from_rgb(200, 120, 0),
+                    "The drive is enabled under the station's controller.",
+                ),
+                SessionState::Connected { armed: false } => {
+                    ("disarmed", Color32::GRAY, "The drive is off.")
                 }
-                SessionState::Connected { armed: false } => ("disarmed", Color32::GRAY),
-                SessionState::Faulted => ("FAULT / E-STOP latched", Color32::RED),
-                _ => ("not connected", Color32::GRAY),
+                SessionState::Faulted => (
+                    "FAULT / E-STOP latched",
+                    Color32::RED,
+                    "Clear it in the top bar when it is safe.",
+                ),
+                _ => ("not connected", Color32::GRAY, "Connect first."),
             };
-            if armed {
-                if ui.button("Disarm").clicked() {
-                    ctx.send(Command::Disarm);
-                }
-            } else if ui
-                .add_enabled(connected, egui::Button::new("Arm"))
-                .clicked()
-            {
-                ctx.send(Command::Arm);
+            // One button in one place: Arm, or Disarm while armed.
+            let button = if armed {
+                egui::Button::new("Disarm")
+            } else {
+                egui::Button::new("Arm")
             }
-            ui.label(RichText::new(text).color(color).strong());
+            .min_size(egui::vec2(70.0, 0.0));
+            if ui.add_enabled(connected || armed, button).clicked() {
+                ctx.send(if armed { Command::Disarm } else { Command::Arm });
+            }
+            ui.label(RichText::new(text).color(color).strong())
+                .on_hover_text(hover);
         });
 
         if mode.is_torque() {
@@ -155,42 +175,61 @@ impl PanelView for OperatePanel {
         } else {
             self.angle_controls(ui, ctx);
         }
-        if let Some(e) = &self.field_error {
-            ui.colored_label(Color32::RED, e);
-        }
-        if let Some(s) = snap {
-            if let Some(l) = &s.latest {
-                let t = &l.telemetry;
-                ui.monospace(format!(
-                    "shaft {:8.2}°  motor {:8.2}°  torque {:7.3} N·m",
+        // The field's error, or an empty line in its place.
+        ui.add(
+            egui::Label::new(
+                RichText::new(self.field_error.as_deref().unwrap_or(" ")).color(Color32::RED),
+            )
+            .wrap(),
+        );
+        // The readings, one line each that never wraps (a wrapped line
+        // would push everything below down a row once numbers come).
+        let latest = snap.and_then(|s| s.latest);
+        let line = |ui: &mut Ui, text: String| {
+            ui.add(egui::Label::new(RichText::new(text).monospace()).truncate());
+        };
+        let t = latest.map(|l| l.telemetry);
+        line(
+            ui,
+            match &t {
+                Some(t) => format!(
+                    "shaft {:8.2}°  motor {:8.2}°",
                     f64::from(t.shaft_angle_rad).to_degrees(),
                     f64::from(t.motor_angle_rad).to_degrees(),
-                    t.torque_nm
-                ));
-                if let Some(target) = l.target {
-                    let text = match target {
-                        loadrig_control::Target::Angle { angle_rad, .. } => {
-                            format!("target {:8.2}°", angle_rad.to_degrees())
-                        }
-                        loadrig_control::Target::Torque { torque_nm } => {
-                            format!("target {torque_nm:7.3} N·m")
-                        }
-                    };
-                    ui.monospace(text);
-                }
+                ),
+                None => "shaft –  motor –".to_string(),
+            },
+        );
+        let torque = t.map_or("torque –".to_string(), |t| {
+            format!("torque {:7.3} N·m", t.torque_nm)
+        });
+        let target = match latest.and_then(|l| l.target) {
+            Some(loadrig_control::Target::Angle { angle_rad, .. }) => {
+                format!("target {:8.2}°", angle_rad.to_degrees())
             }
-            if let Some(p) = &s.profile {
-                ui.horizontal(|ui| {
-                    ui.label(format!(
-                        "profile {}: {:.1} / {:.1} s",
-                        p.name, p.elapsed_s, p.duration_s
-                    ));
-                    if ui.button("Stop profile").clicked() {
-                        ctx.send(Command::StopProfile);
-                    }
-                });
+            Some(loadrig_control::Target::Torque { torque_nm }) => {
+                format!("target {torque_nm:7.3} N·m")
             }
-        }
+            None => "target –".to_string(),
+        };
+        line(ui, format!("{torque}  {target}"));
+        let profile = snap.and_then(|s| s.profile.as_ref());
+        ui.horizontal(|ui| {
+            let running = profile.is_some();
+            if ui
+                .add_enabled(running, egui::Button::new("Stop profile"))
+                .clicked()
+            {
+                ctx.send(Command::StopProfile);
+            }
+            ui.label(match profile {
+                Some(p) => format!(
+                    "profile {}: {:.1} / {:.1} s",
+                    p.name, p.elapsed_s, p.duration_s
+                ),
+                None => "no profile running".to_string(),
+            });
+        });
     }
 }
 
@@ -262,16 +301,8 @@ impl OperatePanel {
                     Err(e) => self.field_error = Some(e),
                 }
             }
-            if clutch.engaged {
-                ui.label(format!(
-                    "engaged {:.1} N·m{}",
-                    clutch.torque_nm,
-                    clutch
-                        .engaged_for_s
-                        .map_or(String::new(), |s| format!(" for {s:.1} s"))
-                ));
-            }
         });
+
         ui.horizontal(|ui| {
             if ui
                 .add_enabled(connected && !armed, egui::Button::new("Tare"))
@@ -280,11 +311,6 @@ impl OperatePanel {
             {
                 ctx.send(Command::Tare);
             }
-            ui.label(if tared {
-                "tared"
-            } else {
-                "not tared (arming needs a tare)"
-            });
             if ui
                 .add_enabled(connected && !armed, egui::Button::new("Zero motor"))
                 .on_hover_text(
@@ -295,6 +321,27 @@ impl OperatePanel {
                 ctx.send(Command::ZeroMotor);
             }
         });
+        // The clutch's and the tare's state on a line of their own, in
+        // every state: it neither widens the panel nor moves what is below.
+        let clutch_text = if clutch.engaged {
+            format!(
+                "clutch engaged {:.1} N·m{}",
+                clutch.torque_nm,
+                clutch
+                    .engaged_for_s
+                    .map_or(String::new(), |s| format!(" for {s:.1} s"))
+            )
+        } else {
+            "clutch released".to_string()
+        };
+        let tare_text = if tared {
+            "tared"
+        } else {
+            "not tared (arming needs a tare)"
+        };
+        // Short lines: neither wraps in the panel's width.
+        ui.add(egui::Label::new(clutch_text).truncate());
+        ui.add(egui::Label::new(tare_text).truncate());
         ui.horizontal(|ui| {
             let l = ui.label("Target torque");
             let r = ui
