@@ -13,13 +13,16 @@ use loadrig_station::session::{Command, ControlMode, GainUpdate};
 
 use crate::panels::{PanelContext, PanelView};
 
-/// One gain: where it lives, its unit and slider range.
+/// One gain: where it lives, its unit and range, and how a drag steps it.
 pub struct GainField {
     pub group: &'static str,
     pub label: &'static str,
     pub unit: &'static str,
     pub min: f64,
     pub max: f64,
+    /// Its useful values span decades: a drag steps it by a fraction of
+    /// its value ([`RELATIVE_STEP_PER_POINT`] per point), not by a fixed
+    /// amount (the limits and the signed bounds, whose scale is the range).
     pub log: bool,
     get: fn(&Gains) -> Option<f64>,
     set: fn(&mut Gains, f64),
@@ -86,7 +89,7 @@ pub fn fields() -> Vec<GainField> {
             "N·m/rad",
             0.0,
             500.0,
-            false,
+            true,
             lower!(Pd, kp_nm_per_rad)
         ),
         field!(
@@ -95,7 +98,7 @@ pub fn fields() -> Vec<GainField> {
             "N·m·s/rad",
             0.0,
             10.0,
-            false,
+            true,
             lower!(Pd, kd_nm_s_per_rad)
         ),
         field!(
@@ -122,7 +125,7 @@ pub fn fields() -> Vec<GainField> {
             "1/s",
             0.0,
             500.0,
-            false,
+            true,
             lower!(VsPid, outer_kp_per_s)
         ),
         field!(
@@ -131,7 +134,7 @@ pub fn fields() -> Vec<GainField> {
             "",
             0.0,
             1.0,
-            false,
+            true,
             lower!(VsPid, outer_kd)
         ),
         field!(
@@ -140,7 +143,7 @@ pub fn fields() -> Vec<GainField> {
             "N·m·s/rad",
             0.0,
             20.0,
-            false,
+            true,
             lower!(VsPid, inner_kp_nm_s_per_rad)
         ),
         field!(
@@ -149,7 +152,7 @@ pub fn fields() -> Vec<GainField> {
             "N·m/rad",
             0.0,
             100.0,
-            false,
+            true,
             lower!(VsPid, inner_ki_nm_per_rad)
         ),
         field!(
@@ -158,7 +161,7 @@ pub fn fields() -> Vec<GainField> {
             "N·m·s²/rad",
             0.0,
             0.1,
-            false,
+            true,
             lower!(VsPid, inner_kd_nm_s2_per_rad)
         ),
         field!(
@@ -167,7 +170,7 @@ pub fn fields() -> Vec<GainField> {
             "kg·m²",
             0.0,
             0.05,
-            false,
+            true,
             lower!(VsPid, inertia_ff_kg_m2)
         ),
         field!(
@@ -194,7 +197,7 @@ pub fn fields() -> Vec<GainField> {
             "1/s",
             0.0,
             200.0,
-            false,
+            true,
             lower!(VsPid, tracking_gain_per_s)
         ),
         field!("ARC", "k1", "1/s", 0.01, 200.0, true, upper!(k1_per_s)),
@@ -290,7 +293,7 @@ pub fn fields() -> Vec<GainField> {
             "1/s",
             0.0,
             2000.0,
-            false,
+            true,
             (
                 |g: &Gains| matches!(g.chain.lower, LowerConfig::Device(_))
                     .then_some(g.servo.pos_kp_per_s),
@@ -303,7 +306,7 @@ pub fn fields() -> Vec<GainField> {
             "N·m·s/rad",
             0.0,
             20.0,
-            false,
+            true,
             (
                 |g: &Gains| matches!(g.chain.lower, LowerConfig::Device(_))
                     .then_some(g.servo.vel_kp_nm_s_per_rad),
@@ -316,7 +319,7 @@ pub fn fields() -> Vec<GainField> {
             "N·m/rad",
             0.0,
             200.0,
-            false,
+            true,
             (
                 |g: &Gains| matches!(g.chain.lower, LowerConfig::Device(_))
                     .then_some(g.servo.vel_ki_nm_per_rad),
@@ -329,7 +332,7 @@ pub fn fields() -> Vec<GainField> {
             "kg·m²",
             0.0,
             0.05,
-            false,
+            true,
             (
                 |g: &Gains| matches!(g.chain.lower, LowerConfig::Device(_))
                     .then_some(g.servo.inertia_ff_kg_m2),
@@ -337,6 +340,32 @@ pub fn fields() -> Vec<GainField> {
             )
         ),
     ]
+}
+
+/// A drag of one point changes a gain of decades by this fraction of its
+/// value (30 points: about ×1.16); with Shift held, a tenth of it.
+pub const RELATIVE_STEP_PER_POINT: f64 = 0.005;
+
+/// A change while armed beyond this factor (either way) of a gain of
+/// decades, or beyond this fraction of a linear gain's range, waits for
+/// the operator to confirm it with Apply.
+pub const LARGE_FACTOR: f64 = 1.5;
+pub const LARGE_FRACTION_OF_RANGE: f64 = 0.1;
+
+/// 1, 2 or 5 × a power of ten, the nearest to `x` from below.
+fn nice_step(x: f64) -> f64 {
+    if !(x.is_finite() && x > 0.0) {
+        return 1.0;
+    }
+    let p = 10f64.powf(x.log10().floor());
+    let m = x / p;
+    p * if m >= 5.0 {
+        5.0
+    } else if m >= 2.0 {
+        2.0
+    } else {
+        1.0
+    }
 }
 
 impl GainField {
@@ -347,6 +376,68 @@ impl GainField {
     pub fn set(&self, g: &mut Gains, v: f64) {
         (self.set)(g, v)
     }
+
+    /// How much one point of drag changes the gain at `value` (Shift: a
+    /// tenth): a fraction of the value for a gain of decades (never less
+    /// than a ten-thousandth of its range, so that a zero can be left), a
+    /// fixed step of about a thousandth of the range for the others.
+    pub fn step_per_point(&self, value: f64) -> f64 {
+        let span = (self.max - self.min).abs();
+        if self.log {
+            (value.abs() * RELATIVE_STEP_PER_POINT).max(nice_step(span * 1e-4))
+        } else {
+            nice_step(span / 1000.0)
+        }
+    }
+
+    /// Whether going from `from` to `to` is a large change (one that
+    /// waits for a confirmation while armed).
+    pub fn is_large_change(&self, from: f64, to: f64) -> bool {
+        if self.log && from > 0.0 && to > 0.0 {
+            (to / from).max(from / to) > LARGE_FACTOR
+        } else if self.log {
+            // To or from zero (or a sign change): large unless tiny in the range.
+            (to - from).abs() > LARGE_FRACTION_OF_RANGE * (self.max - self.min).abs() * 0.01
+        } else {
+            (to - from).abs() > LARGE_FRACTION_OF_RANGE * (self.max - self.min).abs()
+        }
+    }
+
+    /// The label shown beside it (and its accessible name).
+    pub fn title(&self) -> String {
+        if self.unit.is_empty() {
+            self.label.to_string()
+        } else {
+            format!("{} ({})", self.label, self.unit)
+        }
+    }
+}
+
+/// The gains of `to` that differ from `from` by a large change, as
+/// "k1 64.03 to 2 1/s" lines.
+pub fn large_changes(from: &Gains, to: &Gains) -> Vec<String> {
+    fields()
+        .iter()
+        .filter_map(|f| {
+            let (a, b) = (f.get(from)?, f.get(to)?);
+            f.is_large_change(a, b).then(|| {
+                format!(
+                    "{} {} to {} {}",
+                    f.label,
+                    significant(a),
+                    significant(b),
+                    f.unit
+                )
+            })
+        })
+        .collect()
+}
+
+/// Up to 6 significant digits, without trailing zeros.
+fn significant(v: f64) -> String {
+    let s = format!("{v:.6}");
+    let g = format!("{}", (v * 1e6).round() / 1e6);
+    if g.len() < s.len() { g } else { s }
 }
 
 /// The gains panel: the gains being edited and its presets.
@@ -359,6 +450,8 @@ pub struct GainsPanel {
     pub preset_name: String,
     pub presets: Vec<PathBuf>,
     pub message: Option<Result<String, String>>,
+    /// A large change made while armed, waiting for Apply (or Revert).
+    pub held: Vec<String>,
 }
 
 impl GainsPanel {
@@ -374,6 +467,7 @@ impl GainsPanel {
             preset_name: "my-gains".into(),
             presets: Vec::new(),
             message: None,
+            held: Vec::new(),
         }
     }
 
@@ -388,6 +482,7 @@ impl GainsPanel {
             presets,
             preset_name: std::mem::take(&mut self.preset_name),
             message: None,
+            held: Vec::new(),
         };
     }
 
@@ -402,7 +497,9 @@ impl GainsPanel {
     }
 }
 
-/// `*.toml` gain files in `dir`.
+/// The presets in `dir`: its `*.toml` gain files, one per preset: a
+/// `<name>.servo.toml` beside `<name>.toml` is that preset's device servo
+/// (loaded with it), not a preset of its own.
 pub fn list_presets(dir: &Path) -> Vec<PathBuf> {
     let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
         .map(|rd| {
@@ -412,8 +509,29 @@ pub fn list_presets(dir: &Path) -> Vec<PathBuf> {
                 .collect()
         })
         .unwrap_or_default();
+    let companion_of = |p: &Path| -> Option<PathBuf> {
+        let name = p.file_name()?.to_str()?;
+        let stem = name.strip_suffix(".servo.toml")?;
+        Some(p.with_file_name(format!("{stem}.toml")))
+    };
+    let all = v.clone();
+    v.retain(|p| companion_of(p).is_none_or(|chain| !all.contains(&chain)));
     v.sort();
     v
+}
+
+/// A preset's name as the menu shows it: the file's stem, and whether it
+/// brings device servo gains.
+pub fn preset_label(path: &Path) -> String {
+    let name = path
+        .file_name()
+        .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+    let stem = name.strip_suffix(".toml").unwrap_or(&name);
+    if path.with_extension("servo.toml").exists() {
+        format!("{stem} (with the device servo's gains)")
+    } else {
+        stem.to_string()
+    }
 }
 
 /// The names of the shipped gain files: a preset may not take one (it
@@ -531,7 +649,12 @@ impl GainsPanel {
             Ok(m) => {
                 self.gains = g;
                 self.message = Some(Ok(m));
-                self.apply(ctx);
+                let large = large_changes(&self.applied, &self.gains);
+                if ctx.armed() && !large.is_empty() {
+                    self.held = large;
+                } else {
+                    self.apply(ctx);
+                }
             }
             Err(e) => self.message = Some(Err(e)),
         }
@@ -542,6 +665,7 @@ impl GainsPanel {
         match self.update() {
             Ok(u) => {
                 self.applied = self.gains;
+                self.held.clear();
                 self.message = Some(Ok("applied".into()));
                 ctx.send(Command::SetGains(Box::new(u)));
             }
@@ -567,7 +691,7 @@ impl PanelView for GainsPanel {
     fn ui(&mut self, ui: &mut Ui, ctx: &mut PanelContext<'_>) {
         ui.heading("Gains");
         ui.weak(format!(
-            "{} — applied live when a slider is released",
+            "{} — drag a value (Shift: finer) or click it to type one; applied live when you let go or press Enter",
             describe(&self.gains.chain)
         ));
         let mut release = false;
@@ -585,17 +709,31 @@ impl PanelView for GainsPanel {
                         ui.strong(group);
                         ui.end_row();
                     }
-                    let label = if f.unit.is_empty() {
-                        f.label.to_string()
+                    let l = ui.label(f.title());
+                    let step = f.step_per_point(v);
+                    let drag = egui::DragValue::new(&mut v)
+                        .range(f.min..=f.max)
+                        .clamp_existing_to_range(false)
+                        .speed(step)
+                        .max_decimals(6)
+                        .update_while_editing(false);
+                    let how = if f.log {
+                        format!(
+                            "{} % of the value per point of drag",
+                            RELATIVE_STEP_PER_POINT * 100.0
+                        )
                     } else {
-                        format!("{} ({})", f.label, f.unit)
+                        format!("{} {} per point of drag", significant(step), f.unit)
                     };
-                    let l = ui.label(label);
-                    let slider = egui::Slider::new(&mut v, f.min..=f.max)
-                        .logarithmic(f.log)
-                        .clamping(egui::SliderClamping::Never)
-                        .max_decimals(6);
-                    let r = ui.add(slider).labelled_by(l.id);
+                    let r = ui
+                        .add_sized([140.0, 18.0], drag)
+                        .labelled_by(l.id)
+                        .on_hover_text(format!(
+                            "{} … {} {}; {how} (Shift: a tenth of it); click to type a value, Enter to apply",
+                            significant(f.min),
+                            significant(f.max),
+                            f.unit
+                        ));
                     if r.changed() && v.is_finite() {
                         f.set(&mut self.gains, v);
                     }
@@ -607,11 +745,50 @@ impl PanelView for GainsPanel {
                 }
             });
         if release && self.gains != self.applied {
-            self.apply(ctx);
-        }
-        ui.horizontal(|ui| {
-            if ui.button("Apply").clicked() {
+            let large = large_changes(&self.applied, &self.gains);
+            if ctx.armed() && !large.is_empty() {
+                // Armed: a large change waits to be confirmed.
+                self.held = large;
+            } else {
                 self.apply(ctx);
+            }
+        }
+        // The line for a held change is always there, so nothing below moves.
+        let pending = self.gains != self.applied;
+        ui.add(
+            egui::Label::new(if self.held.is_empty() {
+                egui::RichText::new(if pending {
+                    "changed, not applied yet"
+                } else {
+                    " "
+                })
+                .weak()
+            } else {
+                egui::RichText::new(format!(
+                    "a large change while armed, not applied: {}. Apply to send it, Revert to go back.",
+                    self.held.join(", ")
+                ))
+                .color(Color32::from_rgb(220, 120, 0))
+            })
+            .wrap(),
+        );
+        ui.horizontal(|ui| {
+            if ui
+                .add_enabled(pending, egui::Button::new("Apply"))
+                .on_hover_text(
+                    "Send the values shown to the controller now. A change is applied by itself when you let go of a drag or press Enter; a large one while armed (more than ×1.5, or a tenth of the range) waits here for Apply.",
+                )
+                .clicked()
+            {
+                self.apply(ctx);
+            }
+            if ui
+                .add_enabled(pending, egui::Button::new("Revert"))
+                .on_hover_text("Back to the values the controller runs")
+                .clicked()
+            {
+                self.gains = self.applied;
+                self.held.clear();
             }
             if ui.button("Reset to defaults").clicked() {
                 match GainSets::shipped() {
@@ -620,7 +797,12 @@ impl PanelView for GainsPanel {
                             chain: self.mode.chain_config(&sets),
                             servo: sets.device,
                         };
-                        self.apply(ctx);
+                        let large = large_changes(&self.applied, &self.gains);
+                        if ctx.armed() && !large.is_empty() {
+                            self.held = large;
+                        } else {
+                            self.apply(ctx);
+                        }
                     }
                     Err(e) => self.message = Some(Err(e.to_string())),
                 }
@@ -643,10 +825,11 @@ impl PanelView for GainsPanel {
         ui.horizontal(|ui| {
             let menu = ui.menu_button("Load preset…", |ui| {
                 for p in self.presets.clone() {
-                    let name = p
-                        .file_name()
-                        .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
-                    if ui.button(name).clicked() {
+                    if ui
+                        .button(preset_label(&p))
+                        .on_hover_text(p.display().to_string())
+                        .clicked()
+                    {
                         self.take_preset(ctx, |g| load_preset(&p, g));
                         ui.close();
                     }
