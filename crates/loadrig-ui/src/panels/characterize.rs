@@ -266,23 +266,14 @@ impl CharacterizePanel {
                 j.abort();
             }
         });
-        if let Some(p) = self.progress {
-            let frac = (p.index as f32 / p.count.max(1) as f32).min(1.0);
-            let label = if p.index < p.count {
-                format!(
-                    "phase {}/{}: {} (rig time {:.1} s)",
-                    p.index + 1,
-                    p.count,
-                    p.phase,
-                    p.rig_time_s
-                )
-            } else {
-                format!("done (rig time {:.1} s)", p.rig_time_s)
-            };
-            ui.add(egui::ProgressBar::new(frac).text(label));
-        } else if running {
-            ui.add(egui::ProgressBar::new(0.0).text("connecting"));
-        }
+        let (frac, label, stopped) = progress_line(self.progress, running, self.result.as_deref());
+        // One bar in one place, in every state.
+        let bar = egui::ProgressBar::new(frac).text(label);
+        ui.add(if stopped {
+            bar.fill(Color32::from_rgb(150, 30, 30))
+        } else {
+            bar
+        });
         match &self.message {
             Some(Ok(m)) => {
                 ui.label(m);
@@ -312,15 +303,8 @@ impl CharacterizePanel {
         }
         ui.separator();
         ui.label(RichText::new("Phases").strong());
-        let done = self.result.as_ref().map_or(&[][..], |r| &r.completed[..]);
         for (i, name) in PHASES.iter().enumerate() {
-            let mark = if done.contains(name) {
-                "done"
-            } else if self.progress.is_some_and(|p| p.index == i) && running {
-                "running"
-            } else {
-                "to do"
-            };
+            let mark = phase_mark(i, self.progress, running, self.result.as_deref());
             ui.label(format!("{name}: {mark}"));
         }
     }
@@ -345,15 +329,22 @@ impl CharacterizePanel {
                 }
                 ui.end_row();
                 for r in rows(c, self.known.as_ref()) {
+                    // Inertias in kg·m², as the user guide and the rig files give them.
+                    let (unit, scale) = if r.unit == "g·m²" {
+                        ("kg·m²", r.scale * 1e-3)
+                    } else {
+                        (r.unit, r.scale)
+                    };
                     ui.label(r.name);
                     ui.label(r.estimate.map_or("—".into(), |e| {
-                        format!("{:.4} ± {:.4}", e.value * r.scale, e.std * r.scale)
+                        format!(
+                            "{} ± {}",
+                            significant(e.value * scale, 4),
+                            significant(e.std * scale, 2)
+                        )
                     }));
-                    ui.label(r.unit);
-                    ui.label(
-                        r.truth
-                            .map_or(String::new(), |t| format!("{:.4}", t * r.scale)),
-                    );
+                    ui.label(unit);
+                    ui.label(r.truth.map_or(String::new(), |t| significant(t * scale, 4)));
                     ui.label(match (r.estimate, r.truth) {
                         (Some(e), Some(t)) => format!("{:+.1} %", 100.0 * (e.value - t) / t),
                         _ => String::new(),
@@ -370,68 +361,81 @@ impl CharacterizePanel {
         for f in &c.fit_failures {
             ui.label(RichText::new(format!("fit failed: {f}")).color(Color32::RED));
         }
+        loops_table(ui, c);
         ui.separator();
         let h = 260.0;
         ui.label(RichText::new("Torque against twist (shaft held)").strong());
-        Plot::new("characterize_twist")
-            .height(h)
-            .legend(Legend::default())
-            .x_axis_label("twist (°)")
-            .y_axis_label("torque (N·m)")
-            .show(ui, |p| {
-                let twist: Vec<[f64; 2]> = c
-                    .raw
-                    .ramp
-                    .iter()
-                    .map(|s| {
-                        [
-                            (s.motor_angle_rad - s.shaft_angle_rad).to_degrees(),
-                            s.torque_nm,
-                        ]
-                    })
-                    .collect();
-                p.points(
-                    Points::new("reported twist (quantized)", PlotPoints::new(twist))
-                        .radius(1.0)
-                        .color(Color32::GRAY),
-                );
-                if let Some(f) = &c.raw.spring {
-                    let cross: Vec<[f64; 2]> = f
-                        .crossings
-                        .iter()
-                        .map(|x| [x.twist_rad.to_degrees(), x.torque_nm])
-                        .collect();
-                    p.points(
-                        Points::new("level crossings", PlotPoints::new(cross))
-                            .radius(3.0)
-                            .color(Color32::RED),
-                    );
-                    // The fitted flanks, from contact to the largest torque.
-                    let k = f.stiffness_nm_per_rad.value;
-                    let t_max = c
+        if c.raw.ramp.is_empty() {
+            ui.weak("not measured: the sequence stopped before the stiffness phase");
+        } else {
+            Plot::new("characterize_twist")
+                .height(h)
+                .legend(Legend::default())
+                .x_axis_label("twist (°)")
+                .y_axis_label("torque (N·m)")
+                .x_grid_spacer(crate::panels::axes::x_marks)
+                .y_grid_spacer(crate::panels::axes::y_marks)
+                .show(ui, |p| {
+                    let twist: Vec<[f64; 2]> = c
                         .raw
                         .ramp
                         .iter()
-                        .map(|s| s.torque_nm.abs())
-                        .fold(0.0, f64::max);
-                    for (name, contact, sign) in [
-                        ("fit, positive flank", f.contact_positive_rad.value, 1.0),
-                        ("fit, negative flank", f.contact_negative_rad.value, -1.0),
-                    ] {
-                        let pts = vec![
-                            [contact.to_degrees(), 0.0],
-                            [(contact + sign * t_max / k).to_degrees(), sign * t_max],
-                        ];
-                        p.line(Line::new(name, PlotPoints::new(pts)).width(2.0));
+                        .map(|s| {
+                            [
+                                (s.motor_angle_rad - s.shaft_angle_rad).to_degrees(),
+                                s.torque_nm,
+                            ]
+                        })
+                        .collect();
+                    p.points(
+                        Points::new("reported twist (quantized)", PlotPoints::new(twist))
+                            .radius(1.0)
+                            .color(Color32::GRAY),
+                    );
+                    if let Some(f) = &c.raw.spring {
+                        let cross: Vec<[f64; 2]> = f
+                            .crossings
+                            .iter()
+                            .map(|x| [x.twist_rad.to_degrees(), x.torque_nm])
+                            .collect();
+                        p.points(
+                            Points::new("level crossings", PlotPoints::new(cross))
+                                .radius(3.0)
+                                .color(Color32::RED),
+                        );
+                        // The fitted flanks, from contact to the largest torque.
+                        let k = f.stiffness_nm_per_rad.value;
+                        let t_max = c
+                            .raw
+                            .ramp
+                            .iter()
+                            .map(|s| s.torque_nm.abs())
+                            .fold(0.0, f64::max);
+                        for (name, contact, sign) in [
+                            ("fit, positive flank", f.contact_positive_rad.value, 1.0),
+                            ("fit, negative flank", f.contact_negative_rad.value, -1.0),
+                        ] {
+                            let pts = vec![
+                                [contact.to_degrees(), 0.0],
+                                [(contact + sign * t_max / k).to_degrees(), sign * t_max],
+                            ];
+                            p.line(Line::new(name, PlotPoints::new(pts)).width(2.0));
+                        }
                     }
-                }
-            });
+                });
+        }
         ui.label(RichText::new("Gain against frequency").strong());
+        if c.raw.torsional_frf.is_empty() && c.torque_loop.is_none() && c.position_loop.is_none() {
+            ui.weak("not measured: the sequence stopped before the position loop phase");
+            return;
+        }
         Plot::new("characterize_bode")
             .height(h)
             .legend(Legend::default())
             .x_axis_label("log10 frequency (Hz)")
             .y_axis_label("gain (dB)")
+            .x_grid_spacer(crate::panels::axes::x_marks)
+            .y_grid_spacer(crate::panels::axes::y_marks)
             .show(ui, |p| {
                 let line = |frf: &[loadrig_ident::FrfPoint]| -> Vec<[f64; 2]> {
                     frf.iter()
@@ -452,4 +456,142 @@ impl CharacterizePanel {
                 }
             });
     }
+}
+
+/// The progress bar's fraction and text, and whether it shows a stop:
+/// the phase running, or once the sequence is over how it ended (never a
+/// running phase after a stop).
+pub fn progress_line(
+    progress: Option<Progress>,
+    running: bool,
+    result: Option<&Characterization>,
+) -> (f32, String, bool) {
+    let count = PHASES.len();
+    if running {
+        return match progress {
+            Some(p) if p.index < p.count => (
+                p.index as f32 / p.count.max(1) as f32,
+                format!(
+                    "phase {}/{}: {} (rig time {:.1} s)",
+                    p.index + 1,
+                    p.count,
+                    p.phase,
+                    p.rig_time_s
+                ),
+                false,
+            ),
+            Some(p) => (
+                1.0,
+                format!("finishing (rig time {:.1} s)", p.rig_time_s),
+                false,
+            ),
+            None => (0.0, "connecting".into(), false),
+        };
+    }
+    match result {
+        None => (0.0, "not started".into(), false),
+        Some(c) => {
+            let done = c.completed.len();
+            let frac = done as f32 / count as f32;
+            match &c.stopped {
+                None => (1.0, format!("done (rig time {:.1} s)", c.rig_time_s), false),
+                Some(_) => {
+                    let at = progress
+                        .filter(|p| p.index < p.count)
+                        .map_or(String::new(), |p| {
+                            format!(" in phase {}/{} ({})", p.index + 1, p.count, p.phase)
+                        });
+                    (
+                        frac,
+                        format!(
+                            "stopped{at} after {:.1} s of rig time: {done} of {count} phases done",
+                            c.rig_time_s
+                        ),
+                        true,
+                    )
+                }
+            }
+        }
+    }
+}
+
+/// What the phase list says of phase `i`.
+pub fn phase_mark(
+    i: usize,
+    progress: Option<Progress>,
+    running: bool,
+    result: Option<&Characterization>,
+) -> &'static str {
+    let name = PHASES[i];
+    if result.is_some_and(|c| c.completed.contains(&name)) {
+        return "done";
+    }
+    match (running, progress, result) {
+        // While it runs, the phases before the running one are finished.
+        (true, Some(p), _) if i < p.index => "done",
+        (true, Some(p), _) if i == p.index => "running",
+        (false, Some(p), Some(c)) if c.stopped.is_some() && i == p.index => "stopped here",
+        (false, _, Some(c)) if c.stopped.is_some() => "not run",
+        _ => "to do",
+    }
+}
+
+/// `v` with `digits` significant digits (plain, or in e-notation when it is
+/// very small or large).
+pub fn significant(v: f64, digits: usize) -> String {
+    if !v.is_finite() {
+        return format!("{v}");
+    }
+    if v == 0.0 {
+        return "0".into();
+    }
+    let magnitude = v.abs().log10().floor() as i32;
+    if !(-3..6).contains(&magnitude) {
+        return format!("{:.*e}", digits.saturating_sub(1), v);
+    }
+    let decimals = (digits as i32 - 1 - magnitude).max(0) as usize;
+    format!("{v:.decimals$}")
+}
+
+/// The loops' figures: bandwidth, gain and phase margins, crossover, peak
+/// sensitivity ("—" where no crossover falls in the measured band).
+fn loops_table(ui: &mut Ui, c: &Characterization) {
+    if c.position_loop.is_none() && c.torque_loop.is_none() {
+        return;
+    }
+    ui.separator();
+    ui.label(RichText::new("Loops").strong());
+    let opt =
+        |v: Option<f64>, unit: &str| v.map_or("—".to_string(), |v| format!("{v:.1} {unit}"));
+    egui::Grid::new("characterize_loops")
+        .striped(true)
+        .num_columns(7)
+        .show(ui, |ui| {
+            for h in [
+                "loop",
+                "controller",
+                "bandwidth",
+                "gain margin",
+                "phase margin",
+                "gain crossover",
+                "peak |S|",
+            ] {
+                ui.label(RichText::new(h).strong());
+            }
+            ui.end_row();
+            for (name, l) in [
+                ("position (clutch released)", &c.position_loop),
+                ("torque (clutch holding)", &c.torque_loop),
+            ] {
+                let Some(l) = l else { continue };
+                ui.label(name);
+                ui.label(&l.controller);
+                ui.label(opt(l.bandwidth_hz.map(|b| b.value), "Hz"));
+                ui.label(opt(l.gain_margin_db, "dB"));
+                ui.label(opt(l.phase_margin_deg, "°"));
+                ui.label(opt(l.gain_crossover_hz, "Hz"));
+                ui.label(opt(l.peak_sensitivity_db, "dB"));
+                ui.end_row();
+            }
+        });
 }
