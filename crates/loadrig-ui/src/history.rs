@@ -366,7 +366,13 @@ impl History {
             if j > i {
                 let mm = self.range(s, i, j);
                 if !mm.is_empty() {
-                    let x = t0 + dt * (c as f64 + 0.5);
+                    // The column's middle; the last column's at its last
+                    // sample, so that the line reaches the end of the data.
+                    let x = if c + 1 == columns {
+                        self.time_at(j - 1).min(t1)
+                    } else {
+                        t0 + dt * (c as f64 + 0.5)
+                    };
                     let (first, second) = match last {
                         Some(l) if (l - mm.max).abs() < (l - mm.min).abs() => (mm.max, mm.min),
                         _ => (mm.min, mm.max),

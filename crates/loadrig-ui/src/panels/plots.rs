@@ -34,6 +34,9 @@ pub struct PlotView {
     pub visible: Vec<bool>,
     /// Points handed to the plots in the last frame (all traces).
     pub last_points: usize,
+    /// Per line drawn in the last frame (plot id, legend): the time of its
+    /// last point (tests check that the traces reach the end of a file).
+    pub drawn_ends: Vec<(String, f64)>,
     /// Set by "Zoom to all": the next frame shows everything.
     pub zoom_all: bool,
     /// The XY plot beside the time plots.
@@ -51,6 +54,7 @@ impl PlotView {
             cursor_t: None,
             visible: vec![true; PLOTS.len()],
             last_points: 0,
+            drawn_ends: Vec::new(),
             zoom_all: false,
             xy: crate::panels::xy::XyView::default(),
         }
@@ -240,6 +244,7 @@ pub fn show(ui: &mut Ui, id: &str, view: &mut PlotView, traces: &[Trace<'_>]) {
     let mut clicked: Option<f64> = None;
     let mut points = 0;
     let cursor = view.cursor_t;
+    let mut ends: Vec<(String, f64)> = Vec::new();
     for (k, (def_index, def)) in shown.iter().enumerate() {
         let is_last = k + 1 == shown.len();
         let plot = Plot::new(format!("{id}/{}", def.id))
@@ -252,7 +257,12 @@ pub fn show(ui: &mut Ui, id: &str, view: &mut PlotView, traces: &[Trace<'_>]) {
             .allow_double_click_reset(false)
             .show_x(true)
             .show_y(true)
-            .y_axis_label(format!("{} ({})", def.title, def.unit))
+            // The unit only: a title as well, turned along the axis, is
+            // longer than a plot is high when six share the height, and
+            // runs into the next plot's (the legend names the lines).
+            .y_axis_label(def.unit)
+            .x_grid_spacer(crate::panels::axes::x_marks)
+            .y_grid_spacer(crate::panels::axes::y_marks)
             .y_axis_min_width(48.0)
             .show_axes([is_last, true])
             .x_axis_label(if is_last { "time (s)" } else { "" });
@@ -261,14 +271,36 @@ pub fn show(ui: &mut Ui, id: &str, view: &mut PlotView, traces: &[Trace<'_>]) {
             plot_ui.set_auto_bounds([false, true]);
             let width = plot_ui.transform().frame().width().max(100.0) as usize;
             let mut n = 0;
-            for trace in traces {
+            // The measured lines first, the targets (line 0 of the angle and
+            // torque plots) last: drawn on top, dashed, in their own colour.
+            let order: Vec<usize> = if *def_index < 2 {
+                (0..def.lines.len()).rev().collect()
+            } else {
+                (0..def.lines.len()).collect()
+            };
+            for (line_index, trace) in order
+                .iter()
+                .flat_map(|&l| traces.iter().map(move |t| (l, t)))
+            {
+                let (column, legend) = &def.lines[line_index];
                 let (t0, t1) = (x0 - trace.x_offset, x1 - trace.x_offset);
-                for (line_index, (column, legend)) in def.lines.iter().enumerate() {
+                {
                     let d = trace.history.decimate(*column, t0, t1, width);
                     if d.points.is_empty() {
                         continue;
                     }
                     n += d.points.len();
+                    if let Some(last) = d.points.last() {
+                        ends.push((
+                            format!(
+                                "{}/{}{}",
+                                def.id,
+                                legend.unwrap_or(trace.real_angle),
+                                trace.suffix
+                            ),
+                            last[0] + trace.x_offset,
+                        ));
+                    }
                     let pts: Vec<[f64; 2]> = if trace.x_offset == 0.0 {
                         d.points
                     } else {
@@ -278,11 +310,12 @@ pub fn show(ui: &mut Ui, id: &str, view: &mut PlotView, traces: &[Trace<'_>]) {
                             .collect()
                     };
                     let name = format!("{}{}", legend.unwrap_or(trace.real_angle), trace.suffix);
+                    let target = line_index == 0 && def.lines.len() > 1 && *def_index < 2;
                     let mut line = Line::new(name, PlotPoints::new(pts))
                         .color(color(*def_index, line_index, trace.secondary))
-                        .width(1.5);
-                    if line_index == 0 && def.lines.len() > 1 && *def_index < 2 {
-                        line = line.style(LineStyle::dashed_dense());
+                        .width(if target { 2.0 } else { 1.5 });
+                    if target {
+                        line = line.style(LineStyle::dashed_loose());
                     }
                     plot_ui.line(line);
                 }
@@ -310,6 +343,7 @@ pub fn show(ui: &mut Ui, id: &str, view: &mut PlotView, traces: &[Trace<'_>]) {
         }
     }
     view.last_points = points;
+    view.drawn_ends = ends;
     view.hover_t = hover;
     if let Some(c) = clicked {
         view.cursor_t = Some(c);

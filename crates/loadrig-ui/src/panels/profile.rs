@@ -17,6 +17,9 @@ pub struct ProfilePanel {
     pub editor: ProfileEditor,
     /// An open file dialog.
     pub pick: Option<PendingPick>,
+    /// The quantity of the mode the profile was last matched to: a mode
+    /// change to the other quantity brings that quantity's preset.
+    mode_quantity: Quantity,
 }
 
 impl ProfilePanel {
@@ -29,6 +32,7 @@ impl ProfilePanel {
                 ProfileEditor::angle_steps()
             },
             pick: None,
+            mode_quantity: mode.quantity(),
         }
     }
 }
@@ -55,6 +59,29 @@ fn limits(q: Quantity, ctx: &PanelContext<'_>) -> Option<loadrig_control::Profil
 }
 
 impl PanelView for ProfilePanel {
+    /// The mode changed to the other quantity (angle or torque): the
+    /// profile follows it, with that quantity's preset (a profile of the
+    /// quantity the mode runs is kept as it is).
+    fn poll(&mut self, ctx: &mut PanelContext<'_>) {
+        let q = ctx.mode.quantity();
+        if q != self.mode_quantity {
+            self.mode_quantity = q;
+            if self.editor.quantity != q {
+                let path = std::mem::take(&mut self.editor.path);
+                self.editor = match q {
+                    Quantity::Torque => ProfileEditor::staircase(),
+                    Quantity::Angle => ProfileEditor::angle_steps(),
+                };
+                self.editor.path = path;
+                self.editor.message = Some(Ok(format!(
+                    "the mode now loads by {}: the profile is now the preset {:?}",
+                    q.name(),
+                    self.editor.name
+                )));
+            }
+        }
+    }
+
     fn ui(&mut self, ui: &mut Ui, ctx: &mut PanelContext<'_>) {
         ui.heading("Profile");
         ui.horizontal_wrapped(|ui| {
@@ -218,6 +245,8 @@ impl PanelView for ProfilePanel {
             .allow_scroll(false)
             .x_axis_label("time (s)")
             .y_axis_label(unit)
+            .x_grid_spacer(crate::panels::axes::x_marks)
+            .y_grid_spacer(crate::panels::axes::y_marks)
             .show(ui, |p| {
                 if !pv.points.is_empty() {
                     p.line(Line::new("profile", PlotPoints::new(pv.points.clone())).width(2.0));
@@ -238,11 +267,16 @@ impl PanelView for ProfilePanel {
         let connected = ctx.snapshot.is_some_and(|s| s.limits.is_some());
         let quantity_ok = ed.quantity == ctx.mode.quantity();
         let problem = if !quantity_ok {
-            Some(format!(
-                "a {} profile needs a {} mode",
-                ed.quantity.name(),
-                ed.quantity.name()
-            ))
+            Some(match ed.quantity {
+                Quantity::Angle => {
+                    "an angle profile needs a position mode (pick one under Operate, or a torque preset here)"
+                        .to_string()
+                }
+                Quantity::Torque => {
+                    "a torque profile needs a torque mode (pick one under Operate, or an angle preset here)"
+                        .to_string()
+                }
+            })
         } else {
             pv.error.clone()
         };
