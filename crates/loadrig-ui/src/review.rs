@@ -23,6 +23,12 @@ pub struct RecordingEntry {
     pub modified: Option<SystemTime>,
     /// The session mode from the file name (`<timestamp>-<mode>.mcap`).
     pub mode_hint: String,
+    /// From its first to its last message, s (None: not finished, so no
+    /// index says).
+    pub duration_s: Option<f64>,
+    /// The recorder finished it (it has its summary); an unfinished file
+    /// is being written now, or was cut short.
+    pub finished: bool,
 }
 
 /// The `*.mcap` files in `dir`, newest first. A missing folder is an empty list.
@@ -43,7 +49,13 @@ pub fn list_recordings(dir: &Path) -> Result<Vec<RecordingEntry>, String> {
                 .split_once('-')
                 .map(|(_, m)| m.to_string())
                 .unwrap_or_default();
+            let indexed = IndexedRecording::open(e.path()).ok();
             RecordingEntry {
+                duration_s: indexed
+                    .as_ref()
+                    .and_then(IndexedRecording::time_span_s)
+                    .map(|(a, b)| (b - a).max(0.0)),
+                finished: indexed.is_some(),
                 path: e.path(),
                 size_bytes: meta.as_ref().map_or(0, |m| m.len()),
                 modified: meta.and_then(|m| m.modified().ok()),

@@ -188,7 +188,11 @@ impl PanelView for ReviewPanel {
             .default_size(layout.panel("review_files", 380.0))
             .resizable(true)
             .show(ui, |ui| {
-                egui::ScrollArea::vertical().show(ui, |ui| files(ui, r));
+                let current = ctx
+                    .snapshot
+                    .map(|s| s.recording.path.as_ref())
+                    .filter(|p: &&Path| !p.as_os_str().is_empty());
+                egui::ScrollArea::vertical().show(ui, |ui| files(ui, r, current));
             });
         layout.note_panel("review_files", shown.response.rect.width());
         egui::CentralPanel::default().show(ui, |ui| {
@@ -271,7 +275,7 @@ impl PanelView for ReviewPanel {
     }
 }
 
-fn files(ui: &mut Ui, r: &mut ReviewPanel) {
+fn files(ui: &mut Ui, r: &mut ReviewPanel, current: Option<&Path>) {
     ui.heading("Recordings");
     ui.horizontal(|ui| {
         ui.label(format!("in {}", r.dir.display()));
@@ -332,12 +336,24 @@ fn files(ui: &mut Ui, r: &mut ReviewPanel) {
     let entries = r.entries.clone();
     egui::Grid::new("files")
         .striped(true)
-        .num_columns(4)
+        .num_columns(5)
         .show(ui, |ui| {
             for e in &entries {
                 ui.label(&e.file_name)
                     .on_hover_text(e.path.display().to_string());
                 ui.weak(human_size(e.size_bytes));
+                if e.finished {
+                    ui.weak(e.duration_s.map_or_else(
+                        || "–".to_string(),
+                        |d| crate::app::human_duration(std::time::Duration::from_secs_f64(d)),
+                    ));
+                } else if current.is_some_and(|c| c == e.path.as_path()) {
+                    ui.colored_label(Color32::from_rgb(200, 120, 0), "in progress")
+                        .on_hover_text("the session is recording into it now: what is written so far opens (Refresh for more)");
+                } else {
+                    ui.colored_label(Color32::from_rgb(200, 120, 0), "unfinished")
+                        .on_hover_text("not finished by the recorder (cut short, or written by another station now): read as far as it goes");
+                }
                 if ui.small_button("A").on_hover_text("Open").clicked() {
                     r.open(e.path.clone(), Slot::A);
                 }
