@@ -81,7 +81,7 @@ fn position_session_from_connect_to_review() {
         LowerConfig::Pd(c) => c.kp_nm_per_rad,
         _ => panic!("PD gains"),
     };
-    let slider = h.get_by_role_and_label(egui::accesskit::Role::Slider, "Kp1 (N·m/rad)");
+    let slider = h.get_by_role_and_label(egui::accesskit::Role::SpinButton, "Kp1 (N·m/rad)");
     slider.set_value_accesskit(kp_before + 20.0);
     h.run();
     wait_until(&mut h, Duration::from_secs(3), "the gain event", |a| {
