@@ -371,10 +371,11 @@ impl CharacterizePanel {
             Plot::new("characterize_twist")
                 .height(h)
                 .legend(Legend::default())
-                .x_axis_label("twist (°)")
+                .custom_x_axes(vec![crate::panels::axes::x_axis("twist (°)")])
                 .y_axis_label("torque (N·m)")
                 .x_grid_spacer(crate::panels::axes::x_marks)
                 .y_grid_spacer(crate::panels::axes::y_marks)
+                .y_axis_formatter(crate::panels::axes::format)
                 .show(ui, |p| {
                     let twist: Vec<[f64; 2]> = c
                         .raw
@@ -432,10 +433,11 @@ impl CharacterizePanel {
         Plot::new("characterize_bode")
             .height(h)
             .legend(Legend::default())
-            .x_axis_label("log10 frequency (Hz)")
+            .custom_x_axes(vec![crate::panels::axes::x_axis("log10 frequency (Hz)")])
             .y_axis_label("gain (dB)")
             .x_grid_spacer(crate::panels::axes::x_marks)
             .y_grid_spacer(crate::panels::axes::y_marks)
+            .y_axis_formatter(crate::panels::axes::format)
             .show(ui, |p| {
                 let line = |frf: &[loadrig_ident::FrfPoint]| -> Vec<[f64; 2]> {
                     frf.iter()

@@ -206,8 +206,12 @@ pub fn show(ui: &mut Ui, id: &str, view: &mut PlotView, traces: &[Trace<'_>]) {
     }
     let (x0, x1) = view.x_range;
     if view.xy.shown {
+        // At most half the width: the time plots keep the other half
+        // (a width remembered from a larger window would crush them).
+        let half = (ui.available_width() * 0.5).max(150.0);
         let shown = egui::Panel::right(format!("{id}/xy_panel"))
-            .default_size(view.xy.panel_width)
+            .default_size(view.xy.panel_width.min(half))
+            .max_size(half)
             .resizable(true)
             .show(ui, |ui| {
                 crate::panels::xy::show(ui, id, &mut view.xy, traces, x0, x1);
@@ -263,9 +267,14 @@ pub fn show(ui: &mut Ui, id: &str, view: &mut PlotView, traces: &[Trace<'_>]) {
             .y_axis_label(def.unit)
             .x_grid_spacer(crate::panels::axes::x_marks)
             .y_grid_spacer(crate::panels::axes::y_marks)
+            .y_axis_formatter(crate::panels::axes::format)
             .y_axis_min_width(48.0)
             .show_axes([is_last, true])
-            .x_axis_label(if is_last { "time (s)" } else { "" });
+            .custom_x_axes(vec![crate::panels::axes::x_axis(if is_last {
+                "time (s)"
+            } else {
+                ""
+            })]);
         let response = plot.show(ui, |plot_ui| {
             plot_ui.set_plot_bounds_x(x0..=x1);
             plot_ui.set_auto_bounds([false, true]);

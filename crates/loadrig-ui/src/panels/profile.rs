@@ -243,10 +243,11 @@ impl PanelView for ProfilePanel {
             .allow_drag(false)
             .allow_zoom(false)
             .allow_scroll(false)
-            .x_axis_label("time (s)")
+            .custom_x_axes(vec![crate::panels::axes::x_axis("time (s)")])
             .y_axis_label(unit)
             .x_grid_spacer(crate::panels::axes::x_marks)
             .y_grid_spacer(crate::panels::axes::y_marks)
+            .y_axis_formatter(crate::panels::axes::format)
             .show(ui, |p| {
                 if !pv.points.is_empty() {
                     p.line(Line::new("profile", PlotPoints::new(pv.points.clone())).width(2.0));

@@ -107,10 +107,11 @@ pub fn show(ui: &mut Ui, id: &str, view: &mut XyView, traces: &[Trace<'_>], x0: 
     let mut total = 0;
     Plot::new(format!("{id}/xy"))
         .legend(Legend::default().position(egui_plot::Corner::LeftTop))
-        .x_axis_label(view.x.label())
+        .custom_x_axes(vec![crate::panels::axes::x_axis(view.x.label())])
         .y_axis_label("torque (N·m)")
         .x_grid_spacer(crate::panels::axes::x_marks)
         .y_grid_spacer(crate::panels::axes::y_marks)
+        .y_axis_formatter(crate::panels::axes::format)
         .show(ui, |plot| {
             for (i, t) in traces.iter().enumerate() {
                 // An overview's minima and maxima are not pairs of samples.
