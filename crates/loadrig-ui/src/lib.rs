@@ -1,6 +1,6 @@
 //! The loadrig station window (egui): connect to the rig (the built-in
 //! simulated rig by default), operate it live (modes, targets, profiles,
-//! arm, e-stop), tune gains with sliders, plot everything live, and review
+//! arm, e-stop), tune gains in drag fields, plot everything live, and review
 //! recorded runs.
 //!
 //! - [`app`]: the state ([`StationApp`]) and one frame ([`StationApp::ui`]);

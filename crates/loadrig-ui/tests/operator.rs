@@ -186,6 +186,13 @@ fn widgets_keep_their_place_across_states() {
     });
     run_for(&mut h, Duration::from_millis(300));
     assert_eq!(place(&h), connected, "clearing the fault moves nothing");
+
+    // The file being recorded is marked in the Review list.
+    h.get_by_label("Review").click();
+    h.run();
+    h.get_by_label("Refresh").click();
+    h.run();
+    assert!(shows(&h, "in progress"), "the session's own file is marked");
 }
 
 /// 146.5 s at 1 kHz: the shaft angle a slow sine, its target, torque.
@@ -417,6 +424,11 @@ fn the_characterization_panel_tells_the_truth_while_running_and_after_a_stop() {
             && p.index < p.count
         {
             assert!(shows(&h, "transducer: done"), "phase {} running", p.index);
+            // The status bar does not show the ended session's figures.
+            assert!(shows(
+                &h,
+                "live session ended while the characterization runs"
+            ));
             assert!(shows(&h, &format!("{}: running", p.phase)));
             assert!(!shows(&h, "transducer: to do"));
             break;

@@ -1,8 +1,10 @@
-//! Gains: a slider with a numeric field for every gain of the controllers
-//! in use, applied live (`Command::SetGains`, recorded by the session as a
-//! gain change) when a slider is released or a value typed; reset to the
-//! shipped defaults; presets saved to and loaded from the presets folder
-//! (the platform's config directory), the shipped files offered read-only.
+//! Gains: a numeric drag field for every gain of the controllers in use
+//! (steps that fit each gain, Shift finer, click to type), applied live
+//! (`Command::SetGains`, recorded by the session as a gain change) when a
+//! drag ends or a value is typed, except a large change while armed, held
+//! until Apply; reset to the shipped defaults; presets saved to and loaded
+//! from the presets folder (the platform's config directory), the shipped
+//! files offered read-only.
 
 use std::path::{Path, PathBuf};
 
@@ -866,6 +868,51 @@ impl PanelView for GainsPanel {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_preset_with_its_servo_file_is_listed_once() {
+        let dir = tempfile::tempdir().expect("dir");
+        for f in [
+            "mine.toml",
+            "mine.servo.toml",
+            "other.toml",
+            "lone.servo.toml",
+        ] {
+            std::fs::write(dir.path().join(f), "").expect("write");
+        }
+        let names: Vec<String> = list_presets(dir.path())
+            .iter()
+            .map(|p| preset_label(p))
+            .collect();
+        assert_eq!(
+            names,
+            [
+                "lone.servo",
+                "mine (with the device servo's gains)",
+                "other"
+            ],
+            "{names:?}"
+        );
+    }
+
+    #[test]
+    fn drag_steps_fit_each_gain() {
+        let all = fields();
+        let k1 = all.iter().find(|f| f.label == "k1").expect("k1");
+        // A gain of decades: half a percent of its value per point.
+        assert!((k1.step_per_point(64.03) - 0.32015).abs() < 1e-9);
+        assert!(k1.step_per_point(0.0) > 0.0, "a zero can be left");
+        assert!(k1.is_large_change(64.03, 2.0));
+        assert!(!k1.is_large_change(64.03, 80.0));
+        // A limit: a fixed step of about a thousandth of its range.
+        let limit = all
+            .iter()
+            .find(|f| f.group == "PD" && f.label == "torque limit")
+            .expect("limit");
+        assert_eq!(limit.step_per_point(18.0), 0.01);
+        assert!(limit.is_large_change(18.0, 10.0));
+        assert!(!limit.is_large_change(18.0, 17.0));
+    }
 
     #[test]
     fn every_mode_shows_its_gains_and_presets_round_trip() {

@@ -130,7 +130,9 @@ impl PanelView for StatusBar {
                                 }
                             });
                     });
-                    ui.add(egui::Label::new(RichText::new(m.display()).color(color)).truncate());
+                    let line = m.display();
+                    ui.add(egui::Label::new(RichText::new(&line).color(color)).truncate())
+                        .on_hover_text(line);
                 });
             }
             let mut new_recording = false;
