@@ -472,3 +472,80 @@ fn the_characterization_panel_tells_the_truth_while_running_and_after_a_stop() {
         "not measured: the sequence stopped before the stiffness phase"
     ));
 }
+
+/// Set points held back on their way to the device (20 ms stalls of the
+/// host-to-device bytes, under the 50 ms watchdog): the device holds the
+/// drive on its own; the state beside Disarm says so, not just ARMED; its
+/// episodes are one line with a count, which says when the last cleared.
+#[test]
+fn the_device_holding_on_its_own_shows_in_the_state_and_is_one_line_that_clears() {
+    use loadrig_link::{Corruption, CorruptionHandle, Direction};
+    use loadrig_station::session::{Command, Opener, Port};
+    let _one = serial();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let app = StationApp::new(options(dir.path(), ControlMode::PositionPd));
+    let mut h = harness(app);
+    h.run();
+    let corruption = CorruptionHandle::symmetric(Corruption::none(), 7).expect("corruption");
+    let wrap = corruption.clone();
+    let open: Opener = Box::new(move || {
+        let t = loadrig_sim::in_process_transport(loadrig_sim::SimConfig::ht04(), 3)?;
+        Ok(Box::new(wrap.wrap(t)) as Box<dyn loadrig_link::Transport>)
+    });
+    h.state_mut().send(Command::Connect(Port::Opener {
+        name: "in-process rig with stalls".into(),
+        open,
+    }));
+    wait_until(&mut h, Duration::from_secs(15), "the link", |a| {
+        state(a) == Some(SessionState::Connected { armed: false })
+    });
+    h.get_by_label("Arm").click();
+    wait_until(&mut h, Duration::from_secs(5), "armed", |a| a.armed());
+    let start = Instant::now();
+    let mut last_stall = Instant::now() - Duration::from_secs(1);
+    let mut seen_holding = false;
+    while start.elapsed() < Duration::from_secs(10) {
+        if last_stall.elapsed() >= Duration::from_millis(100) {
+            corruption
+                .stall_now(Direction::ToDevice, 0.020)
+                .expect("a stall");
+            last_stall = Instant::now();
+        }
+        h.step();
+        if h.state()
+            .snapshot
+            .as_ref()
+            .is_some_and(|s| s.device_holding)
+        {
+            assert!(shows(&h, "ARMED, DEVICE HOLDING"), "the state says so");
+            seen_holding = true;
+        }
+        let episodes = h
+            .state()
+            .messages
+            .iter()
+            .find(|m| m.condition == Some(Condition::DeviceHolding))
+            .map_or(0, |m| m.count);
+        if seen_holding && episodes >= 3 {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(3));
+    }
+    assert!(seen_holding, "no frame showed the device holding");
+    run_for(&mut h, Duration::from_millis(500));
+    assert!(h.state().armed(), "the stalls stayed under the watchdog");
+    assert!(
+        !shows(&h, "ARMED, DEVICE HOLDING"),
+        "over once set points arrive"
+    );
+    let lines: Vec<_> = h
+        .state()
+        .messages
+        .iter()
+        .filter(|m| m.condition == Some(Condition::DeviceHolding))
+        .collect();
+    assert_eq!(lines.len(), 1, "one line for every episode");
+    assert!(lines[0].count >= 3, "{}", lines[0].display());
+    assert!(lines[0].cleared.is_some(), "{}", lines[0].display());
+    assert!(lines[0].display().contains("— cleared at "));
+}
