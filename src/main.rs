@@ -14,7 +14,12 @@ mod cli;
 fn main() -> ExitCode {
     let result = cli::main();
     if let Err(e) = &result {
-        eprintln!("Error: {e:?}");
+        // The message and its causes, never a backtrace: an operator reads
+        // this (`{e:?}` would print one whenever RUST_BACKTRACE is set).
+        eprintln!("Error: {e}");
+        for cause in e.chain().skip(1) {
+            eprintln!("  because: {cause}");
+        }
     }
     ExitCode::from(cli::exit_code(&result))
 }

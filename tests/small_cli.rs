@@ -131,3 +131,24 @@ fn run_records_into_the_folder_the_environment_names() {
         "nothing written where it was started"
     );
 }
+
+/// A failed run prints its message and causes, and no backtrace even with
+/// RUST_BACKTRACE set (an operator's error is a message).
+#[test]
+fn a_failed_run_prints_a_message_not_a_backtrace() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let missing = dir.path().join("no-such-recording.mcap");
+    let out = Command::new(env!("CARGO_BIN_EXE_loadrig"))
+        .arg("report")
+        .arg(&missing)
+        .env("RUST_BACKTRACE", "1")
+        .env("RUST_LIB_BACKTRACE", "1")
+        .output()
+        .expect("runs");
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.starts_with("Error: "), "{err}");
+    assert!(err.contains("no-such-recording.mcap"), "{err}");
+    assert!(!err.to_lowercase().contains("backtrace"), "{err}");
+    assert!(!err.contains("rust_begin_unwind") && !err.contains(" at /"), "{err}");
+}

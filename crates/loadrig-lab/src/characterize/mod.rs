@@ -68,13 +68,23 @@ pub struct Options {
 pub enum CharacterizeError {
     #[error(transparent)]
     Io(#[from] IoError),
-    #[error(
-        "the drive left the enabled state during {phase} (state {state:?}, faults {faults:#06x}); the results so far are kept"
-    )]
+    #[error("the drive left the enabled state during {phase}: {reason}; the results so far are kept")]
     DriveLost {
+        /// The phase that was running.
         phase: &'static str,
-        state: DriveState,
-        faults: u16,
+        /// Which of the device's rules stopped the drive, in words.
+        reason: String,
+    },
+    #[error(
+        "the drive did not enable for {phase} within {wait_ms} ms: {reason}; the results so far are kept"
+    )]
+    NotEnabled {
+        /// The phase that was starting.
+        phase: &'static str,
+        /// How long it waited for a frame showing the drive enabled.
+        wait_ms: u64,
+        /// What the device's last frame showed, in words.
+        reason: String,
     },
     #[error("{0}")]
     Options(String),
@@ -220,6 +230,26 @@ pub const PHASES: [&str; 8] = [
 ];
 
 const TELEMETRY_PERIOD_S: f64 = 1e-3;
+/// Longest wait, after an Enable, for a frame that shows the drive enabled.
+const ENABLE_WAIT_S: f64 = 0.25;
+
+/// Which of the device's rules stopped the drive, in words an operator
+/// can act on.
+fn stop_reason(state: DriveState, faults: u16) -> String {
+    match state {
+        _ if faults != 0 => format!(
+            "the device tripped ({}); clear the fault once its cause is found",
+            loadrig_session::fault_names(faults)
+        ),
+        DriveState::EStop => "the e-stop was pressed".to_string(),
+        DriveState::Fault => "the device reports a fault without naming it".to_string(),
+        DriveState::Disabled => "the device disabled the drive without a fault: a Disable reached it \
+             (from this sequence, or from another program on the port), or it refused the Enable \
+             (is the motor answering on CAN?)"
+            .to_string(),
+        DriveState::Enabled => "the drive is enabled".to_string(),
+    }
+}
 
 /// The ARC's parameter box from the identified stiffness and backlash.
 ///
@@ -454,8 +484,7 @@ impl Sequencer<'_> {
         if t.state != DriveState::Enabled {
             return Err(CharacterizeError::DriveLost {
                 phase: self.phase,
-                state: t.state,
-                faults: t.faults,
+                reason: stop_reason(t.state, t.faults),
             });
         }
         Ok(t)
@@ -470,22 +499,42 @@ impl Sequencer<'_> {
     }
 
     /// Disabled → `mode` → enabled, holding zero torque / velocity.
+    ///
+    /// Telemetry already on its way when the Enable went out still shows
+    /// the drive disabled: on a live link that is a frame or more,
+    /// depending on the link's latency. So it waits until a frame shows
+    /// the drive enabled, at most [`ENABLE_WAIT_S`]; a frame that shows a
+    /// fault or the e-stop ends the wait at once.
     fn enable(&mut self, mode: DriveMode) -> Step<Telemetry> {
         self.send(HostMsg::Disable)?;
         self.send(HostMsg::SetDriveMode(mode))?;
         self.send(HostMsg::Enable)?;
         let hold = match mode {
-            DriveMode::Velocity => SetPoint::Velocity {
+            DriveMode::Velocity => Some(SetPoint::Velocity {
                 velocity_rad_s: 0.0,
-            },
-            _ => SetPoint::Torque { torque_nm: 0.0 },
+            }),
+            DriveMode::Torque => Some(SetPoint::Torque { torque_nm: 0.0 }),
+            // The device holds where it is on Enable.
+            DriveMode::Position => None,
         };
-        // The first frame may still show the drive disabled.
-        self.frame(Some(hold), None)?;
-        if mode == DriveMode::Position {
-            return self.frame(None, None);
+        let mut last = None;
+        for _ in 0..frames(ENABLE_WAIT_S) {
+            let t = self.frame(hold, None)?;
+            match t.state {
+                DriveState::Enabled => return Ok(t),
+                DriveState::Fault | DriveState::EStop => {
+                    last = Some(t);
+                    break;
+                }
+                DriveState::Disabled => last = Some(t),
+            }
         }
-        self.driven(hold, None)
+        let (state, faults) = last.map_or((DriveState::Disabled, 0), |t| (t.state, t.faults));
+        Err(CharacterizeError::NotEnabled {
+            phase: self.phase,
+            wait_ms: (ENABLE_WAIT_S * 1e3).round() as u64,
+            reason: stop_reason(state, faults),
+        })
     }
 
     fn disable(&mut self) -> Step<Telemetry> {
