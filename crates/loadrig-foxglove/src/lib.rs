@@ -44,13 +44,18 @@ pub const MIRROR_CAPACITY: usize = 16_384;
 /// Why the bridge could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum BridgeError {
+    /// The listening socket could not be bound or set up.
     #[error(
         "the Foxglove bridge cannot listen on {addr}: {source}; pick another address or port (e.g. 127.0.0.1:8766)"
     )]
     Bind {
+        /// The address asked for, as given.
         addr: String,
+        /// What the system said (address in use, not available, ...).
         source: std::io::Error,
     },
+    /// A thread could not be spawned, or the mirror's receiving end was
+    /// already taken by another bridge.
     #[error("the Foxglove bridge could not start its threads: {0}")]
     Thread(std::io::Error),
 }
@@ -58,6 +63,7 @@ pub enum BridgeError {
 /// Counters of a running bridge.
 #[derive(Debug, Default)]
 pub struct BridgeStats {
+    /// Clients connected now (past the WebSocket handshake).
     pub clients: AtomicUsize,
     /// Message-data frames sent to clients.
     pub messages_sent: AtomicU64,
@@ -170,6 +176,7 @@ impl Bridge {
         self.addr
     }
 
+    /// Its counters, updated live while it runs.
     pub fn stats(&self) -> &BridgeStats {
         &self.stats
     }
