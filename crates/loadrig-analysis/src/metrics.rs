@@ -1,5 +1,5 @@
 //! The figures of a run from plain signals: the one metrics pipeline behind
-//! `loadrig reproduce` ([`crate::experiments::paper`], on lockstep traces in
+//! `loadrig reproduce` (`loadrig_lab::experiments::paper`, on lockstep traces in
 //! memory) and `loadrig report` ([`crate::report`], on a recorded session).
 //!
 //! Each caller adapts its own data to [`Series`] and [`Level`]s and calls

@@ -78,6 +78,7 @@ impl PngCanvas {
 
 /// How a [`Series`] is drawn.
 pub enum Style {
+    /// A line through the points in their order, 2 px wide.
     Line,
     /// Filled circles of this radius (pixels).
     Dots(u32),
@@ -85,9 +86,13 @@ pub enum Style {
 
 /// One labelled set of points on an [`xy_chart`].
 pub struct Series {
+    /// Its legend entry; empty for none (e.g. a fit's second branch).
     pub label: String,
+    /// (x, y) in the axes' units; non-finite points are left out.
     pub points: Vec<(f64, f64)>,
+    /// Colour of its line or dots, also in the legend.
     pub color: RGBColor,
+    /// Line or dots.
     pub style: Style,
 }
 

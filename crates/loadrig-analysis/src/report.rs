@@ -126,13 +126,24 @@ pub enum ReportError {
     Read(#[from] RecordError),
     /// The options make no sense.
     #[error("invalid report options: `{field}` must be a positive finite number, got {value}")]
-    InvalidOptions { field: &'static str, value: f64 },
+    InvalidOptions {
+        /// The offending [`ReportOptions`] field, e.g. "hold_s".
+        field: &'static str,
+        /// Its value: not finite, or not above 0.
+        value: f64,
+    },
     /// The recording opened but holds no telemetry sample: nothing to report on.
     #[error(
         "{} holds no telemetry, so there is nothing to report on: {reason}",
         path.display()
     )]
-    NoTelemetry { path: PathBuf, reason: String },
+    NoTelemetry {
+        /// The recording read.
+        path: PathBuf,
+        /// What the file holds instead, for people (telemetry messages that
+        /// do not decode, reading stopped before any, no telemetry channel).
+        reason: String,
+    },
 }
 
 /// The hold window of one segment.
@@ -216,19 +227,33 @@ pub struct Segment {
 pub struct LinkFigures {
     /// Session time of the record (None for the worst).
     pub t_s: Option<f64>,
+    /// Valid frames received per second (None: not measured).
     pub frames_rx_per_s: Option<f64>,
+    /// Frames sent per second (None: not measured).
     pub frames_tx_per_s: Option<f64>,
+    /// Bytes received since the link opened.
     pub bytes_rx: u64,
+    /// Bytes sent since the link opened.
     pub bytes_tx: u64,
+    /// Frames rejected for a bad CRC since the link opened.
     pub crc_errors: u64,
+    /// Frames rejected for bad COBS since the link opened.
     pub cobs_errors: u64,
+    /// Other rejected frames (postcard decode, oversize) since the link opened.
     pub other_errors: u64,
+    /// Telemetry frames missing by sequence number since the link opened.
     pub seq_gaps: u64,
+    /// Heartbeat round trip, median, ms (None: none measured).
     pub rtt_ms_p50: Option<f64>,
+    /// Heartbeat round trip, 99th percentile, ms (None as for the median).
     pub rtt_ms_p99: Option<f64>,
+    /// Host control step duration, median, µs (None: not measured).
     pub control_step_us_p50: Option<f64>,
+    /// Host control step duration, 99th percentile, µs (None: not measured).
     pub control_step_us_p99: Option<f64>,
+    /// Standard deviation of the telemetry period, µs (None: not measured).
     pub period_jitter_us: Option<f64>,
+    /// Records the recorder had dropped by then.
     pub dropped_records: u64,
 }
 
@@ -320,10 +345,13 @@ pub struct Report {
     pub range: f64,
     /// The options used.
     pub hold_s: f64,
+    /// Shortest segment reported ([`ReportOptions::min_segment_s`]), s.
     pub min_segment_s: f64,
+    /// Settling band, % of the step height.
     pub settling_band_pct: f64,
     /// Whether the true (simulated) values were available.
     pub has_truth: bool,
+    /// The constant-target segments reported, in time order.
     pub segments: Vec<Segment>,
     /// The paper's "mean error": the mean of the segments' absolute errors.
     pub mean_abs_error: Option<f64>,
@@ -331,14 +359,24 @@ pub struct Report {
     pub relative_error_pct: Option<f64>,
     /// The largest absolute error of a segment.
     pub max_abs_error: Option<f64>,
+    /// The mean error against the true values (`/sim/truth`), in `unit`;
+    /// None unless every segment has them.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mean_abs_error_true: Option<f64>,
+    /// The relative error against the true values, %; None as for
+    /// `mean_abs_error_true`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub relative_error_true_pct: Option<f64>,
+    /// The link's figures from `/link`: the last record's and the worst.
     pub link: LinkReport,
+    /// The recorder's health (`/recorder`) and the file's state.
     pub recorder: RecorderReport,
+    /// Telemetry received against what its rate promises.
     pub telemetry: TelemetryReport,
+    /// Every `/events` record, by session time.
     pub events: Vec<Event>,
+    /// What was missing or odd, for people (a cut file, no set points, lost
+    /// telemetry, an e-stop or fault); empty when nothing was.
     pub warnings: Vec<String>,
 }
 
