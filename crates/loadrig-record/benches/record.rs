@@ -3,6 +3,10 @@
 //!
 //! `cargo bench -p loadrig-record --bench record`
 
+// `criterion_group!` defines `pub fn benches` with no doc comment, and a
+// doc comment on the macro call does not reach it.
+#![allow(missing_docs)]
+
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 

@@ -360,9 +360,13 @@ fn read_data_section(bytes: &[u8], reading: &mut Reading) -> Result<DataSection,
 /// A file attached to a recording (an MCAP Attachment record).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct AttachedFile {
+    /// File name, e.g. "rig.toml".
     pub name: String,
+    /// e.g. [`TOML_MEDIA_TYPE`](crate::TOML_MEDIA_TYPE), "text/csv".
     pub media_type: String,
+    /// When it was attached, ns since the Unix epoch (MCAP log time).
     pub log_time_ns: u64,
+    /// Its contents.
     pub data: Vec<u8>,
 }
 

@@ -378,7 +378,9 @@ pub struct RecorderStats {
 /// epoch.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
 pub struct FoxgloveTime {
+    /// Whole seconds since the Unix epoch.
     pub sec: u32,
+    /// Nanoseconds past `sec`, below 1e9.
     pub nsec: u32,
 }
 
@@ -394,7 +396,9 @@ pub struct LogMessage {
     pub message: String,
     /// Who logged it: "loadrig".
     pub name: String,
+    /// Source file, empty: an event has none.
     pub file: String,
+    /// Source line, 0: an event has none.
     pub line: u32,
 }
 

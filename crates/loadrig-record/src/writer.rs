@@ -463,10 +463,12 @@ impl Mirror {
         )
     }
 
+    /// Switch the copies on or off; while off, nothing is handed on.
     pub fn set_enabled(&self, on: bool) {
         self.on.store(on, Ordering::Relaxed);
     }
 
+    /// Whether records are being handed on.
     pub fn is_enabled(&self) -> bool {
         self.on.load(Ordering::Relaxed)
     }
@@ -513,6 +515,7 @@ pub struct FileAttachment {
     pub media_type: String,
     /// Session time it was attached at, s (its log time is the start plus this).
     pub t_s: f64,
+    /// Its contents, written as they are.
     pub data: Vec<u8>,
 }
 
