@@ -21,6 +21,7 @@ use crate::stats::{Estimate, FitError};
 pub struct Multisine {
     /// Samples per period.
     pub period_samples: usize,
+    /// Time between samples, s.
     pub sample_period_s: f64,
     /// Excited harmonics (line `l` is at `l / (period_samples · sample_period_s)` Hz).
     pub lines: Vec<usize>,
@@ -104,10 +105,12 @@ impl Multisine {
                 .sum::<f64>()
     }
 
+    /// Length of one period, s.
     pub fn period_s(&self) -> f64 {
         self.period_samples as f64 * self.sample_period_s
     }
 
+    /// Frequency of harmonic `l`, Hz.
     pub fn line_hz(&self, l: usize) -> f64 {
         l as f64 / self.period_s()
     }
@@ -116,21 +119,29 @@ impl Multisine {
 /// The response at one line.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct FrfPoint {
+    /// Frequency of the line, Hz.
     pub frequency_hz: f64,
+    /// Real part of the response H (output units per input unit).
     pub re: f64,
+    /// Imaginary part of H.
     pub im: f64,
+    /// 20·log₁₀|H|, dB.
     pub gain_db: f64,
     /// Standard uncertainty of the gain, dB.
     pub gain_std_db: f64,
+    /// ∠H, degrees, unwrapped from the lowest line up.
     pub phase_deg: f64,
+    /// Coherence of output and input at the line, 0 to 1 (see the module doc).
     pub coherence: f64,
 }
 
 impl FrfPoint {
+    /// H as a complex number.
     pub fn h(&self) -> Complex<f64> {
         Complex::new(self.re, self.im)
     }
 
+    /// |H|, linear (not dB).
     pub fn magnitude(&self) -> f64 {
         self.h().norm()
     }
@@ -395,9 +406,12 @@ pub struct Margins {
     /// `−20·log|L|` where the phase of L crosses −180° (None: no crossing
     /// inside the measured band).
     pub gain_margin_db: Option<f64>,
+    /// Where the phase of L crosses −180° (the first crossing above the
+    /// gain crossover), Hz; None as for `gain_margin_db`.
     pub phase_crossover_hz: Option<f64>,
     /// `180° + ∠L` where |L| crosses 1 (None: no crossing in the band).
     pub phase_margin_deg: Option<f64>,
+    /// Where |L| first falls through 1, Hz; None as for `phase_margin_deg`.
     pub gain_crossover_hz: Option<f64>,
     /// Largest |S| measured (the modulus margin is its inverse), dB.
     pub peak_sensitivity_db: f64,

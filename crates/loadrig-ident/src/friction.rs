@@ -8,20 +8,26 @@ use crate::stats::{Estimate, FitError, linear_fit, mean_std};
 /// The mean drive torque held at one constant velocity.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct FrictionPoint {
+    /// The velocity held, rad/s, signed (0 or non-finite: left out of the fit).
     pub velocity_rad_s: f64,
+    /// Mean drive torque at it, N·m, with its standard error.
     pub torque_nm: Estimate,
 }
 
 /// `τ = τ_c·sign(v) + b·v + τ_0`, and the breakaway.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct FrictionFit {
+    /// Coulomb friction `τ_c`, N·m.
     pub coulomb_nm: Estimate,
+    /// Viscous coefficient `b`, N·m·s/rad.
     pub viscous_nm_s_per_rad: Estimate,
     /// A direction-independent torque (an offset of the torque reading), N·m.
     pub offset_nm: Estimate,
     /// Breakaway torque from rest (mean of |breakaway| over the trials).
     pub stiction_nm: Option<Estimate>,
+    /// The points fitted (finite, nonzero velocity and finite torque).
     pub points: Vec<FrictionPoint>,
+    /// The breakaways used, |N·m| (the finite ones, as magnitudes).
     pub breakaways_nm: Vec<f64>,
 }
 

@@ -24,26 +24,36 @@ use crate::stats::{Estimate, FitError, linear_fit};
 /// sampled while it was held.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Push {
+    /// Drive torque held, N·m; its sign is the push's direction.
     pub torque_nm: f64,
+    /// `(t_s, angle_rad)` while it was held, s and rad; at least
+    /// [`MIN_PUSH_SAMPLES`] finite ones for the push to be used.
     pub samples: Vec<(f64, f64)>,
 }
 
 /// The fit of one push's angle: `θ ≈ θ̄ + ω·(t − t̄) + a·(t − t̄)²/2`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct PushMotion {
+    /// The push's drive torque, N·m, signed.
     pub torque_nm: f64,
+    /// Fitted angular acceleration `a`, rad/s².
     pub acceleration_rad_s2: f64,
     /// Velocity at the middle of the window.
     pub velocity_rad_s: f64,
+    /// Finite samples the fit used.
     pub samples: usize,
 }
 
 /// `J` with the friction that came with it.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct InertiaFit {
+    /// Inertia `J`, kg·m².
     pub inertia_kg_m2: Estimate,
+    /// Coulomb friction `τ_c` during the pushes, N·m.
     pub coulomb_nm: Estimate,
+    /// Offset `τ_0` of the torque reading, N·m.
     pub offset_nm: Estimate,
+    /// The pushes used (long enough, finite, accelerating with the torque).
     pub pushes: Vec<PushMotion>,
 }
 

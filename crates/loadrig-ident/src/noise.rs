@@ -16,6 +16,7 @@ pub struct NoiseFit {
     pub raw_std: f64,
     /// The reading's quantization step found in the data (0: none seen).
     pub quantization_step: f64,
+    /// Finite readings used.
     pub samples: usize,
 }
 

@@ -20,6 +20,7 @@ use crate::stats::{Estimate, FitError, linear_fit, mean_std};
 /// One sample of the ramp.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RampSample {
+    /// Sample time, s.
     pub time_s: f64,
     /// Reducer-output angle as reported (quantized), rad.
     pub motor_angle_rad: f64,
@@ -34,6 +35,7 @@ pub struct RampSample {
 /// One level change of the reported twist.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Crossing {
+    /// When the level changed: midway between the two samples, s.
     pub time_s: f64,
     /// The level boundary: the true twist at this instant, rad.
     pub twist_rad: f64,
@@ -48,17 +50,21 @@ pub struct Crossing {
 /// The fitted torque-twist characteristic.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SpringFit {
+    /// Stiffness `k` of the flanks (torque over twist), N·m/rad.
     pub stiffness_nm_per_rad: Estimate,
     /// Full play between the two contact points (the dead band's width), rad.
     pub backlash_rad: Estimate,
     /// Twist at which the positive and negative flanks meet the shaft, rad.
     pub contact_positive_rad: Estimate,
+    /// The same for the negative flank, rad.
     pub contact_negative_rad: Estimate,
     /// Mean gap between the commanded torque on loading and on unloading at
     /// the same twist (friction and damping of the drive side), N·m.
     pub hysteresis_nm: Option<Estimate>,
     /// RMS of the torque residuals about the fitted flanks, N·m.
     pub residual_rms_nm: f64,
+    /// Every level change found, those near the dead band (left out of
+    /// the fit) included.
     pub crossings: Vec<Crossing>,
 }
 

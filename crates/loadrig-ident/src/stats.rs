@@ -6,11 +6,14 @@ use serde::Serialize;
 /// A value with its standard uncertainty (one standard deviation).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Estimate {
+    /// The best value, in the quantity's unit.
     pub value: f64,
+    /// Its standard uncertainty, same unit, never negative.
     pub std: f64,
 }
 
 impl Estimate {
+    /// `value` ± `std` (the sign of `std` is dropped).
     pub fn new(value: f64, std: f64) -> Self {
         Self {
             value,
@@ -32,15 +35,23 @@ impl Estimate {
 /// Why a fit could not be made.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum FitError {
+    /// Fewer usable samples (or points, periods, pushes) than the fit needs.
     #[error("{what}: {needed} samples needed, {got} usable; run the experiment longer")]
     TooFew {
+        /// The fit that failed, e.g. "mean", "friction (speeds per direction)".
         what: &'static str,
+        /// The fewest it needs.
         needed: usize,
+        /// How many were usable (finite, and of the kind asked for).
         got: usize,
     },
+    /// Enough data, but they do not pin the fit down (non-finite samples,
+    /// collinear regressors, a single torque level, ...).
     #[error("{what}: the data do not determine the fit ({why})")]
     Degenerate {
+        /// The fit that failed, e.g. "inertia".
         what: &'static str,
+        /// What is wrong with the data.
         why: &'static str,
     },
 }
@@ -92,19 +103,23 @@ pub fn mean_std(x: &[f64]) -> (f64, f64) {
 /// A linear least-squares fit `y ≈ A·p`.
 #[derive(Debug, Clone)]
 pub struct LinearFit {
+    /// The fitted `p`, in the order of `A`'s columns.
     pub params: Vec<f64>,
     /// Covariance of the parameters.
     pub covariance: DMatrix<f64>,
     /// RMS of the residuals (weighted residuals when weights were given).
     pub residual_rms: f64,
+    /// Degrees of freedom: rows less parameters (at least 1).
     pub dof: usize,
 }
 
 impl LinearFit {
+    /// Standard uncertainty of parameter `i` (panics past `params.len()`).
     pub fn std(&self, i: usize) -> f64 {
         self.covariance[(i, i)].max(0.0).sqrt()
     }
 
+    /// Parameter `i` with its standard uncertainty (panics past `params.len()`).
     pub fn estimate(&self, i: usize) -> Estimate {
         Estimate::new(self.params[i], self.std(i))
     }
