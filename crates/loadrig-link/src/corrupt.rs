@@ -39,11 +39,14 @@ pub enum StallBytes {
 /// corruptor's clock).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Stall {
+    /// When it starts, s (finite, not negative).
     pub start_s: f64,
+    /// How long it lasts, s (finite, not negative).
     pub duration_s: f64,
 }
 
 impl Stall {
+    /// When it ends, s (the first instant bytes pass again).
     pub fn end_s(&self) -> f64 {
         self.start_s + self.duration_s
     }
@@ -167,7 +170,8 @@ impl CorruptionCounters {
     }
 }
 
-/// A seeded byte corruptor; see the [module](self) documentation.
+/// A seeded byte corruptor, deterministic: the same seed, configuration and
+/// calls give the same bytes.
 ///
 /// Each byte given to [`Corruptor::push`] at time `now_s` is dropped with
 /// `drop_rate`, else has one bit flipped with `flip_rate` and is doubled
@@ -189,6 +193,8 @@ pub struct Corruptor {
 }
 
 impl Corruptor {
+    /// A corruptor applying `config`, its random draws seeded from `seed`;
+    /// fails when `config` does not validate.
     pub fn new(config: Corruption, seed: u64) -> Result<Self, InvalidCorruption> {
         config.validate()?;
         Ok(Self {
@@ -200,6 +206,7 @@ impl Corruptor {
         })
     }
 
+    /// The corruption applied now.
     pub fn config(&self) -> &Corruption {
         &self.config
     }
@@ -219,6 +226,7 @@ impl Corruptor {
         Ok(())
     }
 
+    /// What it did so far.
     pub fn counters(&self) -> CorruptionCounters {
         self.counters
     }
@@ -346,7 +354,9 @@ pub enum Direction {
 /// The counters of both directions.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct RelayCounters {
+    /// Host to device.
     pub to_device: CorruptionCounters,
+    /// Device to host.
     pub to_host: CorruptionCounters,
 }
 
@@ -406,6 +416,7 @@ impl CorruptionHandle {
         self.epoch.elapsed().as_secs_f64()
     }
 
+    /// What both corruptors did so far.
     pub fn counters(&self) -> RelayCounters {
         let p = self.lock();
         RelayCounters {
@@ -484,10 +495,13 @@ impl<T: Transport> CorruptingTransport<T> {
         self.handle.clone()
     }
 
+    /// The wrapped transport.
     pub fn inner(&self) -> &T {
         &self.inner
     }
 
+    /// The wrapped transport, mutable (e.g. to change its timeouts); bytes
+    /// read or written through it bypass the corruption.
     pub fn inner_mut(&mut self) -> &mut T {
         &mut self.inner
     }

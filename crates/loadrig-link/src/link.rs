@@ -338,6 +338,7 @@ impl<T: Transport> Link<T> {
         (self.telemetry_period * self.options.loss_periods).max(self.options.min_loss_timeout)
     }
 
+    /// The options it was connected with.
     pub fn options(&self) -> &ConnectOptions {
         &self.options
     }
@@ -358,10 +359,13 @@ impl<T: Transport> Link<T> {
         &self.name
     }
 
+    /// The transport under the link.
     pub fn transport(&self) -> &T {
         &self.transport
     }
 
+    /// The transport under the link, mutable; bytes read or written
+    /// through it bypass the link's framing and statistics.
     pub fn transport_mut(&mut self) -> &mut T {
         &mut self.transport
     }

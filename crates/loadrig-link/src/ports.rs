@@ -24,6 +24,7 @@ pub enum PortEntry {
 }
 
 impl PortEntry {
+    /// Whether it is the built-in simulated rig.
     pub fn is_simulated(&self) -> bool {
         matches!(self, PortEntry::Simulated)
     }

@@ -10,8 +10,11 @@ use crate::error::LinkError;
 /// failure, at most `max`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Backoff {
+    /// Wait after the first failure.
     pub initial: Duration,
+    /// Longest wait.
     pub max: Duration,
+    /// Growth per failure (0 is taken as 1: a constant wait).
     pub factor: u32,
 }
 
@@ -58,6 +61,7 @@ pub struct Attempt<'a> {
 /// The callback's decision after a failed attempt.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Retry {
+    /// Wait [`Attempt::retry_in`], then try again.
     Continue,
     /// Stop and return this attempt's error.
     GiveUp,
@@ -80,6 +84,7 @@ pub enum Retry {
 /// ```
 #[derive(Debug, Clone)]
 pub struct Reconnector {
+    /// The waits between attempts.
     pub backoff: Backoff,
     /// Give up after this many attempts (`None`: never).
     pub max_attempts: Option<u32>,
@@ -94,6 +99,8 @@ impl Default for Reconnector {
 }
 
 impl Reconnector {
+    /// A reconnector waiting `backoff` between attempts, with no limit on
+    /// them and no cancel flag.
     pub fn new(backoff: Backoff) -> Self {
         Self {
             backoff,
@@ -110,6 +117,7 @@ impl Reconnector {
         self
     }
 
+    /// Give up after `max` attempts (see [`Reconnector::max_attempts`]).
     pub fn with_max_attempts(mut self, max: u32) -> Self {
         self.max_attempts = Some(max);
         self

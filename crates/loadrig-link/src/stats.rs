@@ -34,6 +34,8 @@ impl SampleRing {
         }
     }
 
+    /// Add a sample, dropping the oldest when full; non-finite ones are
+    /// ignored (neither kept nor counted).
     pub fn push(&mut self, sample: f64) {
         if !sample.is_finite() {
             return;
@@ -49,6 +51,7 @@ impl SampleRing {
         self.len
     }
 
+    /// Whether it holds no sample.
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }
@@ -58,6 +61,7 @@ impl SampleRing {
         self.total
     }
 
+    /// Forget the samples held ([`SampleRing::total`] keeps counting).
     pub fn clear(&mut self) {
         self.head = 0;
         self.len = 0;
@@ -102,10 +106,15 @@ pub struct SampleSummary {
     pub samples: usize,
     /// Samples recorded since the link was created.
     pub total: u64,
+    /// Mean.
     pub mean: f64,
+    /// Standard deviation (population: over n, not n − 1).
     pub std_dev: f64,
+    /// Median (nearest rank).
     pub p50: f64,
+    /// 99th percentile (nearest rank).
     pub p99: f64,
+    /// Largest sample.
     pub max: f64,
 }
 
@@ -120,6 +129,7 @@ const RATE_BUCKETS: usize = 20;
 const RATE_BUCKET: Duration = Duration::from_millis(50);
 
 impl RateMeter {
+    /// A meter with no events, its buckets counted from `epoch`.
     pub fn new(epoch: Instant) -> Self {
         Self {
             epoch,
@@ -131,10 +141,12 @@ impl RateMeter {
         (now.saturating_duration_since(self.epoch).as_micros() / RATE_BUCKET.as_micros()) as u64
     }
 
+    /// Count one event at `now`.
     pub fn record(&mut self, now: Instant) {
         self.record_n(now, 1);
     }
 
+    /// Count `n` events at `now`.
     pub fn record_n(&mut self, now: Instant, n: u32) {
         let idx = self.index(now);
         let slot = &mut self.buckets[(idx % RATE_BUCKETS as u64) as usize];
@@ -179,12 +191,15 @@ pub struct LinkStats {
     pub tx_frames_per_s: f64,
     /// Telemetry frames received per second (sliding 1 s window).
     pub telemetry_per_s: f64,
+    /// Bytes received since the link was created, valid frames or not.
     pub rx_bytes: u64,
+    /// Bytes sent since the link was created.
     pub tx_bytes: u64,
     /// Valid frames received.
     pub rx_frames: u64,
     /// Frames sent.
     pub tx_frames: u64,
+    /// Telemetry frames received.
     pub telemetry_frames: u64,
     /// Frames rejected for a bad CRC.
     pub crc_errors: u64,

@@ -97,6 +97,7 @@ impl SerialTransport {
         &self.path
     }
 
+    /// The baud rate it was opened at.
     pub fn baud(&self) -> u32 {
         self.baud
     }

@@ -9,7 +9,9 @@ use std::path::Path;
 /// What a USB serial port is.
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub struct UsbIdentity {
+    /// USB vendor id (0x0483 for STMicroelectronics).
     pub vid: u16,
+    /// USB product id (0x5740 for the STM32's virtual COM port).
     pub pid: u16,
     /// The device's serial number, if it reports one.
     pub serial: Option<String>,
