@@ -181,47 +181,99 @@ impl CoreCommand {
 /// Why a command was refused or failed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CommandError {
+    /// The command needs a link and there is none.
     #[error("cannot {command}: no device is connected; connect first")]
-    NotConnected { command: &'static str },
+    NotConnected {
+        /// What was asked, in words, e.g. "arm".
+        command: &'static str,
+    },
+    /// The command is only taken while disarmed.
     #[error("cannot {command} while the drive is armed: disarm first")]
-    MustDisarm { command: &'static str },
+    MustDisarm {
+        /// What was asked, in words, e.g. "change the lower loop's drive mode".
+        command: &'static str,
+    },
+    /// The command is only taken while armed.
     #[error("cannot {command}: the drive is not armed; arm it first")]
-    NotArmed { command: &'static str },
+    NotArmed {
+        /// What was asked, in words, e.g. "start a profile".
+        command: &'static str,
+    },
+    /// Arming refused: the session's e-stop latch is set.
     #[error(
         "the e-stop is latched: find out why it was pressed, then clear it (ClearFault) and arm again"
     )]
     EStopLatched,
+    /// Arming (or a new recording) refused: a precondition is not met yet.
     #[error("cannot arm: {reason}")]
-    NotReady { reason: String },
+    NotReady {
+        /// The unmet condition, for people (stale telemetry, a spoilt link,
+        /// the clutch not engaged, the transducer not tared, no recording).
+        reason: String,
+    },
+    /// A target outside the rig's limits from the handshake, or not finite:
+    /// the message says which and the range.
     #[error("{0}")]
     OutOfLimits(String),
+    /// A profile refused before it started.
     #[error("the profile {name} cannot start: {reason}")]
-    Profile { name: String, reason: String },
+    Profile {
+        /// The profile's name.
+        name: String,
+        /// Why: beyond the rig's limits, no handshake yet, ...
+        reason: String,
+    },
+    /// The device answered the command with a `Reject`.
     #[error("the device refused {command}: {reason:?} ({hint})")]
     Rejected {
+        /// The command refused, e.g. "arm".
         command: &'static str,
+        /// The device's reason.
         reason: RejectReason,
+        /// What the reason means for the operator.
         hint: &'static str,
     },
+    /// The device did not acknowledge the command in time.
     #[error(
         "the device did not answer {command} within {timeout_ms} ms: check the link (the session stays disarmed)"
     )]
     NoAnswer {
+        /// The command unanswered.
         command: &'static str,
+        /// The acknowledgement timeout, ms.
         timeout_ms: u64,
     },
+    /// The link was lost (or could not send) before the device answered.
     #[error("the link was lost before the device answered {command}; it stays disarmed")]
-    LinkLost { command: &'static str },
+    LinkLost {
+        /// The command unanswered.
+        command: &'static str,
+    },
+    /// A connect or reconnect failed.
     #[error("cannot connect to {port}: {message}")]
-    Connect { port: String, message: String },
+    Connect {
+        /// The port as shown to people.
+        port: String,
+        /// Why: the link's error, or why the built-in rig did not start.
+        message: String,
+    },
+    /// The new gains (or the new mode's) do not validate or cannot be
+    /// applied: the message.
     #[error("the gains cannot be applied: {0}")]
     Gains(String),
+    /// The command makes no sense in this state (a torque target in a
+    /// position mode, already connected, ...): the message says what to do.
     #[error("{0}")]
     Invalid(String),
+    /// The control thread has ended: nothing is taken any more.
     #[error("the session has stopped: start a new one")]
     Stopped,
+    /// [`Session::request`](crate::Session::request) waited in vain.
     #[error("no answer from the session's control thread within {timeout_ms} ms")]
-    Timeout { timeout_ms: u64 },
+    Timeout {
+        /// How long it waited, ms.
+        timeout_ms: u64,
+    },
 }
 
 /// What the device's refusal means for the operator.

@@ -42,7 +42,10 @@ pub enum ControlMode {
     /// Position loading with the velocity-sensitive PID (eq. 16) on the PC.
     PositionVsPid,
     /// Torque loading: ARC + differential observer over `lower`.
-    TorqueArc { lower: ArcLower },
+    TorqueArc {
+        /// The loop under the ARC.
+        lower: ArcLower,
+    },
 }
 
 impl ControlMode {
@@ -197,7 +200,12 @@ pub type Opener = Box<dyn FnMut() -> Result<Box<dyn Transport>, LinkError> + Sen
 pub enum Port {
     /// A serial port (a USB-serial adapter, the STM32's CDC port, or a
     /// simulated rig's pty started elsewhere, e.g. by `loadrig sim`).
-    Serial { path: String, baud: u32 },
+    Serial {
+        /// The port's path, e.g. `/dev/ttyACM0`.
+        path: String,
+        /// Baud rate ([`DEFAULT_BAUD`] by default).
+        baud: u32,
+    },
     /// A rig the session starts itself (the built-in simulated rig,
     /// `loadrig_lab::builtin`): started at connect on a pty and reached
     /// through the pty's path with the serial transport, exactly as a real
@@ -206,7 +214,12 @@ pub enum Port {
     BuiltIn(Box<dyn BuiltInRig>),
     /// Any transport, opened (and reopened after a loss) by `open`: for
     /// tests and benches (e.g. `InProcessTransport`).
-    Opener { name: String, open: Opener },
+    Opener {
+        /// How it is shown to people and recorded.
+        name: String,
+        /// Opens the transport, at each connect and reconnect.
+        open: Opener,
+    },
 }
 
 impl Port {
@@ -289,6 +302,7 @@ pub struct RecordingConfig {
     /// Folder of the default file name (default `logs`; the CLI and the
     /// window pass [`crate::dirs::recordings_dir`]).
     pub log_dir: PathBuf,
+    /// The recorder's queue, chunking and flushing.
     pub options: RecorderOptions,
     /// Begin the first file at the first connect instead of at
     /// [`Session::start`](super::Session::start): a window opened only to
@@ -322,6 +336,7 @@ pub struct SessionConfig {
     /// (empty: unknown; for `Port::Simulated` the simulator's own
     /// parameters are written at connect).
     pub rig_config_toml: String,
+    /// Where and how it is recorded.
     pub recording: RecordingConfig,
     /// Handshake, heartbeat and loss detection of the first connect.
     pub connect: ConnectOptions,

@@ -9,10 +9,15 @@ use loadrig_proto::ServoGains;
 /// The gain files the station ships (`configs/gains/*.toml`), embedded so
 /// that the binary works from any directory.
 pub const PD_TOML: &str = include_str!("../../../configs/gains/pd.toml");
+/// `vs_pid.toml`: the velocity-sensitive PID (position loading).
 pub const VS_PID_TOML: &str = include_str!("../../../configs/gains/vs_pid.toml");
+/// `arc.toml`: the ARC and observer over the device's servo (torque loading).
 pub const ARC_TOML: &str = include_str!("../../../configs/gains/arc.toml");
+/// `device.toml`: the device's own servo loops ([`DeviceGainsFile`]).
 pub const DEVICE_TOML: &str = include_str!("../../../configs/gains/device.toml");
+/// `arc_pd.toml`: the ARC over the PD as its lower loop.
 pub const ARC_PD_TOML: &str = include_str!("../../../configs/gains/arc_pd.toml");
+/// `arc_vs_pid.toml`: the ARC over the VS-PID as its lower loop.
 pub const ARC_VS_PID_TOML: &str = include_str!("../../../configs/gains/arc_vs_pid.toml");
 
 /// The device's lower-loop strategy, which has gains of its own
@@ -42,9 +47,13 @@ pub struct DeviceGainsFile {
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ServoGainsToml {
+    /// Position loop gain: velocity command per angle error, 1/s.
     pub pos_kp_per_s: f64,
+    /// Velocity loop proportional gain, N·m·s/rad (the motor PD's kd).
     pub vel_kp_nm_s_per_rad: f64,
+    /// Velocity loop integral gain, N·m/rad.
     pub vel_ki_nm_per_rad: f64,
+    /// Inertia of the acceleration feed-forward, kg·m².
     pub inertia_ff_kg_m2: f64,
 }
 
@@ -92,15 +101,28 @@ pub struct GainSets {
 /// Why a gain set could not be loaded.
 #[derive(Debug, thiserror::Error)]
 pub enum GainsError {
+    /// A chain's gain file cannot be read or parsed.
     #[error("gain file {file}: {source}")]
     File {
+        /// The file, e.g. "pd.toml" or its path.
         file: String,
+        /// What is wrong with it.
         source: ConfigFileError,
     },
+    /// The device's gain file cannot be read or parsed.
     #[error("gain file {file}: {message}")]
-    Device { file: String, message: String },
+    Device {
+        /// The file, e.g. "device.toml" or its path.
+        file: String,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// The ARC's gain file has no upper loop.
     #[error("gain file {file} has no [upper] table: the ARC set needs one")]
-    NoUpper { file: String },
+    NoUpper {
+        /// The file, e.g. "arc.toml" or its path.
+        file: String,
+    },
 }
 
 impl GainSets {

@@ -81,12 +81,22 @@ use crate::gains::ServoGainsToml;
 /// Why a session could not start or end cleanly.
 #[derive(Debug, thiserror::Error)]
 pub enum SessionError {
+    /// The starting mode's chain cannot be built from its gains.
     #[error("the gains for {mode} are unusable: {message}; fix the gain files")]
-    Gains { mode: String, message: String },
+    Gains {
+        /// The mode, e.g. "torque-arc (lower: device)".
+        mode: String,
+        /// What is wrong with its gains.
+        message: String,
+    },
+    /// The first recording could not be made.
     #[error("cannot record the session: {0}")]
     Recording(#[from] loadrig_record::RecordError),
+    /// The control thread could not be spawned.
     #[error("cannot start the control thread: {0}")]
     Thread(std::io::Error),
+    /// The control thread panicked (a bug), or had already been stopped:
+    /// the panic's message, or "already stopped".
     #[error("the control thread panicked; the drive was left to the device's watchdog: {0}")]
     Panicked(String),
 }

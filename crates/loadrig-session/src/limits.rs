@@ -10,15 +10,24 @@ use super::command::CommandError;
 /// Limits at the reducer output, SI units (from [`Capabilities`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RigLimits {
+    /// Torque command limit, N·m (magnitude).
     pub torque_limit_nm: f64,
+    /// Measured torque beyond this trips the device (`OVER_TORQUE`), N·m
+    /// (magnitude).
     pub torque_trip_nm: f64,
+    /// Lowest angle allowed, rad.
     pub angle_min_rad: f64,
+    /// Highest angle allowed, rad.
     pub angle_max_rad: f64,
+    /// Velocity limit, rad/s (magnitude).
     pub velocity_limit_rad_s: f64,
+    /// Highest clutch set torque, N·m (magnitude).
     pub clutch_max_nm: f64,
 }
 
 impl RigLimits {
+    /// From the handshake's capabilities; the torque, velocity and clutch
+    /// limits taken as magnitudes.
     pub fn from_capabilities(c: &Capabilities) -> RigLimits {
         RigLimits {
             torque_limit_nm: f64::from(c.torque_limit_nm).abs(),

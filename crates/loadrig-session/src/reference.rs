@@ -43,8 +43,11 @@ pub(crate) type ExternalTarget<'a> = &'a dyn Fn(f64) -> Target;
 /// A profile that is running: for the published state.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ProfileStatus {
+    /// The profile's name (its file's stem).
     pub name: Arc<str>,
+    /// Time since it started, s (0 until its first step).
     pub elapsed_s: f64,
+    /// Its whole length, s.
     pub duration_s: f64,
 }
 

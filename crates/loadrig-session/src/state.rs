@@ -26,11 +26,17 @@ pub enum SessionState {
     /// Opening the port and shaking hands.
     Connecting,
     /// Link up; `armed` while the drive is enabled under control.
-    Connected { armed: bool },
+    Connected {
+        /// The drive is enabled under control.
+        armed: bool,
+    },
     /// The link was just lost; a reconnect attempt follows shortly.
     LinkLost,
     /// Reconnecting after a loss (attempt 1, 2, ...).
-    Reconnecting { attempt: u32 },
+    Reconnecting {
+        /// The attempt under way, 1 for the first after the loss.
+        attempt: u32,
+    },
     /// Link up, but the device reports a latched fault or e-stop, or the
     /// session's e-stop is latched: nothing arms until `ClearFault`.
     Faulted,
@@ -50,6 +56,7 @@ impl SessionState {
         }
     }
 
+    /// `Connected { armed: true }`.
     pub fn is_armed(&self) -> bool {
         matches!(self, SessionState::Connected { armed: true })
     }
@@ -91,6 +98,8 @@ pub struct Counters {
 /// The recording's progress.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecordingStatus {
+    /// The present file; empty before a session that records from its
+    /// first connect has opened one.
     pub path: Arc<Path>,
     /// On disk at the last check (once a second).
     pub size_bytes: u64,
@@ -107,6 +116,7 @@ pub struct RecordingStatus {
 pub struct Latest {
     /// Session time of the frame, s.
     pub t_s: f64,
+    /// The frame as the device sent it.
     pub telemetry: Telemetry,
     /// What the controller tracked (armed only).
     pub target: Option<Target>,
@@ -119,7 +129,9 @@ pub struct Latest {
 /// The clutch as last acknowledged by the device.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ClutchStatus {
+    /// Engaged (true) or released.
     pub engaged: bool,
+    /// Its set torque, N·m (0 when released).
     pub torque_nm: f64,
     /// Seconds since it was engaged (None when released).
     pub engaged_for_s: Option<f64>,
@@ -130,7 +142,9 @@ pub struct ClutchStatus {
 pub struct Snapshot {
     /// Session time of this publication, s.
     pub t_s: f64,
+    /// Where the session is.
     pub state: SessionState,
+    /// The controller selected (running while armed).
     pub mode: ControlMode,
     /// The chain the session runs, with every live gain change.
     pub chain_config: ChainConfig,
@@ -144,6 +158,7 @@ pub struct Snapshot {
     pub limits: Option<RigLimits>,
     /// Link statistics (refreshed ten times a second).
     pub link: Option<LinkStats>,
+    /// The latest frame and step (None before the first telemetry).
     pub latest: Option<Latest>,
     /// The session's e-stop latch.
     pub estop_latched: bool,
@@ -156,16 +171,20 @@ pub struct Snapshot {
     /// Armed, and the device clamps the set points into its own limits
     /// (`LIMIT_CLAMPED`).
     pub device_clamping: bool,
+    /// The clutch as the device last acknowledged it.
     pub clutch: ClutchStatus,
     /// The transducer was tared since the last connect.
     pub tared: bool,
+    /// The profile running (None: none).
     pub profile: Option<ProfileStatus>,
+    /// The present recording's progress, or why it failed.
     pub recording: RecordingStatus,
     /// The last error or refusal, for people.
     pub last_error: Option<Arc<str>>,
     /// The control thread failed (a bug): it e-stopped the drive if it
     /// could and no longer runs; nothing the window sends is acted on.
     pub control_failed: bool,
+    /// The control thread's counters so far.
     pub counters: Counters,
     /// +1 per publication.
     pub version: u64,
@@ -178,9 +197,13 @@ pub struct Snapshot {
 pub struct LiveSample {
     /// Session time, s.
     pub t_s: f64,
+    /// The drive was armed at this frame.
     pub armed: bool,
+    /// The frame as the device sent it.
     pub telemetry: Telemetry,
+    /// What the controller tracked (armed only).
     pub target: Option<Target>,
+    /// The set point sent (armed only).
     pub setpoint: Option<SetPoint>,
     /// The controller's internals of this step (armed only): ARC θ̂, e1,
     /// q_c, the observer's state, the lower loop's terms (for live plots).
@@ -190,27 +213,52 @@ pub struct LiveSample {
 /// Kinds of [`SessionEvent`] (also the `kind` recorded on `/events`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum EventKind {
+    /// A handshake succeeded (connect or reconnect).
     Connect,
+    /// The link was closed on purpose (by the operator, at the session's
+    /// end, or abandoned by fault injection).
     Disconnect,
+    /// The device acknowledged the enable: the drive is under control.
     Arm,
+    /// The drive was disabled (asked for, or forced by a loss or the device).
     Disarm,
+    /// The e-stop was pressed, confirmed by the device, or reported latched
+    /// by it.
     EStop,
+    /// The device reported a fault, or the controller produced an unusable
+    /// set point.
     Fault,
+    /// The device's faults and the e-stop latch were cleared.
     FaultCleared,
+    /// The link was lost.
     LinkLoss,
+    /// A reconnect attempt starts.
     Reconnecting,
+    /// A profile started.
     ProfileStart,
+    /// A profile finished, was stopped or replaced, or was cut short (a
+    /// disarm, a lost link).
     ProfileStop,
+    /// The controller was set (`SetMode`).
     Mode,
+    /// Gains changed.
     Gains,
+    /// Set points began to be clamped into the limits (by the station or
+    /// the device).
     Clamp,
+    /// The transducer was tared, or the motor's position made its zero.
     Tare,
+    /// The device acknowledged a clutch change.
     Clutch,
+    /// A recording file began, or the recording went on in a new one.
     Recording,
+    /// An error or a refusal, for people (also the device holding the drive
+    /// on its own).
     Error,
 }
 
 impl EventKind {
+    /// Its name, as recorded on `/events`: `connect`, `link_loss`, ...
     pub fn as_str(self) -> &'static str {
         match self {
             EventKind::Connect => "connect",
@@ -242,7 +290,9 @@ pub struct SessionEvent {
     pub t_s: f64,
     /// When the control thread noticed it.
     pub at: Instant,
+    /// What kind of thing.
     pub kind: EventKind,
+    /// What happened, for people.
     pub detail: String,
 }
 

@@ -5,7 +5,7 @@
 //! decoded device message, an operator command, the outcome of a connect
 //! attempt, a tick) and acts through an [`Io`]: the frames it sends, the
 //! records it writes, the events and live samples it publishes. The state
-//! is one explicit [`Phase`]. The live station's control thread
+//! is one explicit `Phase`. The live station's control thread
 //! (`runtime.rs`) owns the link, the recorder and the channels and feeds
 //! the core with the wall clock; the lockstep harness
 //! (`experiments/harness.rs`) feeds the same core with the device's clock;
@@ -151,18 +151,28 @@ pub enum Input<'a> {
     /// runtime's: see `runtime.rs`).
     Command(CoreCommand, Option<Reply>),
     /// A connect attempt starts (`port` as shown to people).
-    Connecting { reconnect: bool, port: String },
+    Connecting {
+        /// A reconnect after a loss, not the operator's connect.
+        reconnect: bool,
+        /// The port as shown to people.
+        port: String,
+    },
     /// The handshake succeeded.
     Connected(Connected),
     /// The connect attempt failed.
     ConnectFailed {
+        /// Why it failed.
         error: &'a LinkError,
+        /// It was a reconnect after a loss.
         reconnect: bool,
     },
     /// The link failed (lost, or the transport broke).
     LinkFailed(LinkError),
     /// The operator disconnected: the drive is disabled, the link closed.
-    Disconnect { why: String },
+    Disconnect {
+        /// For the disconnect event, e.g. "disconnected by the operator".
+        why: String,
+    },
     /// The link was dropped without disabling the drive (fault injection).
     #[cfg(feature = "fault-injection")]
     Abandon,
@@ -171,7 +181,9 @@ pub enum Input<'a> {
     /// The newest telemetry frame, and the ones that queued up before it
     /// (after a stall; recorded, not stepped on).
     Telemetry {
+        /// The frame stepped on.
         newest: Telemetry,
+        /// Older frames, oldest first (empty without a stall).
         stale: &'a [Telemetry],
         /// The target while armed, for a core configured to follow one
         /// (the lockstep harness's experiments); None otherwise.
@@ -185,9 +197,11 @@ pub enum Input<'a> {
 
 /// A handshake that succeeded.
 pub struct Connected {
+    /// The device's reply.
     pub handshake: HandshakeReply,
     /// The link as shown to people.
     pub port: Arc<str>,
+    /// A reconnect after a loss, not the operator's connect.
     pub reconnect: bool,
     /// Answers the operator's Connect once the device has acknowledged the
     /// drive mode.
@@ -224,12 +238,19 @@ pub(crate) enum Drive {
 /// What the core is built with.
 #[derive(Debug, Clone)]
 pub struct CoreConfig {
+    /// The controller at the start.
     pub mode: ControlMode,
+    /// The gain sets of every mode.
     pub gains: GainSets,
+    /// Waits between reconnect attempts.
     pub backoff: Backoff,
+    /// Reconnect on its own after a link loss.
     pub auto_reconnect: bool,
+    /// How angle targets are approached: rate and acceleration limits.
     pub angle_motion: MotionLimits,
+    /// Slew limit of torque targets, N·m/s.
     pub torque_slew_nm_per_s: f64,
+    /// How long the device may take to acknowledge a command.
     pub ack_timeout: Duration,
     /// Arming needs a working recording (the live station). The lockstep
     /// harness records nothing and says so with false.
@@ -426,6 +447,7 @@ impl SessionCore {
         matches!(self.phase, Phase::Linked(_))
     }
 
+    /// The drive is enabled and under control (acknowledged, not only asked).
     pub fn is_armed(&self) -> bool {
         matches!(self.phase, Phase::Linked(Drive::Armed(_)))
     }

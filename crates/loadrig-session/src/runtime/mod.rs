@@ -44,7 +44,9 @@ pub const SIMULATOR_METADATA: &str = "simulator";
 pub struct SessionReport {
     /// The finished recording (or why finishing it failed).
     pub recording: Option<Result<RecordingSummary, String>>,
+    /// The control thread's counters at the end.
     pub counters: Counters,
+    /// The last error or refusal, for people (None: there was none).
     pub last_error: Option<Arc<str>>,
     /// The link statistics of the last link.
     pub link: Option<LinkStats>,
