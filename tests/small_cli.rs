@@ -150,5 +150,8 @@ fn a_failed_run_prints_a_message_not_a_backtrace() {
     assert!(err.starts_with("Error: "), "{err}");
     assert!(err.contains("no-such-recording.mcap"), "{err}");
     assert!(!err.to_lowercase().contains("backtrace"), "{err}");
-    assert!(!err.contains("rust_begin_unwind") && !err.contains(" at /"), "{err}");
+    assert!(
+        !err.contains("rust_begin_unwind") && !err.contains(" at /"),
+        "{err}"
+    );
 }

@@ -59,7 +59,7 @@ pub struct CharacterizeArgs {
     /// Write the identified rig fragment to this file.
     #[arg(long, value_name = "FILE")]
     pub fragment: Option<PathBuf>,
-    /// Folder for the recording (<timestamp>-characterize.mcap; default:
+    /// Folder for the recording (`<timestamp>-characterize.mcap`; default:
     /// $LOADRIG_LOG_DIR, else ~/.local/share/loadrig/recordings on Linux).
     #[arg(long, value_name = "DIR")]
     pub log_dir: Option<PathBuf>,

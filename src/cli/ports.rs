@@ -7,7 +7,7 @@ use loadrig_link::{PortEntry, list_ports};
 pub struct PortsArgs {
     /// Print the ports as a JSON array of `{kind, path, description, usb}`
     /// (`kind`: "simulated" or "serial"; the simulated rig's path is
-    /// "--sim"; `usb`: "vid:pid[:serial]" in hex for a USB port, else
+    /// "--sim"; `usb`: `vid:pid[:serial]` in hex for a USB port, else
     /// null).
     #[arg(long)]
     pub json: bool,

@@ -64,7 +64,7 @@ pub struct RunArgs {
     /// Armed time, s (from arming to disarming).
     #[arg(long, value_name = "S")]
     pub duration: f64,
-    /// The recording's file (default: <log-dir>/<timestamp>-<mode>.mcap).
+    /// The recording's file (default: `<log-dir>/<timestamp>-<mode>.mcap`).
     #[arg(long, value_name = "FILE")]
     pub record: Option<PathBuf>,
     /// Folder of the recordings (default: $LOADRIG_LOG_DIR, else the

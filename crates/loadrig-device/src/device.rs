@@ -264,7 +264,7 @@ pub struct DeviceStats {
     /// Mode frames (enter, exit, set zero) sent again because the motor's
     /// reply to the previous one did not come (or a zero did not show).
     pub mode_frame_repeats: u64,
-    /// Zero requests given up after [`ZERO_ATTEMPTS`] set-zero frames whose
+    /// Zero requests given up after `ZERO_ATTEMPTS` set-zero frames whose
     /// replies never read the angle as zero.
     pub zero_failures: u64,
 }

@@ -373,7 +373,7 @@ fn metadata_lines(rec: &Recording) -> Vec<(String, String)> {
 const STALE_S: f64 = loadrig_record::overview::STALE_S;
 
 /// The recording's channels on the telemetry's time axis: for each frame,
-/// the latest set point, ARC and observer record not older than [`STALE_S`].
+/// the latest set point, ARC and observer record not older than `STALE_S`.
 pub fn layout(rec: &Recording) -> History {
     let mut h = signals::new_history(rec.telemetry.len().max(1));
     let (mut isp, mut iarc, mut iobs) = (0usize, 0usize, 0usize);

@@ -68,7 +68,9 @@ pub struct Options {
 pub enum CharacterizeError {
     #[error(transparent)]
     Io(#[from] IoError),
-    #[error("the drive left the enabled state during {phase}: {reason}; the results so far are kept")]
+    #[error(
+        "the drive left the enabled state during {phase}: {reason}; the results so far are kept"
+    )]
     DriveLost {
         /// The phase that was running.
         phase: &'static str,
@@ -243,11 +245,15 @@ fn stop_reason(state: DriveState, faults: u16) -> String {
         ),
         DriveState::EStop => "the e-stop was pressed".to_string(),
         DriveState::Fault => "the device reports a fault without naming it".to_string(),
-        DriveState::Disabled => "the device disabled the drive without a fault: a Disable reached it \
+        DriveState::Disabled => {
+            "the device disabled the drive without a fault: a Disable reached it \
              (from this sequence, or from another program on the port), or it refused the Enable \
              (is the motor answering on CAN?)"
-            .to_string(),
-        DriveState::Enabled => "the drive is enabled".to_string(),
+                .to_string()
+        }
+        DriveState::Enabled => {
+            "the drive is enabled but the motor's driver did not confirm motor mode (is it answering on CAN?)".to_string()
+        }
     }
 }
 
@@ -503,8 +509,10 @@ impl Sequencer<'_> {
     /// Telemetry already on its way when the Enable went out still shows
     /// the drive disabled: on a live link that is a frame or more,
     /// depending on the link's latency. So it waits until a frame shows
-    /// the drive enabled, at most [`ENABLE_WAIT_S`]; a frame that shows a
-    /// fault or the e-stop ends the wait at once.
+    /// the drive enabled and the motor in motor mode (`status::MOTOR_MODE`:
+    /// the motor's driver answered the enter frame), at most
+    /// [`ENABLE_WAIT_S`]; a frame that shows a fault or the e-stop ends the
+    /// wait at once.
     fn enable(&mut self, mode: DriveMode) -> Step<Telemetry> {
         self.send(HostMsg::Disable)?;
         self.send(HostMsg::SetDriveMode(mode))?;
@@ -521,7 +529,10 @@ impl Sequencer<'_> {
         for _ in 0..frames(ENABLE_WAIT_S) {
             let t = self.frame(hold, None)?;
             match t.state {
-                DriveState::Enabled => return Ok(t),
+                // The motor takes commands once its driver is in motor
+                // mode: the device says so a few ticks after the Enable.
+                DriveState::Enabled if t.status & status::MOTOR_MODE != 0 => return Ok(t),
+                DriveState::Enabled => last = Some(t),
                 DriveState::Fault | DriveState::EStop => {
                     last = Some(t);
                     break;

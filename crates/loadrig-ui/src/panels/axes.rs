@@ -129,7 +129,7 @@ pub fn y_marks(input: GridInput) -> Vec<GridMark> {
     marks(input, 28.0, 22.0)
 }
 
-/// The x axis of a plot: `label`, [`format`]ted ticks, drawn down to
+/// The x axis of a plot: `label`, ticks formatted by [`format()`], drawn down to
 /// [`X_LABEL_MIN_PT`] apart (use with [`x_marks`]).
 pub fn x_axis(label: &str) -> egui_plot::AxisHints<'static> {
     egui_plot::AxisHints::new_x()

@@ -115,7 +115,7 @@ pub struct Trace<'a> {
     pub history: &'a History,
     /// Added to the history's times (review overlays align their starts).
     pub x_offset: f64,
-    /// Appended to every legend (e.g. " [B]" for an overlay).
+    /// Appended to every legend (e.g. `" [B]"` for an overlay).
     pub suffix: &'a str,
     /// Legend of the shaft angle ([`crate::signals::real_angle_legend`]).
     pub real_angle: &'static str,
