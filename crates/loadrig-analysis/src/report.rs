@@ -1,56 +1,7 @@
 //! `loadrig report`: the paper-style figures of one recorded run,
-//! recomputed from its MCAP file alone.
-//!
-//! [`Report::from_recording`] finds the run's constant-target segments in
-//! the `/setpoint` channel's `target_angle_rad` or `target_torque_nm`, pairs
-//! each with the `/telemetry` samples in its time span and computes, with
-//! [`crate::metrics`], the pipeline `loadrig reproduce` uses on its runs in
-//! memory (definitions there and in docs/reproduction.md):
-//!
-//! * per segment: the target, the mean measured value over the final hold
-//!   window, the paper's **absolute error** `|mean(target − y)|`, the RMS
-//!   error over the hold, and the step metrics against the previous level
-//!   (rise time 10–90 %, settling time to ±2 % of the step, overshoot);
-//!   the same against the simulated rig's ground truth when the recording
-//!   has a `/sim/truth` channel;
-//! * the paper's **mean error** (mean of the absolute errors over the
-//!   segments) and **relative error** (mean error / range, the range 360°
-//!   or 25 N·m);
-//! * the link figures (`/link`: last and worst), the recorder's health
-//!   (`/recorder`, the file's status), the telemetry count against duration
-//!   × rate, and the event list.
-//!
-//! # Segments
-//!
-//! The set points are sorted by `t_s`. A *level* is a run of consecutive set
-//! points with the same target, bit for bit: a held target is the same
-//! number at every step, and anything else is moving (a slew ramp's first
-//! sample may be only 1e-14 off the level it leaves, its last one 1e-14
-//! short of the level it reaches; both belong to the ramp). Set points in
-//! between (slew ramps, trajectories) are runs of one. A level *starts*
-//! at the first set point at its value (where a ramp reaches it) and *ends*
-//! at the first set point after it (where the target leaves it), or for the
-//! last level one median set-point period after the last set point. Levels
-//! shorter than [`ReportOptions::min_segment_s`] are not reported (nor
-//! used as the origin of a step, except the recording's first level).
-//!
-//! Each level becomes a [`metrics::Level`]: a segment holds the telemetry
-//! samples with `start_s ≤ t_s < end_s` (both boundaries with a 1 µs
-//! tolerance, so that a boundary sample is never lost to rounding). Its
-//! **hold window** is its last [`ReportOptions::hold_s`] (0.5 s) when the
-//! segment lasts at least twice that, else its last third; each segment
-//! says which.
-//!
-//! The **step** of a segment starts at the first set point after the
-//! previous *held* level (the previous reported level, or the recording's
-//! first level however short, e.g. the 0 a trajectory starts from) and is measured from that level's target; there is no
-//! step after a stretch of set points without a target, nor for the first
-//! level. Step metrics use the telemetry from the step's start to the end of
-//! the segment.
-//!
-//! The measured value is the shaft encoder's angle (`shaft_angle_rad`) in
-//! angle mode and the transducer's torque (`torque_nm`) in torque mode,
-//! exactly what `loadrig reproduce` uses. Angles are reported in degrees.
+//! recomputed from its MCAP file alone ([`Report::from_recording`]), with
+//! [`crate::metrics`], the pipeline `loadrig reproduce` uses in memory.
+//! How segments, hold windows and steps are found: `docs/report.md`.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
