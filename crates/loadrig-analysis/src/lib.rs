@@ -6,3 +6,8 @@
 pub mod metrics;
 pub mod png_canvas;
 pub mod report;
+
+/// The README's examples, compiled as doc tests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctests;

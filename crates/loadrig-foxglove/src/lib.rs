@@ -456,3 +456,8 @@ fn handle_op(text: &str, subs: &mut HashMap<u32, usize>, subscribed: &Subscribed
         _ => {}
     }
 }
+
+/// The README's examples, compiled as doc tests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctests;

@@ -710,3 +710,8 @@ mod tests {
         assert!(r.metadata["device"]["handshake"].contains("protocol_version"));
     }
 }
+
+/// The README's examples, compiled as doc tests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctests;
