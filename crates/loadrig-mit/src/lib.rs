@@ -35,11 +35,15 @@ pub const COMMAND_LEN: usize = 8;
 /// Length of a reply frame's data.
 pub const REPLY_LEN: usize = 6;
 
-/// Bits of each field.
+/// Bits of the position field (command and reply).
 pub const POSITION_BITS: u32 = 16;
+/// Bits of the velocity field (command and reply).
 pub const VELOCITY_BITS: u32 = 12;
+/// Bits of the stiffness gain field (command only).
 pub const KP_BITS: u32 = 12;
+/// Bits of the damping gain field (command only).
 pub const KD_BITS: u32 = 12;
+/// Bits of the torque field (feed-forward in a command, measured in a reply).
 pub const TORQUE_BITS: u32 = 12;
 
 /// `2^bits - 1` of the widest field (16 bits).
@@ -48,11 +52,14 @@ const MAX_FULL_SCALE: f32 = 65535.0;
 /// The closed interval a field spans.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Range {
+    /// Value of code 0, in the field's unit.
     pub min: f32,
+    /// Value of the all-ones code, in the field's unit; must exceed `min`.
     pub max: f32,
 }
 
 impl Range {
+    /// `min ..= max`, in the field's unit (not checked: see [`Limits::validate`]).
     pub const fn new(min: f32, max: f32) -> Self {
         Self { min, max }
     }
@@ -97,6 +104,7 @@ pub struct Limits {
 /// Why a [`Limits`] cannot be used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct InvalidLimits {
+    /// The field whose range is not finite, not increasing, or too wide.
     pub field: Field,
 }
 
@@ -146,14 +154,20 @@ impl Limits {
 /// A field of a command or reply.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Field {
+    /// Position (`p_des` in a command), rad.
     Position,
+    /// Velocity (`v_des` in a command), rad/s.
     Velocity,
+    /// Stiffness gain, N·m/rad (commands only).
     Kp,
+    /// Damping gain, N·m·s/rad (commands only).
     Kd,
+    /// Torque (feed-forward in a command, measured in a reply), N·m.
     Torque,
 }
 
 impl Field {
+    /// Lower-case name of the field, for messages (`"position"`, `"kp"`, ...).
     pub fn name(self) -> &'static str {
         match self {
             Field::Position => "position",
@@ -168,10 +182,15 @@ impl Field {
 /// What the driver is told: `T = kp (p_des - p) + kd (v_des - v) + t_ff`.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Command {
+    /// Desired position on the motor's encoder, rad (within [`Limits::p_rad`]).
     pub p_des_rad: f32,
+    /// Desired velocity, rad/s (within [`Limits::v_rad_s`]).
     pub v_des_rad_s: f32,
+    /// Stiffness gain on the position error, N·m/rad (0 disables it).
     pub kp_nm_per_rad: f32,
+    /// Damping gain on the velocity error, N·m·s/rad (0 disables it).
     pub kd_nm_s_per_rad: f32,
+    /// Feed-forward torque added to the gains' output, N·m.
     pub t_ff_nm: f32,
 }
 
@@ -190,6 +209,7 @@ impl Command {
 /// A command refused because a field is not a finite number.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PackError {
+    /// The field that is NaN or infinite.
     pub field: Field,
 }
 
@@ -206,6 +226,7 @@ impl fmt::Display for PackError {
 /// A packed command.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Packed {
+    /// The frame's data bytes, to send on the motor's CAN id.
     pub data: [u8; COMMAND_LEN],
     /// At least one field was outside its range and was clamped.
     pub clamped: bool,
@@ -348,16 +369,20 @@ pub fn unpack_command(data: &[u8; COMMAND_LEN], lim: &Limits) -> Command {
 /// A frame as the motor's driver sees it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum MotorFrame {
+    /// [`ENTER_MOTOR_MODE`]: the driver starts applying commands.
     EnterMotorMode,
+    /// [`EXIT_MOTOR_MODE`]: the driver stops applying torque.
     ExitMotorMode,
+    /// [`SET_ZERO`]: the present position becomes 0 rad.
     SetZero,
+    /// Any other 8 bytes: a command, its fields decoded over the limits.
     Command(Command),
 }
 
 /// Why the motor ignores a frame addressed to it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FrameError {
-    /// Not 8 data bytes.
+    /// Not 8 data bytes: the length it had.
     Length(usize),
 }
 
@@ -377,9 +402,13 @@ pub fn parse_to_motor(data: &[u8], lim: &Limits) -> Result<MotorFrame, FrameErro
 /// The motor's state as it reports it.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Reply {
+    /// CAN id of the motor that sent the reply (data byte 0).
     pub motor_id: u8,
+    /// Position on the motor's encoder, rad (16-bit over [`Limits::p_rad`]).
     pub position_rad: f32,
+    /// Velocity, rad/s (12-bit over [`Limits::v_rad_s`]).
     pub velocity_rad_s: f32,
+    /// Torque the driver reports, N·m (12-bit over [`Limits::t_nm`]).
     pub torque_nm: f32,
 }
 
@@ -419,6 +448,7 @@ pub fn unpack_reply(data: &[u8; REPLY_LEN], lim: &Limits) -> Reply {
 /// Replies accepted and ignored by a [`ReplyFilter`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct ReplyStats {
+    /// Replies from the filter's motor, passed on (wraps at `u32::MAX`).
     pub accepted: u32,
     /// Frames whose data was not [`REPLY_LEN`] bytes.
     pub wrong_length: u32,
@@ -435,6 +465,8 @@ pub struct ReplyFilter {
 }
 
 impl ReplyFilter {
+    /// A filter for the replies of motor `motor_id` (its CAN id), decoded over
+    /// `limits`; all counts at 0.
     pub fn new(motor_id: u8, limits: Limits) -> Self {
         Self {
             motor_id,
@@ -443,6 +475,7 @@ impl ReplyFilter {
         }
     }
 
+    /// Counts of the replies accepted and ignored so far.
     pub fn stats(&self) -> ReplyStats {
         self.stats
     }
