@@ -3,6 +3,10 @@
 //!
 //! `cargo bench -p loadrig-proto --bench framing`
 
+// `criterion_group!` defines `pub fn benches()`, which no doc comment can
+// reach (an attribute on the macro call is ignored).
+#![allow(missing_docs)]
+
 use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};

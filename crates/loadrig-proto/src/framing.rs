@@ -17,6 +17,8 @@ pub const CRC: crc::Crc<u32, CrcTable> = crc::Crc::<u32, CrcTable>::new(&crc::CR
 /// checksum.
 #[cfg(feature = "std")]
 pub type CrcTable = crc::Table<16>;
+/// The CRC's lookup table on the device (no `std`): one 1 KiB table; see
+/// the `std` build's `CrcTable` (slice-by-16, 16 KiB) for why they differ.
 #[cfg(not(feature = "std"))]
 pub type CrcTable = crc::Table<1>;
 
@@ -151,6 +153,7 @@ impl<M: WireMessage> Default for Decoder<M> {
 }
 
 impl<M: WireMessage> Decoder<M> {
+    /// An empty decoder, all counters at 0.
     pub const fn new() -> Self {
         Self {
             buf: [0; MAX_BLOCK_LEN],

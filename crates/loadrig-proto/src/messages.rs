@@ -13,7 +13,9 @@ use serde::{Deserialize, Serialize};
 /// commands by it, reports the last applied set point by it, and counts gaps.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct HostFrame {
+    /// Frame number, +1 per frame the host sends (wrapping).
     pub seq: u32,
+    /// The command or request the frame carries.
     pub msg: HostMsg,
 }
 
@@ -23,7 +25,10 @@ pub enum HostMsg {
     /// Handshake request. The device answers with [`DeviceMsg::HelloReply`]
     /// whatever the version; the host refuses a device whose protocol
     /// version differs from its own.
-    Hello { protocol_version: u16 },
+    Hello {
+        /// The host's [`PROTOCOL_VERSION`](crate::PROTOCOL_VERSION).
+        protocol_version: u16,
+    },
     /// Enable the drive (only from `Disabled`; refused while a fault or an
     /// e-stop is latched).
     Enable,
@@ -41,14 +46,26 @@ pub enum HostMsg {
     /// Gains of the device's own lower servo loops (position -> velocity -> current).
     SetServoGains(ServoGains),
     /// Telemetry rate in Hz (1..=capabilities.max_telemetry_rate_hz).
-    SetTelemetryRate { rate_hz: u16 },
+    SetTelemetryRate {
+        /// Telemetry frames per second, Hz.
+        rate_hz: u16,
+    },
     /// Take the present torque reading as zero (only while disabled).
     TareTorque,
     /// Magnetic powder clutch: engage at this set torque, or uncouple.
-    SetClutch { engaged: bool, torque_nm: f32 },
+    SetClutch {
+        /// True to engage the clutch, false to uncouple it.
+        engaged: bool,
+        /// Set torque while engaged, N·m (0 ..= capabilities.clutch_max_nm).
+        torque_nm: f32,
+    },
     /// Feeds the watchdog; echoed back with the host's own timestamp so the
     /// host can measure the round trip.
-    Heartbeat { host_time_us: u64 },
+    Heartbeat {
+        /// Host clock when the heartbeat was sent, µs (the host's own epoch,
+        /// for example since its link was opened).
+        host_time_us: u64,
+    },
     /// Make the motor's present position its zero (the MIT set-zero frame;
     /// only while disabled, sent out of motor mode).
     ZeroMotor,
@@ -71,15 +88,23 @@ pub enum DriveMode {
 /// One set point. The variant must match the drive mode.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum SetPoint {
+    /// For [`DriveMode::Torque`].
     Torque {
+        /// Torque at the reducer output, N·m.
         torque_nm: f32,
     },
+    /// For [`DriveMode::Velocity`].
     Velocity {
+        /// Velocity of the reducer output, rad/s.
         velocity_rad_s: f32,
     },
+    /// For [`DriveMode::Position`].
     Position {
+        /// Angle of the reducer output, rad.
         angle_rad: f32,
+        /// Velocity feed-forward, rad/s.
         velocity_rad_s: f32,
+        /// Acceleration feed-forward, rad/s².
         accel_rad_s2: f32,
     },
 }
@@ -114,9 +139,13 @@ impl SetPoint {
 /// torque_cmd   = inertia_ff_kg_m2 * accel_ff + vel_kp_nm_s_per_rad * e_v + vel_ki_nm_per_rad * ∫e_v dt
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ServoGains {
+    /// Position loop gain, velocity reference per angle error, 1/s.
     pub pos_kp_per_s: f32,
+    /// Velocity loop proportional gain, N·m·s/rad.
     pub vel_kp_nm_s_per_rad: f32,
+    /// Velocity loop integral gain, N·m/rad (on the integrated velocity error).
     pub vel_ki_nm_per_rad: f32,
+    /// Inertia the acceleration feed-forward is scaled by, kg·m².
     pub inertia_ff_kg_m2: f32,
 }
 
@@ -128,20 +157,41 @@ pub enum DeviceMsg {
     /// Periodic telemetry.
     Telemetry(Telemetry),
     /// The command of host frame `seq` was applied.
-    Ack { seq: u32 },
+    Ack {
+        /// `seq` of the host frame whose command was applied.
+        seq: u32,
+    },
     /// The command of host frame `seq` was refused.
-    Reject { seq: u32, reason: RejectReason },
+    Reject {
+        /// `seq` of the host frame whose command was refused.
+        seq: u32,
+        /// Why it was refused.
+        reason: RejectReason,
+    },
     /// A fault was raised (sent once per new fault; telemetry keeps the bits).
-    Fault { time_us: u64, faults: u16 },
+    Fault {
+        /// Device clock when the fault was raised, µs since power-up.
+        time_us: u64,
+        /// All faults latched now, one bit per [`fault`] flag.
+        faults: u16,
+    },
     /// Answer to a heartbeat.
-    HeartbeatEcho { seq: u32, host_time_us: u64 },
+    HeartbeatEcho {
+        /// `seq` of the host frame that carried the heartbeat.
+        seq: u32,
+        /// The heartbeat's `host_time_us`, returned unchanged, µs.
+        host_time_us: u64,
+    },
 }
 
 /// Firmware version, semantic-versioning style.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct FirmwareVersion {
+    /// Incremented on incompatible changes.
     pub major: u8,
+    /// Incremented on compatible additions.
     pub minor: u8,
+    /// Incremented on fixes.
     pub patch: u8,
 }
 
@@ -149,10 +199,16 @@ pub struct FirmwareVersion {
 /// has been since power-on.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct HandshakeReply {
+    /// The device's [`PROTOCOL_VERSION`](crate::PROTOCOL_VERSION); the host
+    /// refuses the device if it differs from its own.
     pub protocol_version: u16,
+    /// Version of the firmware (or of the simulated rig).
     pub firmware: FirmwareVersion,
+    /// Identifier of this device, as configured in its firmware.
     pub device_id: u32,
+    /// What the device can do and the limits it enforces.
     pub capabilities: Capabilities,
+    /// Reset cause and tick statistics since power-on.
     pub board: BoardHealth,
 }
 
@@ -242,6 +298,7 @@ pub struct Capabilities {
     pub torque_trip_nm: f32,
     /// Allowed range of the reducer output angle.
     pub angle_min_rad: f32,
+    /// Upper end of the allowed reducer output angle (see `angle_min_rad`).
     pub angle_max_rad: f32,
     /// Velocity limit of the reducer output.
     pub velocity_limit_rad_s: f32,
@@ -266,7 +323,9 @@ pub mod capability {
 /// State of the drive.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum DriveState {
+    /// The drive applies no current; the state after power-up and `ClearFault`.
     Disabled,
+    /// The drive follows the set points of the present drive mode.
     Enabled,
     /// A fault is latched; the drive is off until `ClearFault`.
     Fault,
@@ -293,7 +352,9 @@ pub struct Telemetry {
     pub torque_nm: f32,
     /// Motor phase current (q axis).
     pub current_a: f32,
+    /// State of the drive at `time_us`.
     pub state: DriveState,
+    /// Drive mode the set points are taken in.
     pub mode: DriveMode,
     /// One bit per [`fault`] flag.
     pub faults: u16,
