@@ -16,8 +16,11 @@ use crate::device::{Device, DeviceConfig, Inputs, MotorFeedback};
 /// One classic CAN data frame (standard 11-bit id).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct CanFrame {
+    /// Standard 11-bit identifier (0..=0x7FF): the motor id on commands.
     pub id: u16,
+    /// Data length code, 0..=8 bytes of `data` used.
     pub len: u8,
+    /// Data bytes; those past `len` are 0 and not sent.
     pub data: [u8; 8],
 }
 
@@ -74,6 +77,7 @@ pub trait Clutch {
 
 /// The board's microsecond clock.
 pub trait Clock {
+    /// Microseconds since power-up; never goes backwards.
     fn now_us(&mut self) -> u64;
 }
 
@@ -215,9 +219,14 @@ impl MotorConfig {
 /// Why a board configuration cannot be used.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum BoardConfigError {
+    /// A range of the motor's driver limits is unusable (which one inside).
     MotorLimits(loadrig_mit::InvalidLimits),
+    /// The motor's gear factor is not finite or not positive.
     Gear,
+    /// The transducer's gain is zero or not finite, its zero code not
+    /// finite, or its range not positive.
     Transducer,
+    /// A device setting is unusable (which one inside).
     Device(crate::DeviceConfigError),
 }
 
@@ -240,13 +249,20 @@ impl core::fmt::Display for BoardConfigError {
 /// Conversions and counters around the device core on one board.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BoardConfig {
+    /// The motor's CAN id, driver ranges and gear factor.
     pub motor: MotorConfig,
+    /// ADC code -> N·m of the torque transducer.
     pub transducer: TransducerCalibration,
+    /// Timer counts per shaft turn of the shaft encoder (after the quadrature ×4).
     pub encoder_counts_per_rev: u32,
+    /// The shaft encoder counts the other way: its angle is negated.
     pub encoder_inverted: bool,
 }
 
 impl BoardConfig {
+    /// The motor's limits valid, the gear factor finite and positive, the
+    /// transducer's gain finite and non-zero, its zero code finite and its
+    /// range positive.
     pub fn validate(&self) -> Result<(), BoardConfigError> {
         self.motor
             .limits
@@ -271,6 +287,7 @@ impl BoardConfig {
 /// Counters of the board side.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct BoardStats {
+    /// Motor replies taken and ignored (wrong length, other motor's id).
     pub replies: ReplyStats,
     /// Frames the bus would not take (a stale frame in a mailbox, the
     /// controller off the bus or bus-off).
@@ -307,14 +324,17 @@ impl Firmware {
         })
     }
 
+    /// The device core (drive state, faults, its counters).
     pub fn device(&self) -> &Device {
         &self.device
     }
 
+    /// The board settings it was made with.
     pub fn board_config(&self) -> &BoardConfig {
         &self.cfg
     }
 
+    /// Counters of the board side since creation.
     pub fn stats(&self) -> BoardStats {
         BoardStats {
             replies: self.replies.stats(),

@@ -29,14 +29,20 @@ pub enum LowerLoop {
 /// whatever the host sends.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DeviceConfig {
+    /// Identifier reported in the handshake.
     pub device_id: u32,
+    /// Firmware version reported in the handshake.
     pub firmware: FirmwareVersion,
     /// Protocol version this device speaks (only a test changes it).
     pub protocol_version: u16,
     /// Rate at which [`Device::tick`] is called.
     pub servo_rate_hz: u32,
+    /// Telemetry rate at start-up, Hz (1..=`max_telemetry_rate_hz`; the host
+    /// may change it).
     pub telemetry_rate_hz: u16,
+    /// Highest telemetry rate a host may set, Hz.
     pub max_telemetry_rate_hz: u16,
+    /// The drive is disabled when no valid host frame arrives for this long, ms.
     pub watchdog_ms: u16,
     /// A set point older than this (while enabled) is stale: the device
     /// holds the motor at its angle of that moment with its own position
@@ -56,11 +62,16 @@ pub struct DeviceConfig {
     /// clamped into it, leaving it by more than `angle_trip_margin_rad`
     /// latches `ANGLE_LIMIT`.
     pub angle_min_rad: f32,
+    /// Upper end of the allowed reducer-output angle, rad (see `angle_min_rad`).
     pub angle_max_rad: f32,
+    /// How far beyond the allowed angle range the output may go before
+    /// `ANGLE_LIMIT` latches, rad (not negative).
     pub angle_trip_margin_rad: f32,
     /// Velocity set points are clamped to ±this; exceeding 1.5× latches
     /// `OVER_VELOCITY`.
     pub velocity_limit_rad_s: f32,
+    /// Highest clutch set torque, N·m: the clutch's duty 1; a higher
+    /// `SetClutch` is refused.
     pub clutch_max_nm: f32,
     /// Output-side torque per ampere (motor Kt times reducer ratio), to
     /// report the motor's torque as a current.
@@ -69,6 +80,7 @@ pub struct DeviceConfig {
     pub velocity_observer_hz: f32,
     /// The lower loops' strategy.
     pub lower_loop: LowerLoop,
+    /// Gains of the lower loops until the host sends `SetServoGains`.
     pub default_gains: ServoGains,
     /// Capability flags reported in the handshake.
     pub flags: u16,
@@ -195,8 +207,11 @@ impl DeviceConfig {
 /// The motor's state from its latest reply, at the reducer output.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct MotorFeedback {
+    /// Reducer-output angle, rad (the motor's position / gear).
     pub angle_rad: f32,
+    /// Reducer-output velocity, rad/s.
     pub velocity_rad_s: f32,
+    /// Torque at the reducer output the driver reports, N·m.
     pub torque_nm: f32,
 }
 
@@ -218,8 +233,11 @@ pub struct Inputs {
 /// What the motor is sent this tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum MotorRequest {
+    /// The enter-motor-mode frame ([`ENTER_MOTOR_MODE`]).
     EnterMotorMode,
+    /// The exit-motor-mode frame ([`EXIT_MOTOR_MODE`]): the driver applies no torque.
     ExitMotorMode,
+    /// The set-zero frame ([`SET_ZERO`]): the motor's present position becomes 0.
     SetZero,
     /// A command in the motor's units, as packed.
     Command(Command),
@@ -232,7 +250,9 @@ pub struct Outputs {
     pub motor: MotorRequest,
     /// Its 8 data bytes.
     pub motor_frame: [u8; 8],
+    /// The clutch is to be engaged (false: uncoupled).
     pub clutch_engaged: bool,
+    /// The clutch's set torque, N·m (0..=`clutch_max_nm`; kept while released).
     pub clutch_torque_nm: f32,
     /// Duty of the clutch's set-torque PWM, 0-1 (0 when released).
     pub clutch_duty: f32,
@@ -241,12 +261,15 @@ pub struct Outputs {
 /// Counters the device keeps.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct DeviceStats {
+    /// Frames and bytes decoded from the host, and the rejections.
     pub rx: DecodeStats,
     /// Host frame sequence gaps seen.
     pub host_seq_gaps: u64,
     /// Messages dropped because the transmit queue was full.
     pub tx_dropped: u64,
+    /// Telemetry messages queued for the host.
     pub telemetry_sent: u64,
+    /// Times the host watchdog expired and disabled the drive.
     pub watchdog_trips: u64,
     /// Times a set point went stale (see `DeviceConfig::setpoint_timeout_us`).
     pub setpoint_timeouts: u64,
@@ -523,22 +546,27 @@ impl Device {
         })
     }
 
+    /// The settings the device was made with.
     pub fn config(&self) -> &DeviceConfig {
         &self.cfg
     }
 
+    /// State of the drive now.
     pub fn state(&self) -> DriveState {
         self.state
     }
 
+    /// Drive mode the set points are taken in.
     pub fn mode(&self) -> DriveMode {
         self.mode
     }
 
+    /// Faults latched now, one bit per [`fault`] flag.
     pub fn faults(&self) -> u16 {
         self.faults
     }
 
+    /// Counters since creation, the host decoder's included.
     pub fn stats(&self) -> DeviceStats {
         DeviceStats {
             rx: *self.decoder.stats(),

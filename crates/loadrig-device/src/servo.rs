@@ -47,6 +47,7 @@ impl TrackingObserver {
         self.velocity_rad_s
     }
 
+    /// The latest velocity estimate, rad/s (0 before the first measurement).
     pub fn velocity_rad_s(&self) -> f32 {
         self.velocity_rad_s
     }
@@ -62,11 +63,13 @@ impl TrackingObserver {
 /// direction of the error (conditional integration anti-windup).
 #[derive(Debug, Clone, Copy)]
 pub struct ServoLoops {
+    /// Gains in use (the host may replace them with `SetServoGains`).
     pub gains: ServoGains,
     integral_nm: f32,
 }
 
 impl ServoLoops {
+    /// The loops with `gains`, the integrator at 0.
     pub fn new(gains: ServoGains) -> Self {
         Self {
             gains,

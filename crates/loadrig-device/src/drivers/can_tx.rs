@@ -53,9 +53,13 @@ pub enum TxRefused {
 /// Counters of the transmit side.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct CanTxStats {
+    /// Frames loaded into a mailbox.
     pub queued: u32,
+    /// Frames refused with [`TxRefused::Offline`].
     pub offline: u32,
+    /// Frames refused with [`TxRefused::BusOff`].
     pub bus_off: u32,
+    /// Frames refused with [`TxRefused::Stale`].
     pub stale: u32,
     /// Mailboxes whose abort was requested.
     pub aborts_requested: u32,
@@ -71,6 +75,7 @@ pub struct CanTx {
 const ALL_MAILBOXES: u8 = 0b111;
 
 impl CanTx {
+    /// The rules with all counters at 0.
     pub const fn new() -> Self {
         Self {
             stats: CanTxStats {
@@ -83,6 +88,7 @@ impl CanTx {
         }
     }
 
+    /// Counters since creation.
     pub fn stats(&self) -> CanTxStats {
         self.stats
     }

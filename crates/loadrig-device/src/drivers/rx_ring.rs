@@ -18,7 +18,9 @@ use core::ops::Range;
 /// The half- and full-transfer flags of the channel (HTIF, TCIF).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct RingFlags {
+    /// HTIF: the DMA wrote the ring's middle byte.
     pub half: bool,
+    /// TCIF: the DMA wrote the ring's last byte and wrapped.
     pub full: bool,
 }
 
@@ -70,6 +72,7 @@ impl RxRing {
         }
     }
 
+    /// Counters since creation.
     pub fn stats(&self) -> RxRingStats {
         self.stats
     }

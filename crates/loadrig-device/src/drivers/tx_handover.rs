@@ -12,7 +12,9 @@
 /// Which buffer the DMA is to start, with how many bytes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Start {
+    /// Index of the buffer, 0 or 1.
     pub buffer: usize,
+    /// Bytes to send from its start (at least 1).
     pub len: u16,
 }
 
@@ -26,6 +28,7 @@ pub struct TxHandover {
 }
 
 impl TxHandover {
+    /// Both buffers free, the DMA idle.
     pub const fn new() -> Self {
         Self {
             len: [0; 2],
@@ -89,6 +92,7 @@ impl<const N: usize> Default for TxFiller<N> {
 }
 
 impl<const N: usize> TxFiller<N> {
+    /// Nothing carried over.
     pub const fn new() -> Self {
         Self {
             carry: [0; N],
