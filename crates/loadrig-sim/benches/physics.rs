@@ -4,6 +4,9 @@
 //!
 //! Run: `cargo bench -p loadrig-sim --bench physics`.
 
+// criterion_group! generates an undocumented public `benches` function.
+#![allow(missing_docs)]
+
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};

@@ -22,6 +22,7 @@ use loadrig_device::CanFrame;
 /// Settings of the bus and the STM32's CAN controller.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BusConfig {
+    /// Bit rate of the bus, bit/s (1 Mbit/s on the rig).
     pub bit_rate_bps: u32,
     /// bxCAN transmit mailboxes of the STM32.
     pub tx_mailboxes: usize,
@@ -32,7 +33,9 @@ pub struct BusConfig {
 /// Who sent a frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Direction {
+    /// A frame from the STM32 to the HT04 (a command).
     ToMotor,
+    /// A frame from the HT04 to the STM32 (a reply).
     FromMotor,
 }
 
@@ -53,7 +56,9 @@ pub struct BusFrame {
     pub t_s: f64,
     /// When it was queued, s.
     pub queued_s: f64,
+    /// Who sent it.
     pub direction: Direction,
+    /// The frame itself (identifier and data).
     pub frame: CanFrame,
 }
 
@@ -71,7 +76,9 @@ impl BusFrame {
 /// Counters of the bus.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct BusStats {
+    /// Frames the STM32 sent to the motor that completed on the bus.
     pub frames_to_motor: u64,
+    /// Replies from the motor that completed on the bus (including any then lost at a full FIFO).
     pub frames_from_motor: u64,
     /// Time the bus was busy, s.
     pub busy_s: f64,
@@ -107,6 +114,7 @@ pub struct CanBus {
 }
 
 impl CanBus {
+    /// An idle bus at time 0 with the given settings.
     pub fn new(cfg: BusConfig) -> Self {
         Self {
             bit_s: 1.0 / f64::from(cfg.bit_rate_bps.max(1)),
@@ -119,10 +127,12 @@ impl CanBus {
         }
     }
 
+    /// The settings the bus was built with.
     pub fn config(&self) -> &BusConfig {
         &self.cfg
     }
 
+    /// The bus's counters so far.
     pub fn stats(&self) -> BusStats {
         self.stats
     }
@@ -235,6 +245,7 @@ pub struct RxFifo {
 }
 
 impl RxFifo {
+    /// An empty receive FIFO holding at most `depth` frames.
     pub fn new(depth: usize) -> Self {
         Self {
             depth,
@@ -251,6 +262,7 @@ impl RxFifo {
         true
     }
 
+    /// The oldest frame, or None when the FIFO is empty.
     pub fn pop(&mut self) -> Option<CanFrame> {
         self.frames.pop_front()
     }

@@ -15,7 +15,9 @@ use crate::params::{ParamError, RigParams};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum LowerLoopSetting {
+    /// The HT04's own PD closes the loop on its rotor encoder; the STM32 sends p_des, v_des, kp, kd and t_ff.
     MotorPd,
+    /// Position and velocity loops on the STM32 at the command rate; the motor is sent torque only.
     Cascade,
 }
 
@@ -29,6 +31,7 @@ impl From<LowerLoopSetting> for LowerLoop {
 }
 
 impl LowerLoopSetting {
+    /// The name as written in the rig file (`motor_pd` or `cascade`).
     pub fn as_str(self) -> &'static str {
         match self {
             LowerLoopSetting::MotorPd => "motor_pd",
@@ -41,8 +44,11 @@ impl LowerLoopSetting {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BusSettings {
+    /// Bit rate of the bus, bit/s.
     pub bit_rate_bps: u32,
+    /// bxCAN transmit mailboxes of the STM32 (3 on the F103).
     pub tx_mailboxes: usize,
+    /// Depth of the STM32's receive FIFO, frames (3 on the F103).
     pub rx_fifo_depth: usize,
 }
 
@@ -61,21 +67,35 @@ impl From<BusSettings> for BusConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DeviceSettings {
+    /// Identifier reported in the handshake (`0x4C52_0001`: "LR", unit 1).
     pub device_id: u32,
+    /// Servo rate = the motor bus's command rate, Hz; a whole number of physics steps per tick.
     pub servo_rate_hz: u32,
+    /// Default telemetry rate, Hz.
     pub telemetry_rate_hz: u16,
+    /// Highest telemetry rate the host may ask for, Hz (what the UART carries).
     pub max_telemetry_rate_hz: u16,
+    /// The drive is switched off when no valid host frame arrives for this long, ms.
     pub watchdog_ms: u16,
+    /// A set point older than this is stale and the device holds the motor where it is, ms.
     pub setpoint_timeout_ms: u16,
+    /// Torque command limit at the reducer output, N·m (±).
     pub torque_limit_nm: f32,
+    /// Trip when the transducer reads beyond this, N·m (±, raw reading).
     pub torque_trip_nm: f32,
     /// The largest reading at rest a tare accepts.
     pub tare_max_nm: f32,
+    /// Lower end of the allowed reducer-output angle, rad.
     pub angle_min_rad: f32,
+    /// Upper end of the allowed reducer-output angle, rad.
     pub angle_max_rad: f32,
+    /// Trip when the output angle leaves the allowed range by more than this, rad.
     pub angle_trip_margin_rad: f32,
+    /// Output velocity limit, rad/s (±); the device trips at 1.5 times it.
     pub velocity_limit_rad_s: f32,
+    /// Largest clutch set torque the device accepts, N·m.
     pub clutch_max_nm: f32,
+    /// Bandwidth of the encoder tracking observers that estimate velocity, Hz (both poles at −2π·this).
     pub velocity_observer_hz: f32,
     /// `motor_pd` (the HT04's own PD) or `cascade` (loops on the STM32).
     pub lower_loop: LowerLoopSetting,
@@ -84,6 +104,7 @@ pub struct DeviceSettings {
     /// Motor angle units per reducer-output unit (1: the driver reports the
     /// output angle).
     pub motor_gear: f32,
+    /// Defaults of the device's own lower loops (the host can change them with SetServoGains).
     pub servo_gains: ServoGainsToml,
 }
 
@@ -91,9 +112,13 @@ pub struct DeviceSettings {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ServoGainsToml {
+    /// Position-loop gain, 1/s (velocity set point per rad of position error).
     pub pos_kp_per_s: f32,
+    /// Velocity-loop proportional gain, N·m·s/rad.
     pub vel_kp_nm_s_per_rad: f32,
+    /// Velocity-loop integral gain, N·m/rad.
     pub vel_ki_nm_per_rad: f32,
+    /// Inertia for the acceleration feed-forward, kg·m².
     pub inertia_ff_kg_m2: f32,
 }
 
@@ -111,9 +136,13 @@ impl From<ServoGainsToml> for ServoGains {
 /// Physics plus firmware settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimConfig {
+    /// The physics: inertias, friction, stiffness, clutch and sensors.
     pub rig: RigParams,
+    /// The simulated STM32's firmware settings (`[device]`).
     pub device: DeviceSettings,
+    /// The CAN bus between the STM32 and the HT04 (`[can]`).
     pub bus: BusSettings,
+    /// The HT04 driver's settings (`[motor_driver]`).
     pub driver: DriverSettings,
     /// Protocol version the simulated device claims (tests of the version
     /// check change it; everything else leaves it at [`PROTOCOL_VERSION`]).
@@ -124,13 +153,18 @@ pub struct SimConfig {
 #[derive(Debug, thiserror::Error)]
 pub enum SimConfigError {
     #[error(transparent)]
+    /// The physics tables are invalid.
     Rig(#[from] ParamError),
     #[error("cannot read rig file {path}: {source}")]
+    /// The rig file could not be read.
     Read {
+        /// The file's path as given.
         path: String,
+        /// The I/O error reading it.
         source: std::io::Error,
     },
     #[error("rig file has no valid [device] table: {0}; see configs/rig/ht04.toml for every key")]
+    /// The `[device]`, `[can]` or `[motor_driver]` table is missing or invalid; the message says which key.
     Device(String),
 }
 

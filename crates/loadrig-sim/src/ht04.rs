@@ -19,10 +19,15 @@ pub struct DriverSettings {
     pub motor_id: u8,
     /// Id the driver sends its replies on (the master id).
     pub reply_id: u16,
+    /// Position range of the MIT packing, rad (±).
     pub p_max_rad: f32,
+    /// Velocity range of the MIT packing, rad/s (±).
     pub v_max_rad_s: f32,
+    /// Upper end of the kp range, N·m/rad (from 0).
     pub kp_max_nm_per_rad: f32,
+    /// Upper end of the kd range, N·m·s/rad (from 0).
     pub kd_max_nm_s_per_rad: f32,
+    /// Torque range of the packing and the driver's torque limit T_MAX, N·m (±).
     pub t_max_nm: f32,
     /// Rate of the driver's PD loop; the simulator runs it once per physics
     /// step, so this must equal the physics rate.
@@ -52,9 +57,13 @@ impl DriverSettings {
 /// Counters of the simulated driver.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct DriverStats {
+    /// MIT commands received (in motor mode or not).
     pub commands: u64,
+    /// Enter-motor-mode frames received.
     pub enters: u64,
+    /// Exit-motor-mode frames received.
     pub exits: u64,
+    /// Set-zero frames obeyed (only out of motor mode).
     pub zeroings: u64,
     /// Frames for other ids or of the wrong length.
     pub ignored: u64,
@@ -106,14 +115,17 @@ impl Ht04 {
         }
     }
 
+    /// The settings the driver was built with.
     pub fn settings(&self) -> &DriverSettings {
         &self.cfg
     }
 
+    /// The driver's counters so far.
     pub fn stats(&self) -> DriverStats {
         self.stats
     }
 
+    /// True in motor mode (the driver applies its PD torque); false when it has left it or never entered.
     pub fn in_motor_mode(&self) -> bool {
         self.motor_mode
     }

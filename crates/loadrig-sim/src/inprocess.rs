@@ -72,7 +72,9 @@ pub struct SimControl {
 /// Counters of the in-process simulated rig.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct SimCounters {
+    /// Bytes the host wrote to the device.
     pub bytes_in: u64,
+    /// Bytes the device sent to the host.
     pub bytes_out: u64,
     /// Frames not delivered because the host was not reading (pipe full).
     pub frames_dropped: u64,
@@ -96,6 +98,7 @@ impl SimControl {
         !self.inner.silent.load(Ordering::SeqCst) && !self.inner.exit.load(Ordering::SeqCst)
     }
 
+    /// The rig's counters so far.
     pub fn counters(&self) -> SimCounters {
         SimCounters {
             bytes_in: self.inner.bytes_in.load(Ordering::Relaxed),

@@ -55,17 +55,28 @@ pub enum LockstepError {
     #[error(
         "the servo period ({servo_period_s} s) is not a whole number of physics steps ({step_s} s): choose device.servo_rate_hz and physics step so that one divides the other"
     )]
-    StepMismatch { servo_period_s: f64, step_s: f64 },
+    /// The servo period is not a whole number of physics steps.
+    StepMismatch {
+        /// The servo period, 1/`device.servo_rate_hz`, s.
+        servo_period_s: f64,
+        /// The physics step, `simulation.step_s`, s.
+        step_s: f64,
+    },
     #[error("device.servo_rate_hz must be between 1 and 1000000, got {0}")]
+    /// `device.servo_rate_hz` is 0 or above 1 MHz (the value given).
     ServoRate(u32),
     #[error(
         "motor_driver.loop_rate_hz ({loop_rate_hz}) must equal the physics rate (1/simulation.step_s = {physics_rate_hz} Hz): the simulator runs the driver's PD once per physics step"
     )]
+    /// The driver's loop rate is not the physics rate.
     DriverRate {
+        /// `motor_driver.loop_rate_hz` as given, Hz.
         loop_rate_hz: u32,
+        /// The physics rate, 1/`simulation.step_s`, Hz.
         physics_rate_hz: f64,
     },
     #[error("the simulated board's configuration is invalid: {0}")]
+    /// The board's configuration derived from the rig file was refused.
     Board(loadrig_device::BoardConfigError),
 }
 
@@ -170,10 +181,12 @@ impl SimRig {
         self.now_us
     }
 
+    /// The servo period (one tick of the firmware), µs.
     pub fn servo_period_us(&self) -> u64 {
         self.servo_period_us
     }
 
+    /// The rig's physics (truth and sensors).
     pub fn physics(&self) -> &Physics {
         &self.physics
     }
@@ -183,6 +196,7 @@ impl SimRig {
         &mut self.physics
     }
 
+    /// The device core the firmware runs.
     pub fn device(&self) -> &Device {
         self.firmware.device()
     }
@@ -197,10 +211,12 @@ impl SimRig {
         &self.motor
     }
 
+    /// The simulated HT04 driver's counters.
     pub fn motor_stats(&self) -> DriverStats {
         self.motor.stats()
     }
 
+    /// The CAN bus's counters.
     pub fn bus_stats(&self) -> BusStats {
         self.bus.stats()
     }

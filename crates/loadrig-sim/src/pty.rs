@@ -14,7 +14,9 @@ use crate::lockstep::SimRig;
 /// Counters of a real-time run.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct ServeStats {
+    /// Bytes read from the client (host to device).
     pub bytes_in: u64,
+    /// Bytes written to the client (device to host).
     pub bytes_out: u64,
     /// Frames not written because the client was not reading (pty full).
     pub frames_dropped: u64,
