@@ -62,6 +62,7 @@ pub struct AppOptions {
     pub startup_messages: Vec<String>,
     /// The Foxglove bridge's address, and whether it serves from the start.
     pub foxglove_addr: String,
+    /// Serve the Foxglove bridge at `foxglove_addr` as soon as the window opens.
     pub foxglove_at_start: bool,
     /// Live history kept for the plots, s (at the telemetry rate).
     pub history_s: f64,
@@ -130,17 +131,22 @@ pub fn is_software_renderer(name: &str) -> bool {
 /// Which view fills the window.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum View {
+    /// Connect, operate the rig live and plot it.
     Operate,
+    /// Open a recorded run and look through it.
     Review,
+    /// Identify the rig's parameters from measured responses.
     Characterize,
 }
 
 /// How serious a message is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Level {
+    /// Something that happened, for information.
     Info,
     /// A warning logged anywhere in the program (through `tracing`).
     Warning,
+    /// Something failed or was refused.
     Error,
 }
 
@@ -156,7 +162,9 @@ pub struct Message {
     pub wall: SystemTime,
     /// The first time it happened (of the `count`), on the wall clock.
     pub first_wall: SystemTime,
+    /// How serious it is (its colour in the log).
     pub level: Level,
+    /// The message as shown, in the window's words for commands.
     pub text: String,
     /// How many times it happened in a row (1: once).
     pub count: u32,
@@ -186,6 +194,7 @@ impl Condition {
 /// When a condition cleared.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Cleared {
+    /// When it cleared, on the wall clock.
     pub wall: SystemTime,
     /// From its last start to its end.
     pub lasted: Duration,
@@ -257,6 +266,7 @@ pub struct Messages {
 }
 
 impl Messages {
+    /// A message happening now; a repeat of one of the last 20 lines adds to its count.
     pub fn push(&mut self, level: Level, text: String) {
         self.push_at(level, text, Instant::now());
     }
@@ -327,6 +337,7 @@ impl Messages {
             .is_some_and(|m| m.cleared.is_none())
     }
 
+    /// Log an information message.
     pub fn info(&mut self, text: impl Into<String>) {
         self.push(Level::Info, text.into());
     }
@@ -344,6 +355,7 @@ impl Messages {
         self.list.iter()
     }
 
+    /// The newest line, if any.
     pub fn last(&self) -> Option<&Message> {
         self.list.last()
     }
@@ -353,6 +365,7 @@ impl Messages {
         self.list.len()
     }
 
+    /// Whether there is no line.
     pub fn is_empty(&self) -> bool {
         self.list.is_empty()
     }
@@ -360,7 +373,9 @@ impl Messages {
 
 /// The station window.
 pub struct StationApp {
+    /// What the window was started with.
     pub options: AppOptions,
+    /// The view that fills the window.
     pub view: View,
     /// Window and panel sizes, noted every frame, remembered on exit.
     pub layout: crate::remember::Layout,
@@ -382,6 +397,8 @@ pub struct StationApp {
     pub frame_stats: FrameStats,
     /// Live samples taken so far.
     pub live_samples: u64,
+    /// The gain sets loaded at start (from `options.gains_dir`, else the
+    /// shipped ones); every new session starts with them.
     pub gain_sets: GainSets,
     /// Warnings and errors logged anywhere in the program (`tracing`).
     logged_rx: Receiver<crate::logging::LoggedMessage>,
@@ -517,10 +534,12 @@ impl StationApp {
         self.session.as_ref()
     }
 
+    /// Post an information message.
     pub fn info(&mut self, text: impl Into<String>) {
         self.messages.info(text);
     }
 
+    /// Post an error (also logged through `tracing`).
     pub fn error(&mut self, text: impl Into<String>) {
         self.messages.error(text);
     }
@@ -849,6 +868,7 @@ pub const MODES: [(ControlMode, &str); 5] = [
     ),
 ];
 
+/// The selector's label of `mode` (`?` for a mode not in [`MODES`]).
 pub fn mode_label(mode: ControlMode) -> &'static str {
     MODES
         .iter()

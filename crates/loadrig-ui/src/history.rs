@@ -133,7 +133,9 @@ impl Chunk {
 /// decimation went to min/max columns (false: raw samples).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Decimated {
+    /// (time s, value) pairs in the history's units, in time order.
     pub points: Vec<[f64; 2]>,
+    /// True when the points are min/max pairs per column, false when raw samples.
     pub reduced: bool,
 }
 
@@ -160,26 +162,32 @@ impl History {
         }
     }
 
+    /// The signals' names, in column order.
     pub fn names(&self) -> &[&'static str] {
         &self.names
     }
 
+    /// Column of the signal called `name`, if any.
     pub fn signal_index(&self, name: &str) -> Option<usize> {
         self.names.iter().position(|n| *n == name)
     }
 
+    /// Number of samples kept (each has a value for every signal).
     pub fn len(&self) -> usize {
         self.len
     }
 
+    /// Whether no sample is kept.
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }
 
+    /// Counter bumped on every change: a cached decimation is stale when it differs.
     pub fn generation(&self) -> u64 {
         self.generation
     }
 
+    /// Drop every sample (the signals stay).
     pub fn clear(&mut self) {
         self.chunks.clear();
         self.len = 0;

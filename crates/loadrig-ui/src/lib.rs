@@ -41,7 +41,9 @@ pub enum Renderer {
 /// How the window opens.
 #[derive(Debug, Clone)]
 pub struct RunOptions {
+    /// What the station starts with (connection, mode, folders).
     pub app: AppOptions,
+    /// OpenGL or wgpu (`LOADRIG_RENDERER=wgpu` selects wgpu by default).
     pub renderer: Renderer,
     /// Initial window size, points.
     pub size: [f32; 2],
@@ -88,8 +90,6 @@ impl eframe::App for EframeApp {
     }
 }
 
-/// Open the station window and run until it is closed. The session ends
-/// (drive disabled, recording finished) when the window closes.
 /// What `loadrig gui` was asked for (the binary's flags; every field
 /// optional: bare `loadrig` is the default).
 #[derive(Debug, Clone, Default)]
@@ -98,13 +98,19 @@ pub struct GuiOptions {
     pub sim: bool,
     /// Connect to this serial port at start.
     pub port: Option<String>,
+    /// Serial baud rate; `None`: the remembered one, else the session's default.
     pub baud: Option<u32>,
     /// Open without connecting.
     pub no_connect: bool,
+    /// Control mode at start; `None`: the remembered one, else the default.
     pub mode: Option<loadrig_session::ControlMode>,
+    /// Recordings folder; `None`: the standard one.
     pub log_dir: Option<std::path::PathBuf>,
+    /// Folder of gain-set files to load; `None`: the built-in gains.
     pub gains: Option<std::path::PathBuf>,
+    /// Rig file (TOML) for the simulated rig; `None`: the default rig.
     pub rig: Option<std::path::PathBuf>,
+    /// Simulator noise seed; `None`: the default seed (1).
     pub seed: Option<u64>,
     /// Serve the Foxglove bridge at this address from the start.
     pub foxglove: Option<String>,
@@ -207,6 +213,8 @@ fn renderer_name(cc: &eframe::CreationContext<'_>) -> Option<String> {
     })
 }
 
+/// Open the station window and run until it is closed. The session ends
+/// (drive disabled, recording finished) when the window closes.
 pub fn run_app(options: RunOptions) -> anyhow::Result<()> {
     run_app_with(options, None)
 }

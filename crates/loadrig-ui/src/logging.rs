@@ -17,8 +17,11 @@ use tracing_subscriber::util::SubscriberInitExt;
 /// A warning or error logged somewhere in the program.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LoggedMessage {
+    /// Severity: `WARN` or `ERROR`.
     pub level: Level,
+    /// The `tracing` target of the event (its module path, as a rule).
     pub target: String,
+    /// The event's message, with its other fields appended.
     pub text: String,
 }
 

@@ -16,7 +16,9 @@ pub const KINDS: [&str; 5] = ["hold", "step", "ramp", "sine", "chirp"];
 /// One row of the table, as typed.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SegmentRow {
+    /// Segment kind, one of [`KINDS`].
     pub kind: &'static str,
+    /// Segment length, seconds, as typed.
     pub duration_s: String,
     /// `to` of a step or ramp, amplitude of a sine or chirp (display unit).
     pub value: String,
@@ -31,6 +33,7 @@ pub struct SegmentRow {
 }
 
 impl SegmentRow {
+    /// A row of `kind` with its defaults (1 s; 0, 1 Hz, 5 Hz where the kind uses them).
     pub fn new(kind: &'static str) -> Self {
         SegmentRow {
             kind,
@@ -96,11 +99,16 @@ pub const SHIPPED_PROFILES: [(&str, &str); 3] = [
 /// The whole editor.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ProfileEditor {
+    /// Profile name (saved in the file; loading a file takes its stem).
     pub name: String,
+    /// Whether the profile commands angles or torques.
     pub quantity: Quantity,
+    /// The segments, in order.
     pub rows: Vec<SegmentRow>,
     /// The file path for load and save (`.toml` or `.csv`).
     pub path: String,
+    /// The editor's latest status line: `Ok` for news, `Err` for a failure; `None`
+    /// before any.
     pub message: Option<Result<String, String>>,
 }
 
@@ -115,7 +123,9 @@ pub fn unit(q: Quantity) -> (&'static str, f64) {
 /// Why a row does not parse: (0-based row, message).
 #[derive(Debug, Clone, PartialEq)]
 pub struct RowError {
+    /// 0-based index of the row in the table.
     pub row: usize,
+    /// What is wrong with it, for the operator.
     pub message: String,
 }
 
@@ -422,9 +432,11 @@ impl ProfileEditor {
 /// it breaks the limits.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Preview {
+    /// (time s, value) along the profile, display units.
     pub points: Vec<[f64; 2]>,
     /// Points beyond the value limits.
     pub violations: Vec<[f64; 2]>,
+    /// Total length, seconds.
     pub duration_s: f64,
     /// (min, max) in display units, when limits are known.
     pub limits: Option<(f64, f64)>,

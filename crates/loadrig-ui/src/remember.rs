@@ -15,11 +15,14 @@ use crate::app::{StationApp, View};
 /// The port name that means the built-in simulated rig.
 pub const SIMULATED: &str = "sim";
 
+/// The remembered settings, as stored in the TOML file; a `None` field was not
+/// saved (the default applies).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Remembered {
     /// [`SIMULATED`] or a serial port's path.
     pub port: Option<String>,
+    /// Serial baud rate as typed in the connection panel; `None` when it did not parse.
     pub baud: Option<u32>,
     /// `position-pd`, `position-vspid` or `torque-arc`.
     pub mode: Option<String>,
@@ -27,6 +30,7 @@ pub struct Remembered {
     pub lower: Option<String>,
     /// `operate`, `review` or `characterize`.
     pub view: Option<String>,
+    /// Window, panel and plot layout.
     pub layout: Layout,
 }
 

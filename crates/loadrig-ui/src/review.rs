@@ -17,9 +17,14 @@ use crate::signals::{self, NAMES, Row, col};
 /// A file in the recordings folder.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecordingEntry {
+    /// Where the file is.
     pub path: PathBuf,
+    /// Its file name, as listed.
     pub file_name: String,
+    /// File size, bytes (0 when its metadata could not be read).
     pub size_bytes: u64,
+    /// Last modification time (the list is sorted by it, newest first); `None` when
+    /// the platform or file does not say.
     pub modified: Option<SystemTime>,
     /// The session mode from the file name (`<timestamp>-<mode>.mcap`).
     pub mode_hint: String,
@@ -88,7 +93,9 @@ const PLOTTED: [ChannelKind; 4] = [
 
 /// A recording read back and laid out for the plots.
 pub struct LoadedRecording {
+    /// Where the file is.
     pub path: PathBuf,
+    /// Its file name, shown in the panel and legends.
     pub name: String,
     /// Every sample (a recording read whole), or the overview's envelope
     /// (min and max per bucket) of a long one: see [`LoadedRecording::index`].
@@ -99,6 +106,7 @@ pub struct LoadedRecording {
     pub mode: String,
     /// Metadata lines for people (`key: value`).
     pub metadata: Vec<(String, String)>,
+    /// The run's analysis (tracking errors and the like), or why it could not be made.
     pub report: Result<Report, String>,
     /// Time of the first set point (the run's start), s.
     pub first_setpoint_s: Option<f64>,
@@ -109,6 +117,7 @@ pub struct LoadedRecording {
 /// A long recording opened by its index: the file, and every sample of one
 /// time range read through the chunk index when the view zooms in.
 pub struct Indexed {
+    /// The recording, opened by its chunk index (shared with the detail threads).
     pub file: Arc<IndexedRecording>,
     /// The overview's bucket width, s.
     pub bucket_s: f64,
@@ -119,8 +128,11 @@ pub struct Indexed {
 
 /// Every sample of a time range of a long recording.
 pub struct Detail {
+    /// Start of the range, seconds (the recording's time).
     pub t0_s: f64,
+    /// End of the range, seconds.
     pub t1_s: f64,
+    /// The range's samples, in the [`crate::signals`] layout.
     pub history: History,
     /// Damage met in the range (a skipped chunk).
     pub warning: Option<String>,
@@ -191,6 +203,7 @@ impl LoadedRecording {
         }
     }
 
+    /// A recording read whole, laid out for the plots.
     pub fn from_recording(rec: &Recording) -> LoadedRecording {
         let mut warnings = Vec::new();
         if let Some(why) = &rec.status.stopped_early {
@@ -218,6 +231,8 @@ impl LoadedRecording {
         }
     }
 
+    /// Legend of the shaft angle for this recording's mode
+    /// ([`signals::real_angle_legend`]).
     pub fn real_angle_legend(&self) -> &'static str {
         signals::real_angle_legend(&self.mode)
     }
@@ -422,6 +437,7 @@ pub fn layout(rec: &Recording) -> History {
 
 /// A recording loading on its own thread.
 pub struct PendingLoad {
+    /// The file being opened.
     pub path: PathBuf,
     rx: Receiver<Result<LoadedRecording, String>>,
 }
@@ -501,9 +517,13 @@ pub fn export_csv(
 
 /// One trace of a PNG export.
 pub struct PngTrace<'a> {
+    /// The samples to draw (display units, [`crate::signals`] layout).
     pub history: &'a History,
+    /// Added to the history's times, seconds (aligns an overlay's start).
     pub x_offset: f64,
+    /// Appended to every legend (e.g. `" [B]"` for an overlay).
     pub label_suffix: &'a str,
+    /// Legend of the shaft angle ([`crate::signals::real_angle_legend`]).
     pub real_angle: &'static str,
 }
 

@@ -5,19 +5,33 @@ use crate::history::History;
 
 /// Column of each signal in a [`History`] made by [`new_history`].
 pub mod col {
+    /// Target angle, degrees (NaN without an angle target).
     pub const TARGET_ANGLE: usize = 0;
+    /// Shaft angle, degrees.
     pub const SHAFT_ANGLE: usize = 1;
+    /// Target torque, N·m (NaN without a torque target).
     pub const TARGET_TORQUE: usize = 2;
+    /// Measured torque, N·m.
     pub const TORQUE: usize = 3;
+    /// Target angle minus shaft angle, degrees.
     pub const ANGLE_ERROR: usize = 4;
+    /// Target torque minus measured torque, N·m.
     pub const TORQUE_ERROR: usize = 5;
+    /// ARC's θ1 estimate, N·m/rad.
     pub const THETA1: usize = 6;
+    /// ARC's θ2 estimate, N·m.
     pub const THETA2: usize = 7;
+    /// ARC's tracking error e1, N·m·s.
     pub const E1: usize = 8;
+    /// The observer's input q_c, degrees.
     pub const Q_C: usize = 9;
+    /// The observer's output ζ1, degrees.
     pub const ZETA1: usize = 10;
+    /// Motor angle, degrees.
     pub const MOTOR_ANGLE: usize = 11;
+    /// Shaft velocity, degrees per second.
     pub const SHAFT_VELOCITY: usize = 12;
+    /// Number of columns.
     pub const COUNT: usize = 13;
 }
 
@@ -46,16 +60,27 @@ pub fn new_history(capacity: usize) -> History {
 /// One row of the layout, SI units in, display units out.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Row {
+    /// Target angle, rad; `None` when the target is a torque or there is none.
     pub target_angle_rad: Option<f64>,
+    /// Shaft angle, rad.
     pub shaft_angle_rad: f64,
+    /// Target torque, N·m; `None` when the target is an angle or there is none.
     pub target_torque_nm: Option<f64>,
+    /// Measured torque, N·m.
     pub torque_nm: f64,
+    /// ARC's θ1 estimate, N·m/rad; `None` without ARC state.
     pub theta1_hat: Option<f64>,
+    /// ARC's θ2 estimate, N·m; `None` without ARC state.
     pub theta2_hat: Option<f64>,
+    /// ARC's tracking error e1, N·m·s; `None` without ARC state.
     pub e1: Option<f64>,
+    /// The observer's input q_c, rad; `None` without it.
     pub q_c_rad: Option<f64>,
+    /// The observer's output ζ1, rad; `None` outside torque mode or without it.
     pub zeta1_rad: Option<f64>,
+    /// Motor angle, rad.
     pub motor_angle_rad: f64,
+    /// Shaft velocity, rad/s.
     pub shaft_velocity_rad_s: f64,
 }
 
@@ -96,8 +121,11 @@ pub fn real_angle_legend(mode_name: &str) -> &'static str {
 /// What one plot shows: a title, a unit and columns with legends.
 #[derive(Debug, Clone, Copy)]
 pub struct PlotDef {
+    /// Key of the plot, unique among [`PLOTS`] (part of its egui id).
     pub id: &'static str,
+    /// Heading shown above the plot.
     pub title: &'static str,
+    /// Y-axis unit as displayed (`°`, `N·m`, …).
     pub unit: &'static str,
     /// (column, legend; `None` = the real-angle legend of the mode).
     pub lines: &'static [(usize, Option<&'static str>)],

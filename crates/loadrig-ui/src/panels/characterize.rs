@@ -22,24 +22,38 @@ use crate::panels::{PanelContext, PanelView};
 /// The characterize view: the maxima typed, the sequence running, its
 /// results and the report's folder.
 pub struct CharacterizePanel {
+    /// Maximum torque the sequence may apply, N·m, as typed.
     pub max_torque_nm: String,
+    /// Maximum shaft velocity, degrees per second, as typed (sent in rad/s).
     pub max_velocity_deg_s: String,
+    /// Clutch torque while holding, N·m, as typed.
     pub clutch_nm: String,
     /// On the simulated rig: in real time over its pty (else virtual time).
     pub real_time: bool,
+    /// The sequence running; `None` when idle.
     pub job: Option<Job>,
+    /// The running sequence's latest progress; `None` before its first update.
     pub progress: Option<Progress>,
+    /// The last sequence's identified values; `None` before one ended.
     pub result: Option<Box<Characterization>>,
+    /// The simulated rig's true values for comparison; `None` on a real bench.
     pub known: Option<KnownRig>,
+    /// What the last sequence ran on (the rig's description), for the results'
+    /// heading and the report.
     pub source: String,
+    /// Where the last sequence was recorded, or why it was not; `None` until one ends.
     pub recording: Option<Result<PathBuf, String>>,
+    /// Folder the report is written into, as typed.
     pub report_dir: String,
+    /// The panel's latest status line: `Ok` for news, `Err` for a failure; `None`
+    /// before any.
     pub message: Option<Result<String, String>>,
     /// Reconnect when the sequence ends (the session was connected).
     reconnect: bool,
 }
 
 impl CharacterizePanel {
+    /// The panel at rest, its report folder under `logs_dir`.
     pub fn new(logs_dir: &std::path::Path) -> Self {
         CharacterizePanel {
             max_torque_nm: "15".into(),
@@ -58,6 +72,7 @@ impl CharacterizePanel {
         }
     }
 
+    /// Whether a sequence is running.
     pub fn running(&self) -> bool {
         self.job.is_some()
     }

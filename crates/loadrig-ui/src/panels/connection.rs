@@ -15,11 +15,18 @@ use crate::app::AppOptions;
 pub enum PortChoice {
     /// The built-in simulated rig with these parameters and noise seed.
     Simulated {
+        /// Parameters of the simulated rig.
         config: Box<loadrig_sim::SimConfig>,
+        /// Seed of the simulated sensor noise.
         seed: u64,
     },
     /// A serial port.
-    Serial { path: String, baud: u32 },
+    Serial {
+        /// The port's device path (`/dev/ttyACM0`, `COM3`).
+        path: String,
+        /// Baud rate.
+        baud: u32,
+    },
 }
 
 impl PortChoice {
@@ -53,10 +60,13 @@ pub const RELIST_EVERY: Duration = Duration::from_secs(2);
 /// characterization runs on it; the window remembers it).
 #[derive(Debug, Clone)]
 pub struct ConnectionState {
+    /// The ports offered: the simulated rig first, then this machine's serial ports.
     pub ports: Vec<PortEntry>,
     /// Index into `ports`, or `ports.len()` for a typed path.
     pub selected: usize,
+    /// A port path typed by hand (used when `selected == ports.len()`).
     pub custom_path: String,
+    /// Baud rate as typed (parsed when connecting).
     pub baud: String,
     /// When `ports` was listed (listed again every [`RELIST_EVERY`] while
     /// disconnected, so that a device plugged in appears).

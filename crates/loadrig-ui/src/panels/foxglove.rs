@@ -19,11 +19,14 @@ pub struct FoxglovePanel {
     pub mirror: Mirror,
     /// The mirror's receiving end while no bridge runs.
     spare: Option<Receiver<Record>>,
+    /// The bridge serving; `None` when stopped.
     pub bridge: Option<Bridge>,
+    /// Why the last start failed (shown in the panel); `None` after a start that worked.
     pub error: Option<String>,
 }
 
 impl FoxglovePanel {
+    /// The switch off, set to listen at `addr` once started.
     pub fn new(addr: &str) -> Self {
         let (mirror, rx) = Mirror::new(MIRROR_CAPACITY);
         FoxglovePanel {
@@ -35,6 +38,7 @@ impl FoxglovePanel {
         }
     }
 
+    /// Whether the bridge is serving.
     pub fn running(&self) -> bool {
         self.bridge.is_some()
     }
@@ -54,6 +58,7 @@ impl FoxglovePanel {
         }
     }
 
+    /// Stop serving and stop mirroring records (nothing if stopped).
     pub fn stop(&mut self) {
         self.mirror.set_enabled(false);
         if let Some(b) = self.bridge.take() {

@@ -17,10 +17,15 @@ use crate::panels::{PanelContext, PanelView};
 
 /// One gain: where it lives, its unit and range, and how a drag steps it.
 pub struct GainField {
+    /// The controller it belongs to (`PD`, `VS-PID`, …): its group in the panel.
     pub group: &'static str,
+    /// Name shown beside its drag field (`Kp1`, `torque limit`, …).
     pub label: &'static str,
+    /// Unit shown after the value (`N·m/rad`, `Hz`, …); the values are SI.
     pub unit: &'static str,
+    /// Lowest value a drag or typed entry may reach.
     pub min: f64,
+    /// Highest value a drag or typed entry may reach.
     pub max: f64,
     /// Its useful values span decades: a drag steps it by a fraction of
     /// its value ([`RELATIVE_STEP_PER_POINT`] per point), not by a fixed
@@ -33,7 +38,9 @@ pub struct GainField {
 /// The gains being edited: the chain of the mode, and the device servo.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Gains {
+    /// The mode's controller chain (outer loop and lower loop).
     pub chain: ChainConfig,
+    /// The device's own position servo (used when the lower loop is the device's).
     pub servo: ServoGainsToml,
 }
 
@@ -352,6 +359,8 @@ pub const RELATIVE_STEP_PER_POINT: f64 = 0.005;
 /// decades, or beyond this fraction of a linear gain's range, waits for
 /// the operator to confirm it with Apply.
 pub const LARGE_FACTOR: f64 = 1.5;
+/// A change while armed beyond this fraction of a linear gain's range waits for
+/// Apply (see [`LARGE_FACTOR`]).
 pub const LARGE_FRACTION_OF_RANGE: f64 = 0.1;
 
 /// 1, 2 or 5 × a power of ten, the nearest to `x` from below.
@@ -371,10 +380,12 @@ fn nice_step(x: f64) -> f64 {
 }
 
 impl GainField {
+    /// The gain's value in `g`; `None` when `g`'s chain has no such controller.
     pub fn get(&self, g: &Gains) -> Option<f64> {
         (self.get)(g)
     }
 
+    /// Set the gain in `g` to `v` (nothing when `g`'s chain has no such controller).
     pub fn set(&self, g: &mut Gains, v: f64) {
         (self.set)(g, v)
     }
@@ -445,18 +456,26 @@ fn significant(v: f64) -> String {
 /// The gains panel: the gains being edited and its presets.
 #[derive(Debug, Clone)]
 pub struct GainsPanel {
+    /// The mode whose gains are shown.
     pub mode: ControlMode,
+    /// The gains as the fields show them (applied when a drag ends or a
+    /// value is typed, unless a large change is held).
     pub gains: Gains,
     /// What the session runs (last applied).
     pub applied: Gains,
+    /// Name to save the next preset under, as typed.
     pub preset_name: String,
+    /// Preset files found in the presets folder (see [`list_presets`]).
     pub presets: Vec<PathBuf>,
+    /// The panel's latest status line: `Ok` for news, `Err` for a failure; `None`
+    /// before any.
     pub message: Option<Result<String, String>>,
     /// A large change made while armed, waiting for Apply (or Revert).
     pub held: Vec<String>,
 }
 
 impl GainsPanel {
+    /// The panel showing `mode`'s gains from `sets`, taken as applied.
     pub fn new(mode: ControlMode, sets: &GainSets) -> Self {
         let gains = Gains {
             chain: mode.chain_config(sets),

@@ -55,6 +55,7 @@ pub struct PanelContext<'a> {
     pub snapshot: Option<&'a Snapshot>,
     /// Live history (display units, see [`crate::signals`]).
     pub history: &'a History,
+    /// What the window was started with (folders, simulated rig, addresses).
     pub options: &'a AppOptions,
     /// The gain sets the station started with.
     pub gain_sets: &'a GainSets,
@@ -158,6 +159,7 @@ impl PanelContext<'_> {
         self.messages
     }
 
+    /// An information message.
     pub fn info(&mut self, text: impl Into<String>) {
         self.messages.info(text);
     }
@@ -170,16 +172,25 @@ impl PanelContext<'_> {
 
 /// Every panel of the window, each with its own state.
 pub struct Panels {
+    /// View switcher, E-STOP and clear fault, across the top.
     pub top_bar: status::TopBar,
+    /// Link, device, rates, timing, arming and recording, along the bottom.
     pub status_bar: status::StatusBar,
+    /// Port selection, connect and disconnect.
     pub connection: connection::ConnectionPanel,
+    /// The Foxglove bridge's address and its start/stop.
     pub foxglove: foxglove::FoxglovePanel,
+    /// Mode, targets, arm and e-stop.
     pub operate: operate::OperatePanel,
+    /// Gain drag fields and presets.
     pub gains: gains::GainsPanel,
+    /// Profile editor and runner.
     pub profile: profile::ProfilePanel,
     /// The operate view's time plots.
     pub live_plots: plots::LivePlots,
+    /// The review view: recordings, their plots and exports.
     pub review: review::ReviewPanel,
+    /// The characterize view: the identification sequence and its report.
     pub characterize: characterize::CharacterizePanel,
 }
 

@@ -14,8 +14,11 @@ pub struct OperatePanel {
     /// The mode picked in the selector (applied with SetMode while
     /// disarmed; the session starts in it).
     pub mode: ControlMode,
+    /// Target angle, degrees, as typed.
     pub target_deg: String,
+    /// Target torque, N·m, as typed.
     pub target_nm: String,
+    /// Clutch torque, N·m, as typed.
     pub clutch_nm: String,
     /// A typed value that did not parse, shown under its field.
     pub field_error: Option<String>,
@@ -36,6 +39,8 @@ pub fn parse_number(text: &str, what: &str, unit: &str) -> Result<f64, String> {
 }
 
 impl OperatePanel {
+    /// The panel with `mode` selected and the default targets (100°, 5 N·m, clutch
+    /// 15 N·m).
     pub fn new(mode: ControlMode) -> Self {
         OperatePanel {
             mode,

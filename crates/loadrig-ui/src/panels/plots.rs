@@ -44,6 +44,7 @@ pub struct PlotView {
 }
 
 impl PlotView {
+    /// The live plots' view: following the newest 10 s.
     pub fn live() -> Self {
         PlotView {
             follow: true,
@@ -60,6 +61,7 @@ impl PlotView {
         }
     }
 
+    /// The review plots' view: like [`Self::live`] but not following.
     pub fn review() -> Self {
         PlotView {
             follow: false,
@@ -76,6 +78,7 @@ impl PlotView {
 /// The live plots: the session's history, following the newest sample.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LivePlots {
+    /// What the live plots show (range, cursor, plots shown, XY).
     pub view: PlotView,
 }
 
@@ -112,6 +115,7 @@ impl PanelView for LivePlots {
 
 /// One recording's (or the live session's) data on the plots.
 pub struct Trace<'a> {
+    /// The samples to plot (display units, [`crate::signals`] layout).
     pub history: &'a History,
     /// Added to the history's times (review overlays align their starts).
     pub x_offset: f64,

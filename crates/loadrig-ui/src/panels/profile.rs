@@ -14,6 +14,7 @@ use crate::profile_edit::{self, KINDS, ProfileEditor, SegmentRow};
 
 /// The profile panel: the profile being edited and an open file dialog.
 pub struct ProfilePanel {
+    /// The profile being edited: its segments, name and preview state.
     pub editor: ProfileEditor,
     /// An open file dialog.
     pub pick: Option<PendingPick>,

@@ -16,27 +16,40 @@ use crate::review::{self, LoadedRecording, PendingLoad, RecordingEntry};
 /// Which slot a loaded recording goes to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Slot {
+    /// The recording looked at; the what-if replays and exports use it.
     A,
+    /// A second recording overlaid on A (lighter, legends marked `[B]`).
     B,
 }
 
 /// The review view: the recordings listed and opened, and their plots.
 pub struct ReviewPanel {
+    /// The recordings folder listed.
     pub dir: PathBuf,
+    /// The folder's recordings, newest first (see [`Self::refresh`]).
     pub entries: Vec<RecordingEntry>,
+    /// A recording's path typed by hand, to open.
     pub path_field: String,
+    /// The recording in slot A; `None` until one is opened.
     pub a: Option<LoadedRecording>,
+    /// The recording in slot B; `None` when nothing is overlaid.
     pub b: Option<LoadedRecording>,
+    /// Recordings still loading on their threads, with the slot each goes to.
     pub pending: Vec<(Slot, PendingLoad)>,
     /// Shift B so that its first set point meets A's.
     pub align_starts: bool,
+    /// What the review plots show (range, cursor, plots shown, XY).
     pub view: PlotView,
+    /// The panel's latest status line: `Ok` for news, `Err` for a failure; `None`
+    /// before any.
     pub message: Option<Result<String, String>>,
     /// An open file dialog.
     pub pick: Option<crate::dialog::PendingPick>,
     /// What-if: the gain folder to replay A with, and the rig (empty: the
     /// one recorded with a simulated session).
     pub whatif_gains: String,
+    /// What-if: the rig file to replay A on (empty: the one recorded with a
+    /// simulated session).
     pub whatif_rig: String,
     /// A replay running on its thread.
     whatif: Option<std::sync::mpsc::Receiver<Result<Replayed, String>>>,
@@ -49,6 +62,7 @@ pub struct ReviewPanel {
 }
 
 impl ReviewPanel {
+    /// The panel for the recordings in `dir` (listed on first show).
     pub fn new(dir: &Path) -> Self {
         ReviewPanel {
             dir: dir.to_path_buf(),
@@ -70,6 +84,7 @@ impl ReviewPanel {
         }
     }
 
+    /// List the folder's recordings again (an error goes to the panel's message).
     pub fn refresh(&mut self) {
         match review::list_recordings(&self.dir) {
             Ok(e) => self.entries = e,

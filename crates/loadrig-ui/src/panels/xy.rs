@@ -15,14 +15,19 @@ use crate::signals::col;
 /// What the x axis shows (the y axis is always the measured torque).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum XAxis {
+    /// Shaft angle, degrees.
     ShaftAngle,
+    /// Twist: motor angle minus shaft angle, degrees.
     Twist,
+    /// Shaft velocity, degrees per second.
     ShaftVelocity,
 }
 
 impl XAxis {
+    /// Every choice, in the selector's order.
     pub const ALL: [XAxis; 3] = [XAxis::Twist, XAxis::ShaftAngle, XAxis::ShaftVelocity];
 
+    /// The axis label, with its unit.
     pub fn label(self) -> &'static str {
         match self {
             XAxis::ShaftAngle => "shaft angle (°)",
@@ -35,7 +40,9 @@ impl XAxis {
 /// The XY plot's state (one per time-plot view).
 #[derive(Debug, Clone, PartialEq)]
 pub struct XyView {
+    /// Whether the XY plot is shown beside the time plots.
     pub shown: bool,
+    /// What its x axis shows.
     pub x: XAxis,
     /// Points drawn in the last frame (all traces).
     pub last_points: usize,
