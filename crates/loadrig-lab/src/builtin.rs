@@ -26,7 +26,9 @@ struct SimulatedRig {
     seed: u64,
 }
 
-fn describe(seed: u64) -> String {
+/// How the built-in simulated rig with noise seed `seed` is named in
+/// messages.
+pub fn describe(seed: u64) -> String {
     format!("the built-in simulated rig (seed {seed})")
 }
 

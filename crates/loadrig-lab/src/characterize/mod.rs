@@ -528,16 +528,14 @@ impl Sequencer<'_> {
         let mut last = None;
         for _ in 0..frames(ENABLE_WAIT_S) {
             let t = self.frame(hold, None)?;
-            match t.state {
-                // The motor takes commands once its driver is in motor
-                // mode: the device says so a few ticks after the Enable.
-                DriveState::Enabled if t.status & status::MOTOR_MODE != 0 => return Ok(t),
-                DriveState::Enabled => last = Some(t),
-                DriveState::Fault | DriveState::EStop => {
-                    last = Some(t);
-                    break;
-                }
-                DriveState::Disabled => last = Some(t),
+            // The motor takes commands once its driver is in motor mode:
+            // the device says so a few ticks after the Enable.
+            if t.state == DriveState::Enabled && t.status & status::MOTOR_MODE != 0 {
+                return Ok(t);
+            }
+            last = Some(t);
+            if matches!(t.state, DriveState::Fault | DriveState::EStop) {
+                break;
             }
         }
         let (state, faults) = last.map_or((DriveState::Disabled, 0), |t| (t.state, t.faults));

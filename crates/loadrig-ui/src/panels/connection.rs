@@ -43,9 +43,7 @@ impl PortChoice {
     /// For messages.
     pub fn describe(&self) -> String {
         match self {
-            PortChoice::Simulated { seed, .. } => {
-                format!("the built-in simulated rig (seed {seed})")
-            }
+            PortChoice::Simulated { seed, .. } => loadrig_lab::builtin::describe(*seed),
             PortChoice::Serial { path, baud } => format!("{path} at {baud} baud"),
         }
     }
