@@ -17,6 +17,7 @@ pub mod dialog;
 pub mod history;
 pub mod logging;
 pub mod panels;
+pub mod presets;
 pub mod profile_edit;
 pub mod remember;
 pub mod review;
