@@ -97,7 +97,7 @@ fn characterize_json_report_fragment_and_recording() {
         .as_f64()
         .unwrap_or(0.0);
     assert!((rig.rig.shaft_side_inertia_kg_m2() - j2).abs() / j2 < 1e-3);
-    assert!(page.contains("| shaft-side inertia | g·m² |"), "{page}");
+    assert!(page.contains("| shaft-side inertia | kg·m² |"), "{page}");
 
     // The recording: every frame, the results in the metadata.
     let files: Vec<_> = std::fs::read_dir(&logs)

@@ -422,22 +422,22 @@ pub fn rows(c: &Characterization, known: Option<&KnownRig>) -> Vec<Row> {
         ),
         r(
             "motor-side inertia",
-            "g·m²",
-            1e3,
+            "kg·m²",
+            1.0,
             c.motor_side_inertia_kg_m2,
             t(|k| k.motor_side_inertia_kg_m2),
         ),
         r(
             "total inertia (clutch released)",
-            "g·m²",
-            1e3,
+            "kg·m²",
+            1.0,
             c.total_inertia_kg_m2,
             t(|k| k.total_inertia_kg_m2),
         ),
         r(
             "shaft-side inertia",
-            "g·m²",
-            1e3,
+            "kg·m²",
+            1.0,
             c.shaft_side_inertia_kg_m2,
             t(|k| k.shaft_side_inertia_kg_m2),
         ),
@@ -473,18 +473,39 @@ pub fn rows(c: &Characterization, known: Option<&KnownRig>) -> Vec<Row> {
     ]
 }
 
+/// `v` with `digits` significant digits (plain, or in e-notation when it is
+/// very small or large).
+pub fn significant(v: f64, digits: usize) -> String {
+    if !v.is_finite() {
+        return format!("{v}");
+    }
+    if v == 0.0 {
+        return "0".into();
+    }
+    let magnitude = v.abs().log10().floor() as i32;
+    if !(-3..6).contains(&magnitude) {
+        return format!("{:.*e}", digits.saturating_sub(1), v);
+    }
+    let decimals = (digits as i32 - 1 - magnitude).max(0) as usize;
+    format!("{v:.decimals$}")
+}
+
 fn markdown_row(out: &mut String, r: &Row) {
     let v = r.estimate.map_or("—".into(), |e| {
-        format!("{:.4} ± {:.4}", e.value * r.scale, e.std * r.scale)
+        format!(
+            "{} ± {}",
+            significant(e.value * r.scale, 4),
+            significant(e.std * r.scale, 2)
+        )
     });
     let t = match (r.estimate, r.truth) {
         (Some(e), Some(t)) => format!(
-            "{:.4} | {:+.1} % | {}",
-            t * r.scale,
+            "{} | {:+.1} % | {}",
+            significant(t * r.scale, 4),
             100.0 * (e.value - t) / t,
             if e.covers(t, 3.0) { "yes" } else { "no" }
         ),
-        (None, Some(t)) => format!("{:.4} | | ", t * r.scale),
+        (None, Some(t)) => format!("{} | | ", significant(t * r.scale, 4)),
         _ => " | | ".into(),
     };
     let _ = writeln!(out, "| {} | {} | {v} | {t} |", r.name, r.unit);

@@ -13,7 +13,7 @@ use std::path::PathBuf;
 use egui::{Color32, RichText, Ui};
 use egui_plot::{Legend, Line, Plot, PlotPoints, Points};
 use loadrig_lab::characterize::job::{Job, JobRig, JobUpdate};
-use loadrig_lab::characterize::report::{KnownRig, rows, write_report};
+use loadrig_lab::characterize::report::{KnownRig, rows, significant, write_report};
 use loadrig_lab::characterize::{Characterization, Options, PHASES, Progress, fragment};
 
 use crate::panels::connection::PortChoice;
@@ -337,12 +337,7 @@ impl CharacterizePanel {
                 }
                 ui.end_row();
                 for r in rows(c, self.known.as_ref()) {
-                    // Inertias in kg·m², as the user guide and the rig files give them.
-                    let (unit, scale) = if r.unit == "g·m²" {
-                        ("kg·m²", r.scale * 1e-3)
-                    } else {
-                        (r.unit, r.scale)
-                    };
+                    let (unit, scale) = (r.unit, r.scale);
                     ui.label(r.name);
                     ui.label(r.estimate.map_or("—".into(), |e| {
                         format!(
@@ -544,23 +539,6 @@ pub fn phase_mark(
         (false, _, Some(c)) if c.stopped.is_some() => "not run",
         _ => "to do",
     }
-}
-
-/// `v` with `digits` significant digits (plain, or in e-notation when it is
-/// very small or large).
-pub fn significant(v: f64, digits: usize) -> String {
-    if !v.is_finite() {
-        return format!("{v}");
-    }
-    if v == 0.0 {
-        return "0".into();
-    }
-    let magnitude = v.abs().log10().floor() as i32;
-    if !(-3..6).contains(&magnitude) {
-        return format!("{:.*e}", digits.saturating_sub(1), v);
-    }
-    let decimals = (digits as i32 - 1 - magnitude).max(0) as usize;
-    format!("{v:.decimals$}")
 }
 
 /// The loops' figures: bandwidth, gain and phase margins, crossover, peak
