@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 pub use gui::GuiArgs;
 
 mod characterize;
+mod compare;
 mod cpu;
 mod gui;
 mod ports;
@@ -76,6 +77,10 @@ pub enum Command {
     /// absolute and RMS error; mean and relative error), step metrics, link
     /// figures and events from its MCAP file alone.
     Report(report::ReportArgs),
+    /// Compare two recorded runs: their constant-target levels aligned in
+    /// order, every figure of both with its difference (B − A); --plots
+    /// overlays each level on its start.
+    Compare(compare::CompareArgs),
     /// List the ports a run can use: the built-in simulated rig and this
     /// machine's serial ports.
     Ports(ports::PortsArgs),
@@ -134,6 +139,7 @@ pub fn main() -> anyhow::Result<()> {
         Some(Command::Reproduce(args)) => reproduce::run(args),
         Some(Command::Tune(args)) => tune::run(args),
         Some(Command::Report(args)) => report::run(args),
+        Some(Command::Compare(args)) => compare::run(args),
         Some(Command::Ports(args)) => ports::run(args),
         Some(Command::Run(args)) => run::run(args),
         Some(Command::Relay(args)) => relay::run(args),

@@ -148,3 +148,115 @@ fn a_file_that_is_not_a_recording_fails_naming_it() {
     assert!(err.contains("not an MCAP recording"), "{err}");
     let _ = std::fs::remove_file(&path);
 }
+
+fn compare(args: &[&std::ffi::OsStr]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_loadrig"))
+        .arg("compare")
+        .args(args)
+        .output()
+        .expect("loadrig runs")
+}
+
+fn report_json(path: &Path) -> serde_json::Value {
+    let out = loadrig(&[path.as_os_str(), "--json".as_ref()]);
+    assert!(out.status.success());
+    serde_json::from_slice(&out.stdout).expect("one JSON object")
+}
+
+/// `loadrig compare` on two staircases, B with a level A does not have:
+/// the levels align on their targets, each figure of both is the one
+/// `loadrig report` gives for that run, the difference is B − A, and one
+/// overlay per shared level is drawn.
+#[test]
+fn compare_aligns_two_runs_level_by_level() {
+    let a = tmp("cmp-a.mcap");
+    let b = tmp("cmp-b.mcap");
+    record_trace(&common::arc_staircase(&[0.0, 2.5, 5.0]), &a, "torque-arc").expect("A");
+    record_trace(
+        &common::arc_staircase(&[0.0, 2.5, 7.5, 5.0]),
+        &b,
+        "torque-arc",
+    )
+    .expect("B");
+    let plots = common::tmp_dir("loadrig-compare-cli", "plots");
+
+    let out = compare(&[
+        a.as_os_str(),
+        b.as_os_str(),
+        "--json".as_ref(),
+        "--plots".as_ref(),
+        plots.as_os_str(),
+    ]);
+    assert!(
+        out.status.success(),
+        "compare failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    assert_eq!(v["unit"], "N·m");
+    assert_eq!(v["unmatched"], 1);
+    let levels = v["levels"].as_array().expect("levels");
+    let targets: Vec<f64> = levels.iter().filter_map(|l| l["target"].as_f64()).collect();
+    assert_eq!(targets, [0.0, 2.5, 7.5, 5.0]);
+    assert!(levels[2]["a_index"].is_null() && levels[2]["b_index"] == 3);
+    assert_eq!(levels[3]["a_index"], 3);
+    assert_eq!(levels[3]["b_index"], 4);
+    let names: Vec<&str> = v["figures"]
+        .as_array()
+        .expect("figure names")
+        .iter()
+        .filter_map(|n| n.as_str())
+        .collect();
+    let abs = names
+        .iter()
+        .position(|n| *n == "abs error")
+        .expect("abs error");
+    let (ra, rb) = (report_json(&a), report_json(&b));
+    for l in levels {
+        let fig = &l["figures"][abs];
+        let of = |r: &serde_json::Value, i: &serde_json::Value| {
+            i.as_u64()
+                .and_then(|i| r["segments"][i as usize - 1]["abs_error"].as_f64())
+        };
+        assert_eq!(fig["a"].as_f64(), of(&ra, &l["a_index"]), "{l}");
+        assert_eq!(fig["b"].as_f64(), of(&rb, &l["b_index"]), "{l}");
+        match (fig["a"].as_f64(), fig["b"].as_f64()) {
+            (Some(x), Some(y)) => {
+                let d = fig["diff"].as_f64().expect("diff");
+                assert!((d - (y - x)).abs() < 1e-12, "{l}");
+            }
+            _ => assert!(fig["diff"].is_null(), "{l}"),
+        }
+    }
+    assert_eq!(v["mean_abs_error"]["a"], ra["mean_abs_error"]);
+    assert_eq!(v["mean_abs_error"]["b"], rb["mean_abs_error"]);
+    let written = v["plots"].as_array().expect("plots");
+    assert_eq!(written.len(), 3, "one per shared level: {written:?}");
+    for p in written {
+        let bytes = std::fs::read(p.as_str().expect("a path")).expect("the plot is written");
+        assert!(bytes.starts_with(b"\x89PNG"), "{p}");
+    }
+
+    let out = compare(&[a.as_os_str(), b.as_os_str()]);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("level 3: target 7.5000 N·m (A none, B #3)"),
+        "{text}"
+    );
+    assert!(
+        text.contains("4 levels, 1 of them in one run only"),
+        "{text}"
+    );
+
+    // Not a recording: the file is named.
+    let junk = tmp("cmp-junk.mcap");
+    std::fs::write(&junk, "no").expect("write");
+    let out = compare(&[a.as_os_str(), junk.as_os_str()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(&junk.display().to_string()), "{err}");
+    for p in [a, b, junk] {
+        let _ = std::fs::remove_file(p);
+    }
+}

@@ -18,6 +18,15 @@ pub struct ReportArgs {
     /// Print one JSON object instead of tables.
     #[arg(long)]
     pub json: bool,
+    /// How the run is cut into segments.
+    #[command(flatten)]
+    pub segments: SegmentArgs,
+}
+
+/// How a recording is cut into constant-target segments (`report`,
+/// `compare`).
+#[derive(Debug, clap::Args)]
+pub struct SegmentArgs {
     /// Hold window at the end of each segment, s (its last third when the
     /// segment lasts less than twice this).
     #[arg(long, value_name = "S", default_value_t = DEFAULT_HOLD_S)]
@@ -30,6 +39,18 @@ pub struct ReportArgs {
     pub mode: Option<ModeArg>,
 }
 
+impl SegmentArgs {
+    /// The report's options for these flags.
+    pub fn options(&self) -> ReportOptions {
+        ReportOptions {
+            hold_s: self.hold_s,
+            min_segment_s: self.min_segment_s,
+            quantity: self.mode.map(ModeArg::quantity),
+            ..ReportOptions::default()
+        }
+    }
+}
+
 /// `--mode`: what the segments are about.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum ModeArg {
@@ -39,16 +60,18 @@ pub enum ModeArg {
     Torque,
 }
 
-pub fn run(args: ReportArgs) -> anyhow::Result<()> {
-    let options = ReportOptions {
-        hold_s: args.hold_s,
-        min_segment_s: args.min_segment_s,
-        quantity: args.mode.map(|m| match m {
+impl ModeArg {
+    /// The report's quantity for this choice.
+    pub fn quantity(self) -> Quantity {
+        match self {
             ModeArg::Angle => Quantity::Angle,
             ModeArg::Torque => Quantity::Torque,
-        }),
-        ..ReportOptions::default()
-    };
+        }
+    }
+}
+
+pub fn run(args: ReportArgs) -> anyhow::Result<()> {
+    let options = args.segments.options();
     let report = Report::open(&args.file, &options)
         .with_context(|| format!("cannot report on {}", args.file.display()))?;
     if args.json {

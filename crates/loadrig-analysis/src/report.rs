@@ -632,6 +632,13 @@ fn sorted(mut v: Samples) -> Samples {
     v
 }
 
+/// The measured signal of `quantity` in a recording: `(t_s, value in SI)`
+/// (the transducer's torque, or the shaft encoder's angle), finite,
+/// sorted by time: what the report's levels are computed on.
+pub fn measured_signal(recording: &Recording, quantity: Quantity) -> Vec<(f64, f64)> {
+    measured_series(recording, quantity, &mut Vec::new())
+}
+
 fn measured_series(recording: &Recording, mode: Quantity, warnings: &mut Vec<String>) -> Samples {
     let all = recording.telemetry.iter().map(|s| {
         let v = &s.value;
