@@ -143,6 +143,11 @@ fn what_if_replays_a_with_other_gains_as_b() {
         "replay: replayed on the rig file recorded with the session"
     ));
     assert!(dir.path().join("a-replay.mcap").exists());
+    // Under both error tables, B against A level by level.
+    assert!(shows(
+        &h,
+        "B − A, level by level — 2 levels, 0 in one run only"
+    ));
     let b = h.state().panels.review.b.as_ref().expect("B");
     assert!(b.name.contains("a-replay"), "{}", b.name);
 }

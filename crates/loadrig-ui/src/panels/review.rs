@@ -281,6 +281,10 @@ impl PanelView for ReviewPanel {
                         if let Some(b) = &r.b {
                             ui.separator();
                             report_table(ui, "B", b);
+                            if let Some(a) = &r.a {
+                                ui.separator();
+                                difference_table(ui, a, b);
+                            }
                         }
                     });
                 });
@@ -493,6 +497,72 @@ fn exports(ui: &mut Ui, r: &mut ReviewPanel, dir: &Path) {
 
 fn opt(v: Option<f64>, digits: usize) -> String {
     v.map_or_else(|| "–".into(), |v| format!("{v:.digits$}"))
+}
+
+/// B against A, level by level (`loadrig compare`'s alignment): each
+/// level's errors in both and B − A.
+pub fn difference_table(ui: &mut Ui, a: &LoadedRecording, b: &LoadedRecording) {
+    use loadrig_analysis::compare::{Comparison, FIGURES};
+    let (Ok(ra), Ok(rb)) = (&a.report, &b.report) else {
+        return;
+    };
+    let c = match Comparison::of(ra, rb) {
+        Ok(c) => c,
+        Err(e) => {
+            ui.weak(format!("B − A: {e}"));
+            return;
+        }
+    };
+    let unit = c.unit;
+    let signed = |v: Option<f64>| v.map_or_else(|| "–".into(), |v| format!("{v:+.4}"));
+    ui.strong(format!(
+        "B − A, level by level — {} levels, {} in one run only",
+        c.levels.len(),
+        c.unmatched
+    ));
+    ui.label(format!(
+        "mean error {} to {} {unit} ({}); max error {} to {} {unit} ({})",
+        opt(c.mean_abs_error.a, 4),
+        opt(c.mean_abs_error.b, 4),
+        signed(c.mean_abs_error.diff),
+        opt(c.max_abs_error.a, 4),
+        opt(c.max_abs_error.b, 4),
+        signed(c.max_abs_error.diff),
+    ));
+    let col = |name: &str| FIGURES.iter().position(|f| *f == name);
+    let shown = [
+        ("abs error", format!("abs error ({unit})")),
+        ("RMS error", format!("RMS ({unit})")),
+        ("settling time s", "settling (s)".to_string()),
+        ("overshoot", format!("overshoot ({unit})")),
+    ];
+    egui::Grid::new("report_difference")
+        .striped(true)
+        .num_columns(4 + 3 * shown.len())
+        .show(ui, |ui| {
+            ui.strong(format!("target ({unit})"));
+            ui.strong("A #");
+            ui.strong("B #");
+            for (_, h) in &shown {
+                ui.strong(format!("{h} A"));
+                ui.strong("B");
+                ui.strong("B − A");
+            }
+            ui.end_row();
+            for l in &c.levels {
+                ui.label(format!("{:.3}", l.target));
+                let seg = |i: Option<usize>| i.map_or_else(|| "none".into(), |i| i.to_string());
+                ui.label(seg(l.a_index));
+                ui.label(seg(l.b_index));
+                for (name, _) in &shown {
+                    let p = col(name).and_then(|i| l.figures.get(i));
+                    ui.label(opt(p.and_then(|p| p.a), 4));
+                    ui.label(opt(p.and_then(|p| p.b), 4));
+                    ui.label(signed(p.and_then(|p| p.diff)));
+                }
+                ui.end_row();
+            }
+        });
 }
 
 /// The paper-style error table of one recording.
