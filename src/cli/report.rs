@@ -358,7 +358,7 @@ fn link_and_the_rest(s: &mut String, r: &Report) {
     let t = &r.telemetry;
     let _ = writeln!(
         s,
-        "\nTelemetry: {} samples over {:.3} s{} = {:.2} Hz; nominal {} (from {}): expected {}, missing {}; {} missing by sequence number, {} sequence resets, {} samples with fault bits",
+        "\nTelemetry: {} samples over {:.3} s{} = {:.2} Hz; nominal {} (from {}): expected {}, missing {}; {} missing by sequence number, {} sequence resets, {} samples with fault bits; the device held the drive on its own {} times ({:.3} s)",
         t.count,
         t.duration_s,
         t.device_duration_s.map_or(String::new(), |d| format!(
@@ -372,7 +372,9 @@ fn link_and_the_rest(s: &mut String, r: &Report) {
         t.missing_count.map_or("?".into(), |n| n.to_string()),
         t.seq_gaps,
         t.seq_resets,
-        t.fault_samples
+        t.fault_samples,
+        t.device_holding_episodes,
+        t.device_holding_s
     );
 
     let _ = writeln!(s, "\nEvents ({})\n", r.events.len());

@@ -277,6 +277,13 @@ pub struct TelemetryReport {
     pub seq_resets: u64,
     /// Samples whose fault bits were set.
     pub fault_samples: usize,
+    /// Times the device began to hold the drive on its own because its set
+    /// points were late (`SETPOINT_STALE` set in the status after a sample
+    /// without it).
+    pub device_holding_episodes: usize,
+    /// How long it held on its own in all, s (session time, from the first
+    /// sample with the bit to the first without it).
+    pub device_holding_s: f64,
 }
 
 /// Everything `loadrig report` says about one recording.
@@ -1066,6 +1073,12 @@ fn telemetry_report(recording: &Recording, warnings: &mut Vec<String>) -> Teleme
         .iter()
         .filter(|s| s.value.faults != 0)
         .count();
+    let (device_holding_episodes, device_holding_s) = holding_episodes(recording);
+    if device_holding_episodes > 0 {
+        warnings.push(format!(
+            "the device held the drive on its own {device_holding_episodes} times ({device_holding_s:.3} s in all): its set points were late (SETPOINT_STALE)"
+        ));
+    }
     if count == 0 {
         warnings.push("the recording holds no telemetry".into());
     } else if let Some(m) = missing_count.filter(|&m| m > 0) {
@@ -1101,5 +1114,73 @@ fn telemetry_report(recording: &Recording, warnings: &mut Vec<String>) -> Teleme
         seq_gaps,
         seq_resets,
         fault_samples,
+        device_holding_episodes,
+        device_holding_s,
+    }
+}
+
+/// The `SETPOINT_STALE` episodes in the telemetry: how many, and their
+/// total length, s.
+fn holding_episodes(recording: &Recording) -> (usize, f64) {
+    use loadrig_proto::status::SETPOINT_STALE;
+    let (mut episodes, mut total_s, mut since) = (0usize, 0.0f64, None::<f64>);
+    let mut last_t = f64::NAN;
+    for s in &recording.telemetry {
+        let (t, holding) = (s.value.t_s, s.value.status & SETPOINT_STALE != 0);
+        if !t.is_finite() {
+            continue;
+        }
+        match (holding, since) {
+            (true, None) => {
+                episodes += 1;
+                since = Some(t);
+            }
+            (false, Some(t0)) => {
+                total_s += (t - t0).max(0.0);
+                since = None;
+            }
+            _ => {}
+        }
+        last_t = t;
+    }
+    if let Some(t0) = since {
+        total_s += (last_t - t0).max(0.0);
+    }
+    (episodes, total_s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use loadrig_record::{Stamped, TelemetrySample};
+
+    #[test]
+    fn holding_episodes_are_counted_from_the_status_bit_with_their_length() {
+        let stale = loadrig_proto::status::SETPOINT_STALE;
+        let mut rec = Recording::default();
+        // 1 kHz; stale from 0.100 to 0.150 s, and from 0.300 s to the end (0.399 s).
+        for ms in 0..400u32 {
+            let holding = (100..150).contains(&ms) || ms >= 300;
+            rec.telemetry.push(Stamped {
+                log_time_ns: u64::from(ms) * 1_000_000,
+                value: TelemetrySample {
+                    t_s: f64::from(ms) * 1e-3,
+                    status: if holding { stale | 1 } else { 1 },
+                    ..TelemetrySample::default()
+                },
+            });
+        }
+        let (n, s) = holding_episodes(&rec);
+        assert_eq!(n, 2);
+        assert!((s - (0.050 + 0.099)).abs() < 1e-9, "{s}");
+        let mut warnings = Vec::new();
+        let t = telemetry_report(&rec, &mut warnings);
+        assert_eq!(t.device_holding_episodes, 2);
+        assert!(
+            warnings
+                .iter()
+                .any(|w| w.contains("held the drive on its own 2 times")),
+            "{warnings:?}"
+        );
     }
 }
