@@ -51,6 +51,14 @@ pub struct GuiArgs {
     /// LOADRIG_RENDERER.
     #[arg(long, value_parser = ["glow", "wgpu"])]
     pub renderer: Option<String>,
+    /// For the window benchmark (scripts/window-stale.sh): arm as soon as
+    /// the built-in simulated rig is connected (refused with --port).
+    #[arg(long, hide = true)]
+    pub bench_arm: bool,
+    /// For the window benchmark: close the window after this many seconds
+    /// (the recording is finished as on any close).
+    #[arg(long, value_name = "S", hide = true)]
+    pub close_after_s: Option<f64>,
 }
 
 impl GuiArgs {
@@ -78,5 +86,7 @@ pub fn run(args: GuiArgs) -> anyhow::Result<()> {
         seed: args.seed,
         foxglove: args.foxglove,
         renderer: args.renderer,
+        bench_arm: args.bench_arm,
+        close_after_s: args.close_after_s,
     })
 }

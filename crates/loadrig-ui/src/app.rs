@@ -74,6 +74,13 @@ pub struct AppOptions {
     /// Connected and disarmed it redraws at half this rate, disconnected
     /// once a second; input redraws at once either way.
     pub max_fps: Option<f64>,
+    /// The window benchmark's (`scripts/window-stale.sh`): arm once the
+    /// session is connected, as the Arm button would. `run_gui` allows it
+    /// on the built-in simulated rig only.
+    pub arm_when_connected: bool,
+    /// The window benchmark's: close the window this long after it opened,
+    /// s (the session ends and its recording is finished, as on a close).
+    pub close_after_s: Option<f64>,
 }
 
 impl Default for AppOptions {
@@ -102,6 +109,8 @@ impl Default for AppOptions {
                 .ok()
                 .and_then(|s| s.parse().ok())
                 .filter(|f: &f64| f.is_finite() && *f > 0.0),
+            arm_when_connected: false,
+            close_after_s: None,
         }
     }
 }
@@ -408,6 +417,12 @@ pub struct StationApp {
     requests: Vec<AppRequest>,
     /// Every panel, with its own state.
     pub panels: Panels,
+    /// When the app was made (for `close_after_s`).
+    opened: Instant,
+    /// `arm_when_connected` was acted on.
+    armed_when_connected: bool,
+    /// The commands `arm_when_connected` sent, by name.
+    bench_sent: Vec<&'static str>,
 }
 
 /// UI frame timing.
@@ -465,6 +480,9 @@ impl StationApp {
             panels: Panels::new(&options, &gain_sets),
             gain_sets,
             options,
+            opened: Instant::now(),
+            armed_when_connected: false,
+            bench_sent: Vec::new(),
         };
         if app.options.foxglove_at_start {
             let foxglove = &mut app.panels.foxglove;
@@ -657,6 +675,50 @@ impl StationApp {
         stats.last = Some(now);
     }
 
+    /// The window benchmark's steps: once connected, in a torque mode tare
+    /// and engage the clutch at the Operate panel's torque, then arm, as an
+    /// operator would with the buttons (one command per frame, each sent
+    /// once); close after its time.
+    fn benchmark_steps(&mut self, ctx: &egui::Context) {
+        use loadrig_session::{CoreCommand, SessionState};
+        if self.options.arm_when_connected && !self.armed_when_connected {
+            let ready = self.snapshot.as_ref().and_then(|s| {
+                matches!(s.state, SessionState::Connected { armed: false }).then_some((
+                    s.mode.is_torque(),
+                    s.tared,
+                    s.clutch.engaged,
+                ))
+            });
+            let next = match ready {
+                Some((true, false, _)) => Some(CoreCommand::Tare),
+                Some((true, true, false)) => Some(CoreCommand::SetClutch {
+                    engaged: true,
+                    torque_nm: self.panels.operate.clutch_nm.trim().parse().unwrap_or(15.0),
+                }),
+                Some(_) => Some(CoreCommand::Arm),
+                None => None,
+            };
+            if let Some(c) = next
+                && !self.bench_sent.contains(&c.name())
+            {
+                self.bench_sent.push(c.name());
+                if matches!(c, CoreCommand::Arm) {
+                    self.armed_when_connected = true;
+                    self.info("armed at start (--bench-arm)");
+                }
+                self.send(c);
+            }
+        }
+        if let Some(after_s) = self.options.close_after_s {
+            let left_s = after_s - self.opened.elapsed().as_secs_f64();
+            if left_s <= 0.0 {
+                ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+            } else {
+                ctx.request_repaint_after(Duration::from_secs_f64(left_s));
+            }
+        }
+    }
+
     /// Draw one frame.
     pub fn ui(&mut self, ui: &mut Ui) {
         let started = Instant::now();
@@ -665,6 +727,7 @@ impl StationApp {
             self.estop();
         }
         self.poll_session();
+        self.benchmark_steps(ui.ctx());
         let (panels, mut ctx) = self.split();
         panels.poll(&mut ctx);
         panels.top_bar.ui(ui, &mut ctx);

@@ -117,6 +117,11 @@ pub struct GuiOptions {
     pub foxglove: Option<String>,
     /// "glow" or "wgpu".
     pub renderer: Option<String>,
+    /// Arm once connected (the window benchmark's; the built-in simulated
+    /// rig only).
+    pub bench_arm: bool,
+    /// Close the window after this long, s (the window benchmark's).
+    pub close_after_s: Option<f64>,
 }
 
 /// `loadrig gui` (and bare `loadrig`): the window with its flags, falling
@@ -166,6 +171,20 @@ pub fn run_gui(args: GuiOptions) -> anyhow::Result<()> {
     {
         app.serial_port = Some((port.to_string(), baud));
         app.auto_connect = false;
+    }
+    if args.bench_arm {
+        if app.serial_port.is_some() || args.no_connect {
+            anyhow::bail!(
+                "--bench-arm arms the built-in simulated rig only, for the window benchmark: drop --port or --no-connect"
+            );
+        }
+        app.arm_when_connected = true;
+    }
+    if let Some(s) = args.close_after_s {
+        if !(s.is_finite() && s > 0.0) {
+            anyhow::bail!("--close-after-s must be a positive number of seconds, got {s}");
+        }
+        app.close_after_s = Some(s);
     }
     if let Some(addr) = &args.foxglove {
         app.foxglove_addr = addr.clone();

@@ -383,3 +383,38 @@ fn the_foxglove_switch_starts_and_stops_the_bridge() {
     h.run();
     assert!(h.state().panels.foxglove.running(), "starts again");
 }
+
+/// The window benchmark's start (`gui --sim --bench-arm`, for
+/// scripts/window-stale.sh): in torque mode the transducer is tared, the
+/// clutch engaged at the Operate panel's torque and the drive armed, as
+/// the buttons would.
+#[test]
+fn bench_arm_engages_the_clutch_and_arms_in_torque_mode() {
+    let _one = serial();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let mut o = options(
+        dir.path(),
+        ControlMode::TorqueArc {
+            lower: ArcLower::Device,
+        },
+    );
+    o.auto_connect = true;
+    o.arm_when_connected = true;
+    let mut h = harness(StationApp::new(o));
+    wait_until(
+        &mut h,
+        Duration::from_secs(20),
+        "armed by --bench-arm",
+        |a| a.armed(),
+    );
+    let s = h.state().snapshot.as_ref().expect("a snapshot");
+    assert!(s.clutch.engaged, "{:?}", s.clutch);
+    assert!((s.clutch.torque_nm - 15.0).abs() < 1e-9, "{:?}", s.clutch);
+    assert!(s.tared);
+    let said: Vec<&str> = h.state().messages.iter().map(|m| m.text.as_str()).collect();
+    assert!(
+        said.iter()
+            .any(|m| m.contains("armed at start (--bench-arm)")),
+        "{said:?}"
+    );
+}

@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Set points on time with the window open: the station window on the
+# built-in simulated rig under Xvfb (software rendering), armed and
+# plotting, for MINUTES per mode (position VS-PID holding 0°, then the ARC
+# holding 0 N·m with the clutch engaged); prints, per mode, how many times
+# the device held the drive on its own because its set points were late
+# (SETPOINT_STALE episodes, from the recording by `loadrig report`), how
+# long in all, and the window process's CPU.
+#
+#   scripts/window-stale.sh [MINUTES]        (default 10)
+#
+# Needs xvfb (apt-get install xvfb). Run it on an idle machine
+# (../shared/tools/idle-check says quiet): a 2-core VM that is saturated
+# freezes every thread, which says nothing about the station.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+minutes=${1:-10}
+command -v xvfb-run >/dev/null || { echo "xvfb-run is missing: apt-get install xvfb" >&2; exit 1; }
+cargo build --release --locked --quiet
+bin=$PWD/target/release/loadrig
+work=$(mktemp -d)
+trap 'rm -rf "$work"' EXIT
+# Settings, presets and logs of this run stay in the temporary folder.
+export XDG_CONFIG_HOME=$work/config XDG_STATE_HOME=$work/state XDG_DATA_HOME=$work/data
+seconds=$((minutes * 60))
+echo "window open, armed, ${minutes} min per mode (software rendering under Xvfb)"
+for mode in position-vspid torque-arc; do
+  logs=$work/$mode
+  /usr/bin/time -f "%e %U %S" -o "$work/$mode.time" \
+    xvfb-run -a -s "-screen 0 1600x1000x24" \
+    "$bin" gui --sim --mode "$mode" --log-dir "$logs" --bench-arm --close-after-s "$seconds" \
+    >"$work/$mode.out" 2>&1 || { cat "$work/$mode.out" >&2; exit 1; }
+  file=$(ls "$logs"/*.mcap | head -1)
+  read -r wall user sys <"$work/$mode.time"
+  "$bin" report "$file" --json | python3 -c '
+import json, sys
+r = json.load(sys.stdin)["telemetry"]
+mode, wall, user, sys_ = sys.argv[1], float(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
+print(f"{mode:>15}: {r[\"device_holding_episodes\"]} stale-set-point episodes, "
+      f"{r[\"device_holding_s\"]:.3f} s held by the device, over {r[\"duration_s\"]:.1f} s recorded; "
+      f"window process CPU {100 * (user + sys_) / wall:.0f} % of one core")
+' "$mode" "$wall" "$user" "$sys"
+done
