@@ -19,7 +19,7 @@ command -v xvfb-run >/dev/null || { echo "xvfb-run is missing: apt-get install x
 cargo build --release --locked --quiet
 bin=$PWD/target/release/loadrig
 work=$(mktemp -d)
-trap 'rm -rf "$work"' EXIT
+[ -n "${KEEP:-}" ] && echo "files kept in $work" || trap 'rm -rf "$work"' EXIT
 # Settings, presets and logs of this run stay in the temporary folder.
 export XDG_CONFIG_HOME=$work/config XDG_STATE_HOME=$work/state XDG_DATA_HOME=$work/data
 seconds=$((minutes * 60))
@@ -34,10 +34,19 @@ for mode in position-vspid torque-arc; do
   read -r wall user sys <"$work/$mode.time"
   "$bin" report "$file" --json | python3 -c '
 import json, sys
-r = json.load(sys.stdin)["telemetry"]
-mode, wall, user, sys_ = sys.argv[1], float(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
-print(f"{mode:>15}: {r[\"device_holding_episodes\"]} stale-set-point episodes, "
-      f"{r[\"device_holding_s\"]:.3f} s held by the device, over {r[\"duration_s\"]:.1f} s recorded; "
-      f"window process CPU {100 * (user + sys_) / wall:.0f} % of one core")
+t = json.load(sys.stdin)["telemetry"]
+mode, wall, user, system = sys.argv[1], float(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
+n, held, dur = t["device_holding_episodes"], t["device_holding_s"], t["duration_s"]
+eps = t["device_holding"]
+cpu = 100 * (user + system) / wall
+print(f"{mode:>15}: {n} stale-set-point episodes, {held:.3f} s held by the device, over {dur:.1f} s recorded; the window process used {cpu:.0f} % of one core")
+def median_ms(key):
+    v = sorted(e[key] for e in eps)
+    return f"median {1e3 * v[len(v) // 2]:.1f} ms, max {1e3 * v[-1]:.1f} ms"
+if eps:
+    pad = " " * 17
+    sp, rx, dev = median_ms("setpoint_gap_s"), median_ms("telemetry_gap_s"), median_ms("device_clock_gap_s")
+    print(f"{pad}longest silence in the 20 ms before each: set points sent {sp}")
+    print(f"{pad}telemetry received {rx}; on the device clock {dev}")
 ' "$mode" "$wall" "$user" "$sys"
 done

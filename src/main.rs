@@ -5,14 +5,57 @@
 //! headless.
 //!
 //! Exit codes: 0 done, 1 failed, 2 bad arguments (clap), 130 stopped by
-//! Ctrl-C after a clean shutdown (`cli::Interrupted`).
+//! Ctrl-C after a clean shutdown (`cli::Interrupted`), 141 when whatever
+//! read the output went away (`loadrig report F --json | head`), 101 a bug.
 
 use std::process::ExitCode;
 
 mod cli;
 
+/// What Rust's `println!` panics with when stdout is a closed pipe.
+const STDOUT_CLOSED: &str = "failed printing to stdout";
+
+fn panic_text(payload: &(dyn std::any::Any + Send)) -> &str {
+    payload
+        .downcast_ref::<&str>()
+        .copied()
+        .or_else(|| payload.downcast_ref::<String>().map(String::as_str))
+        .unwrap_or("")
+}
+
+/// Panics, for people: a closed stdout says nothing (the reader has gone;
+/// the session's destructors still finish its recording as the panic
+/// unwinds); any other panic is a bug, said in one line with where, and
+/// with a backtrace only when LOADRIG_BACKTRACE=1 (RUST_BACKTRACE alone
+/// does not print one at an operator).
+fn install_panic_hook() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let text = panic_text(info.payload());
+        if text.starts_with(STDOUT_CLOSED) {
+            return;
+        }
+        if std::env::var_os("LOADRIG_BACKTRACE").is_some_and(|v| v == "1") {
+            return default(info);
+        }
+        let at = info
+            .location()
+            .map_or_else(String::new, |l| format!(" at {}:{}", l.file(), l.line()));
+        eprintln!(
+            "loadrig hit a bug{at}: {text}\n(please report it with the command line; LOADRIG_BACKTRACE=1 adds a backtrace)"
+        );
+    }));
+}
+
 fn main() -> ExitCode {
-    let result = cli::main();
+    install_panic_hook();
+    let result = match std::panic::catch_unwind(cli::main) {
+        Ok(r) => r,
+        Err(payload) if panic_text(&*payload).starts_with(STDOUT_CLOSED) => {
+            return ExitCode::from(141);
+        }
+        Err(_) => return ExitCode::from(101),
+    };
     if let Err(e) = &result {
         // The message and its causes, never a backtrace: an operator reads
         // this (`{e:?}` would print one whenever RUST_BACKTRACE is set).

@@ -155,3 +155,22 @@ fn a_failed_run_prints_a_message_not_a_backtrace() {
         "{err}"
     );
 }
+
+/// Output into a pipe whose reader has gone (`loadrig ports --json | head
+/// -0`) ends quietly with 141, as a Unix tool killed by SIGPIPE would: no
+/// panic message, no backtrace, even with RUST_BACKTRACE set.
+#[test]
+fn a_closed_stdout_ends_quietly() {
+    let (reader, writer) = std::io::pipe().expect("a pipe");
+    drop(reader);
+    let out = Command::new(env!("CARGO_BIN_EXE_loadrig"))
+        .args(["ports", "--json"])
+        .env("RUST_BACKTRACE", "1")
+        .stdout(writer)
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .expect("runs");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(141), "{err}");
+    assert!(err.is_empty(), "{err}");
+}

@@ -284,6 +284,28 @@ pub struct TelemetryReport {
     /// How long it held on its own in all, s (session time, from the first
     /// sample with the bit to the first without it).
     pub device_holding_s: f64,
+    /// Each episode with the longest silences before it: which side was late.
+    pub device_holding: Vec<HoldingEpisode>,
+}
+
+/// One time the device held the drive on its own, and the longest
+/// intervals in the 20 ms before it began: between two set points the
+/// station sent, two telemetry frames it received, and two frames on the
+/// device's own clock. A set-point gap about the device's timeout (5 ms on
+/// the HT04 rig) says the station was late; with the device's clock
+/// regular and the frames received late, the station's reading stalled;
+/// with the device's clock itself jumping, the device (or the whole
+/// machine) stalled.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct HoldingEpisode {
+    /// Session time of the first frame with `SETPOINT_STALE`, s.
+    pub start_s: f64,
+    /// Longest interval between set points sent, s.
+    pub setpoint_gap_s: f64,
+    /// Longest interval between telemetry frames received, s.
+    pub telemetry_gap_s: f64,
+    /// Longest interval between telemetry frames on the device's clock, s.
+    pub device_clock_gap_s: f64,
 }
 
 /// Everything `loadrig report` says about one recording.
@@ -1073,7 +1095,8 @@ fn telemetry_report(recording: &Recording, warnings: &mut Vec<String>) -> Teleme
         .iter()
         .filter(|s| s.value.faults != 0)
         .count();
-    let (device_holding_episodes, device_holding_s) = holding_episodes(recording);
+    let (device_holding_s, device_holding) = holding_episodes(recording);
+    let device_holding_episodes = device_holding.len();
     if device_holding_episodes > 0 {
         warnings.push(format!(
             "the device held the drive on its own {device_holding_episodes} times ({device_holding_s:.3} s in all): its set points were late (SETPOINT_STALE)"
@@ -1116,23 +1139,49 @@ fn telemetry_report(recording: &Recording, warnings: &mut Vec<String>) -> Teleme
         fault_samples,
         device_holding_episodes,
         device_holding_s,
+        device_holding,
     }
 }
 
-/// The `SETPOINT_STALE` episodes in the telemetry: how many, and their
-/// total length, s.
-fn holding_episodes(recording: &Recording) -> (usize, f64) {
+/// Looked back over for the station's set points before an episode, s.
+const HOST_GAP_WINDOW_S: f64 = 0.020;
+
+/// The longest interval between the sorted times `sorted` in the
+/// [`HOST_GAP_WINDOW_S`] before `t` (the window's start and `t` count as
+/// edges).
+fn longest_gap_before(sorted: &[f64], t: f64) -> f64 {
+    let t0 = t - HOST_GAP_WINDOW_S;
+    let (a, b) = (
+        sorted.partition_point(|&x| x < t0),
+        sorted.partition_point(|&x| x <= t),
+    );
+    let mut edges = vec![t0];
+    edges.extend_from_slice(&sorted[a..b]);
+    edges.push(t);
+    edges.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max)
+}
+
+/// The `SETPOINT_STALE` episodes in the telemetry: their total length, s,
+/// and each with the silences before it.
+fn holding_episodes(recording: &Recording) -> (f64, Vec<HoldingEpisode>) {
     use loadrig_proto::status::SETPOINT_STALE;
-    let (mut episodes, mut total_s, mut since) = (0usize, 0.0f64, None::<f64>);
+    let (mut starts, mut total_s, mut since) = (Vec::new(), 0.0f64, None::<f64>);
     let mut last_t = f64::NAN;
+    // Received times, and the device's clock mapped onto session time by
+    // the first frame (the same frame in both).
+    let (mut received, mut device) = (Vec::new(), Vec::new());
+    let mut clock_origin = None::<(u64, f64)>;
     for s in &recording.telemetry {
         let (t, holding) = (s.value.t_s, s.value.status & SETPOINT_STALE != 0);
         if !t.is_finite() {
             continue;
         }
+        received.push(t);
+        let (us0, t0) = *clock_origin.get_or_insert((s.value.device_time_us, t));
+        device.push(t0 + (s.value.device_time_us.wrapping_sub(us0)) as f64 * 1e-6);
         match (holding, since) {
             (true, None) => {
-                episodes += 1;
+                starts.push(t);
                 since = Some(t);
             }
             (false, Some(t0)) => {
@@ -1146,7 +1195,32 @@ fn holding_episodes(recording: &Recording) -> (usize, f64) {
     if let Some(t0) = since {
         total_s += (last_t - t0).max(0.0);
     }
-    (episodes, total_s)
+    let mut sent: Vec<f64> = recording
+        .setpoints
+        .iter()
+        .map(|s| s.value.t_s)
+        .filter(|t| t.is_finite())
+        .collect();
+    sent.sort_by(f64::total_cmp);
+    received.sort_by(f64::total_cmp);
+    // The device's clock of the frames received up to each episode.
+    let episodes = starts
+        .iter()
+        .map(|&t| {
+            let n = received.partition_point(|&x| x <= t);
+            let mut clock: Vec<f64> = device[..n.min(device.len())].to_vec();
+            clock.sort_by(f64::total_cmp);
+            // On the device's clock, the window ends at the episode's frame.
+            let end = clock.last().copied().unwrap_or(t);
+            HoldingEpisode {
+                start_s: t,
+                setpoint_gap_s: longest_gap_before(&sent, t),
+                telemetry_gap_s: longest_gap_before(&received, t),
+                device_clock_gap_s: longest_gap_before(&clock, end),
+            }
+        })
+        .collect();
+    (total_s, episodes)
 }
 
 #[cfg(test)]
@@ -1165,14 +1239,38 @@ mod tests {
                 log_time_ns: u64::from(ms) * 1_000_000,
                 value: TelemetrySample {
                     t_s: f64::from(ms) * 1e-3,
+                    // The device's clock runs 1 s ahead, with one 6 ms
+                    // stall before the first episode.
+                    device_time_us: 1_000_000
+                        + u64::from(ms) * 1000
+                        + if ms >= 95 { 6000 } else { 0 },
                     status: if holding { stale | 1 } else { 1 },
                     ..TelemetrySample::default()
                 },
             });
         }
-        let (n, s) = holding_episodes(&rec);
-        assert_eq!(n, 2);
+        // Set points sent every 1 ms, but none from 0.292 s to the second episode.
+        for ms in (0..400u32).filter(|ms| !(292..300).contains(ms)) {
+            rec.setpoints.push(Stamped {
+                log_time_ns: u64::from(ms) * 1_000_000,
+                value: loadrig_record::SetPointSample {
+                    t_s: f64::from(ms) * 1e-3 - 0.0005,
+                    ..Default::default()
+                },
+            });
+        }
+        let (s, e) = holding_episodes(&rec);
+        assert_eq!(e.len(), 2);
         assert!((s - (0.050 + 0.099)).abs() < 1e-9, "{s}");
+        // On time before the first (1 ms apart); before the second, none
+        // from 0.2905 s (sent for 291 ms) to 0.2995 s (for 300 ms): 9 ms.
+        assert!((e[0].setpoint_gap_s - 0.001).abs() < 1e-9, "{e:?}");
+        assert!((e[1].setpoint_gap_s - 0.009).abs() < 1e-9, "{e:?}");
+        // Telemetry received every 1 ms; the device's clock jumped 7 ms
+        // before the first episode and ran evenly before the second.
+        assert!((e[1].telemetry_gap_s - 0.001).abs() < 1e-9, "{e:?}");
+        assert!((e[0].device_clock_gap_s - 0.007).abs() < 1e-9, "{e:?}");
+        assert!((e[1].device_clock_gap_s - 0.001).abs() < 1e-9, "{e:?}");
         let mut warnings = Vec::new();
         let t = telemetry_report(&rec, &mut warnings);
         assert_eq!(t.device_holding_episodes, 2);
