@@ -1,5 +1,5 @@
-//! After a stall of the host (the measured ones: 3-40 ms, about 3 a second
-//! on this machine), is it better to step the controller once per frame
+//! After a stall of the host (the measured ones, `HostStalls::measured`:
+//! 3-40 ms, about 3 a second), is it better to step the controller once per frame
 //! missed (catching up) or once with the whole gap (what the session does)?
 //! Runs the paper's torque experiments with each ARC configuration and the
 //! position steps with both position controllers, on the held-out seeds,

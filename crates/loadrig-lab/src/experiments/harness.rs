@@ -1,11 +1,10 @@
-//! Closed-loop runs on the simulated rig in virtual time.
-//!
-//! [`run`] plays the live station's own [`SessionCore`] against a
-//! [`SimRig`]: real frames both ways, the same handshake consequences,
-//! clutch, tare and arming checks, one control step per telemetry frame,
-//! the rig's limits on every set point; the core is fed the device's clock
-//! instead of the wall clock. A [`LockstepHost`] is the simulated link
-//! (characterization drives it directly).
+//! Closed-loop runs on the simulated rig in virtual time: [`run`] plays
+//! the live station's own [`SessionCore`] against a [`SimRig`] (real frames
+//! both ways, the same handshake consequences, clutch, tare and arming
+//! checks, one control step per telemetry frame, the rig's limits on every
+//! set point), the core fed the device's clock instead of the wall clock. A
+//! [`LockstepHost`] is the simulated link (characterization drives it
+//! directly).
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -27,7 +26,9 @@ use loadrig_session::{CommandError, ControlMode, CoreCommand, LiveSample, Sessio
 /// What a run needs besides the controller.
 #[derive(Debug, Clone)]
 pub struct RunSetup {
+    /// The simulated rig.
     pub sim: SimConfig,
+    /// The simulator's noise seed.
     pub seed: u64,
     /// Engage the clutch at this torque before enabling (None: uncoupled).
     pub clutch_nm: Option<f64>,
@@ -42,15 +43,14 @@ pub struct RunSetup {
     pub host_stalls: Option<HostStalls>,
 }
 
-/// A host that is now and then late, the way the live session is on this
-/// machine: while it is stalled the device keeps the last set point; when
-/// it wakes it steps once, on the newest frame, with the whole gap as the
-/// step (the session skips stale frames the same way).
+/// A host that is now and then late, the way a live session on a busy PC
+/// is: while it is stalled the device keeps the last set point; when it
+/// wakes it steps once, on the newest frame, with the whole gap as the step
+/// (the session skips stale frames the same way).
 ///
-/// The defaults are what `loadrig run --sim` recordings showed on the 2-core
-/// VM this project is developed on (72 s armed over ten torque runs: a set
-/// point held for 3 ms or more about 3 times a second; of those 72 % for
-/// 3-4 ms, 20 % for 5-9 ms, 5 % for 10-19 ms, 3 % for 20-39 ms).
+/// [`HostStalls::measured`] draws the stalls seen in `loadrig run --sim`
+/// recordings: a set point held 3-40 ms about 3 times a second
+/// (the distribution: `docs/reproduction.md`, "Gains").
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HostStalls {
     /// Seed of the stall draws (independent of the rig's noise seed).
@@ -122,15 +122,20 @@ impl StallDraws {
 pub struct Sample {
     /// Time since the drive was enabled.
     pub t_s: f64,
+    /// The target the controller followed at this step.
     pub target: Target,
+    /// The device's frame the step took.
     pub telemetry: Telemetry,
+    /// The simulator's ground truth at the sensors' instant.
     pub truth: Truth,
+    /// The controller's internals after the step.
     pub internals: Internals,
 }
 
 /// A whole run.
 #[derive(Debug, Clone, Default)]
 pub struct Trace {
+    /// One sample per control step, in order.
     pub samples: Vec<Sample>,
     /// Commands the device refused during the run.
     pub rejects: Vec<RejectReason>,
@@ -141,36 +146,51 @@ pub struct Trace {
 /// Why a run failed.
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
+    /// The rig file describes no rig the simulator can build.
     #[error("the simulated rig cannot be built: {0}")]
     Rig(#[from] loadrig_sim::LockstepError),
+    /// The controller's gains are not usable.
     #[error("the controller configuration is invalid: {0}")]
     Controller(#[from] loadrig_control::ConfigError),
+    /// One job of a list failed (its description, and why).
     #[error("{job}")]
     Job {
+        /// The job ([`Job::describe`](crate::experiments::paper::Job::describe)).
         job: String,
+        /// Why it failed.
         #[source]
         source: Box<RunError>,
     },
+    /// The target over time cannot be built (or a figure of the run cannot be computed).
     #[error("the target cannot be built: {0}")]
     Target(String),
+    /// The simulated device went silent.
     #[error("the simulated device sent no telemetry for 10 ms")]
     NoTelemetry,
+    /// The session core refused a command of the run (its arming checks included).
     #[error("the session refused to {command}: {source}")]
     Refused {
+        /// The command, in words.
         command: &'static str,
+        /// The core's reason.
         #[source]
         source: CommandError,
     },
     #[error(
         "the device answered the handshake with protocol {0}, the station speaks {PROTOCOL_VERSION}"
     )]
+    /// The device speaks another protocol version (the one given).
     Version(u16),
     #[error(
         "the drive left the enabled state at t = {t_s:.3} s (state {state:?}, faults {faults:#06x})"
     )]
+    /// The device stopped the drive during the run (a trip, a refused Enable).
     DriveLost {
+        /// When, since the drive was enabled, s.
         t_s: f64,
+        /// The drive's state then.
         state: DriveState,
+        /// The device's fault bits then.
         faults: u16,
     },
 }
@@ -193,6 +213,7 @@ pub struct LockstepHost {
 }
 
 impl LockstepHost {
+    /// The simulated rig of `sim` with noise `seed`, not yet connected.
     pub fn new(sim: &SimConfig, seed: u64) -> Result<Self, RunError> {
         Ok(Self {
             rig: SimRig::new(sim, seed)?,
@@ -213,6 +234,7 @@ impl LockstepHost {
         self.handshake_reply.as_ref()
     }
 
+    /// The simulated rig (its device's state, its truth).
     pub fn rig(&self) -> &SimRig {
         &self.rig
     }

@@ -1,8 +1,9 @@
-//! The paper's section 5 experiments, run in lockstep on the simulated rig.
-//!
-//! [`harness`] plays the station against the simulated STM32 through real
-//! frames; [`paper`] defines the experiments and their metrics; [`plots`]
-//! draws the figures; [`record`] writes a run as a session recording.
+//! Runs of the simulated rig in lockstep virtual time: [`harness`] plays
+//! the station's own session core against the simulated STM32 through real
+//! frames; [`paper`] defines the paper's experiments and their figures;
+//! [`tune`] is the gain sweep, [`replay`] a recording's scenario with other
+//! gains; [`plots`] draws the figures; [`record`] writes a run as a session
+//! recording.
 
 pub mod harness;
 pub mod paper;

@@ -1,16 +1,7 @@
 //! A lockstep [`Trace`] written as a session recording, in the format the
 //! live session writes (`loadrig-record`), so that `loadrig report`, MCAP
-//! viewers and the review view read simulated runs like real ones.
-//!
-//! Per control step: a `/telemetry` sample, the `/setpoint` sent (with the
-//! reference tracked) and the `/sim/truth` at the sensors' instant, all at
-//! the sample's `t_s` (time since the drive was enabled). Once per second of
-//! run time a `/link` record with what a lockstep run can know: frame rates
-//! from the samples, sequence gaps, the jitter of the device clock's
-//! telemetry period; there is no serial link, so byte counts are 0 and
-//! round-trip and control-step times are absent (NaN, written as null).
-//! Events: `connect` and `arm` at the start, `note` for the commands the
-//! device refused, `disarm` at the end.
+//! viewers and the review view read simulated runs like real ones. What each
+//! record holds: `docs/report.md`, "Recordings of lockstep runs".
 
 use std::path::Path;
 

@@ -1,30 +1,8 @@
-//! The gain sweep behind `configs/gains/*.toml`: coordinate descent over
-//! each controller's main gains, on tuning scenarios that are *not* the
-//! paper's experiments (other targets, other seed), so that the reproduced
-//! figures are not what the gains were fitted to.
-//!
-//! Position (PD, VS-PID): steps to 50°, 130°, 170°, 250°, 330° along the same
-//! motion profile as the experiments, clutch not mounted and mounted
-//! (released, as on the live rig), seed 7. Cost per target, in degrees:
-//! |steady error (true)| + RMS error over the hold (measured) + 0.2·overshoot
-//! (°) + 0.2·settling time (s; 5 s if it never settles) + 10·torque ripple
-//! over the hold (N·m RMS, true).
-//!
-//! Torque (ARC + observer + device servo): levels 0, 4, 9, 6, 2 N·m of
-//! 1.5 s each, clutch holding, seeds 7 to 22 (16 runs: whether the loop
-//! rings up where the teeth meet after the hold at 0 N·m depends on the
-//! noise; one seed let through gains that trip the drive in about one run
-//! in four), the host stalling now and then as the live session does on
-//! this machine ([`HostStalls::measured`]: a late set point after a stall
-//! is what kicked off the over-torque trips seen in real time). Cost per level, in N·m: |error (true)| + RMS error over
-//! the last 0.5 s (true) + 1.0·true overshoot + 0.2·settling time (s; 1.5 s
-//! if it never settles), averaged over the seeds.
-//!
-//! A run that faults the drive costs 100 (far above any finished run), so a
-//! candidate with fewer stopped runs always wins; the shipped sets stop
-//! none (`loadrig reproduce` checks 40 held-out seeds). Each pass tries every gain
-//! at a few multiples of its present value with the others fixed and keeps
-//! the best; later passes use finer multiples.
+//! The gain sweep behind `configs/gains/*.toml` (`loadrig tune`):
+//! coordinate descent over each controller's main gains on tuning
+//! scenarios that are not the paper's experiments, so that the reproduced
+//! figures are not what the gains were fitted to. The scenarios and costs:
+//! `docs/reproduction.md`, "The sweep".
 
 use loadrig_sim::SimConfig;
 
@@ -40,8 +18,11 @@ use loadrig_session::gains::GainSets;
 /// What to tune.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Tunable {
+    /// The conventional PD (position).
     Pd,
+    /// The velocity-sensitive PID (position).
     VsPid,
+    /// The ARC with the observer over the device servo (torque).
     Arc,
     /// The device servo alone under the ARC (ARC gains fixed): for the
     /// other lower-loop strategy, whose servo gains are separate.
@@ -74,8 +55,11 @@ impl Tunable {
 
 /// One tunable gain: how to read it and write it in a gain set.
 pub struct Param {
+    /// The gain's name in the log and the gain file.
     pub name: &'static str,
+    /// Read it from a gain set.
     pub get: fn(&GainSets) -> f64,
+    /// Write it into a gain set.
     pub set: fn(&mut GainSets, f64),
 }
 
@@ -231,6 +215,7 @@ const TUNE_STEP_S: f64 = 1.5;
 const TUNE_SEED: u64 = 7;
 /// Noise seeds of the torque scenario: 7, 8, ... (16 runs per candidate).
 pub const TUNE_TORQUE_SEED_FIRST: u64 = 7;
+/// How many noise seeds the torque scenario runs per candidate.
 pub const TUNE_TORQUE_SEED_COUNT: usize = 16;
 
 fn torque_seed(i: usize) -> u64 {
@@ -383,9 +368,13 @@ fn within_motor_ranges(sim: &SimConfig, g: &GainSets) -> bool {
 /// One line of the sweep's log.
 #[derive(Debug, Clone)]
 pub struct Step {
+    /// The pass (0-based; later passes try finer multiples).
     pub pass: usize,
+    /// The gain tried.
     pub param: &'static str,
+    /// Its value.
     pub value: f64,
+    /// The scenario's cost with it.
     pub cost: f64,
 }
 
@@ -457,8 +446,11 @@ pub fn tune(
 pub enum Progress<'a> {
     /// The start set's cost, before any candidate.
     Start {
+        /// The start set's cost.
         cost: f64,
+        /// Gains swept per pass.
         params: usize,
+        /// Passes.
         passes: usize,
     },
     /// One parameter swept: the best value and cost so far.
