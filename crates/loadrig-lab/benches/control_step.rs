@@ -9,6 +9,9 @@
 //! Besides criterion's mean, the bench prints the p50 / p99 / max of
 //! individually timed steps (200 000 of each controller).
 
+// criterion_group! generates an undocumented public `benches` function.
+#![allow(missing_docs)]
+
 use std::hint::black_box;
 use std::time::Instant;
 

@@ -4,6 +4,9 @@
 //!
 //!     cargo bench -p loadrig-lab --bench lockstep
 
+// criterion_group! generates an undocumented public `benches` function.
+#![allow(missing_docs)]
+
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use loadrig_control::{MotionLimits, MotionPlan, Reference, Target};
 use loadrig_lab::experiments::{RunSetup, run};

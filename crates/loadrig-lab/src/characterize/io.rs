@@ -9,8 +9,10 @@ use crate::experiments::harness::{LockstepHost, RunError};
 /// Why the sequence stopped early.
 #[derive(Debug, thiserror::Error)]
 pub enum IoError {
+    /// The operator asked to stop.
     #[error("aborted by the operator")]
     Aborted,
+    /// The rig did not answer, or not as a device of this protocol should (the message says what it did).
     #[error("the rig: {0}")]
     Rig(String),
 }
@@ -19,6 +21,7 @@ pub enum IoError {
 pub trait RigIo {
     /// Handshake; the device's capabilities (limits, clutch, rates).
     fn connect(&mut self) -> Result<Capabilities, IoError>;
+    /// Send one message to the device.
     fn send(&mut self, msg: HostMsg) -> Result<(), IoError>;
     /// The next telemetry frame (an error when the rig is gone).
     fn next(&mut self) -> Result<Telemetry, IoError>;
@@ -39,6 +42,7 @@ pub struct LockstepIo {
 }
 
 impl LockstepIo {
+    /// The simulated rig of `sim` with noise `seed`, in virtual time.
     pub fn new(sim: &SimConfig, seed: u64) -> Result<Self, RunError> {
         Ok(Self {
             host: LockstepHost::new(sim, seed)?,

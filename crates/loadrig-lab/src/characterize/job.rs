@@ -20,14 +20,30 @@ use super::{Characterization, Options, Progress, characterize, record};
 #[derive(Debug, Clone)]
 pub enum JobRig {
     /// The simulated rig in virtual time.
-    Lockstep { sim: Box<SimConfig>, seed: u64 },
+    Lockstep {
+        /// The rig.
+        sim: Box<SimConfig>,
+        /// The simulator's noise seed.
+        seed: u64,
+    },
     /// The simulated rig on a pseudo-terminal in real time.
-    SimulatedPty { sim: Box<SimConfig>, seed: u64 },
+    SimulatedPty {
+        /// The rig.
+        sim: Box<SimConfig>,
+        /// The simulator's noise seed.
+        seed: u64,
+    },
     /// A serial port.
-    Serial { path: String, baud: u32 },
+    Serial {
+        /// The port's path (`/dev/ttyACM0`, `COM3`).
+        path: String,
+        /// Its baud rate.
+        baud: u32,
+    },
 }
 
 impl JobRig {
+    /// The rig in words, for the window and the report.
     pub fn describe(&self) -> String {
         match self {
             JobRig::Lockstep { seed, .. } => {
@@ -54,10 +70,13 @@ impl JobRig {
 /// What a job reports.
 #[derive(Debug)]
 pub enum JobUpdate {
+    /// The sequence started a phase (or finished: phase "done").
     Progress(Progress),
     /// The run ended: its results and where it was recorded (or why not).
     Done {
+        /// What it found (also when it stopped early).
         result: Box<Characterization>,
+        /// The recording's path, or why it could not be written.
         recording: Result<PathBuf, String>,
     },
 }
@@ -68,7 +87,9 @@ pub struct Job {
     rx: Receiver<JobUpdate>,
     thread: Option<JoinHandle<()>>,
     spawn_failed: bool,
+    /// The rig the job runs on, in words ([`JobRig::describe`]).
     pub source: String,
+    /// What the simulated rig's file says the values are (None on a bench).
     pub known: Option<KnownRig>,
 }
 

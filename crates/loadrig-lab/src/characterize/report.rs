@@ -17,7 +17,9 @@ use loadrig_analysis::png_canvas::{Series, Style, xy_chart};
 #[derive(Debug, thiserror::Error)]
 #[error("cannot write the report's {path}: {message}")]
 pub struct ReportError {
+    /// The file.
     pub path: String,
+    /// What went wrong.
     pub message: String,
 }
 
@@ -25,16 +27,27 @@ pub struct ReportError {
 /// report's truth column; None on a real bench).
 #[derive(Debug, Clone, Copy)]
 pub struct KnownRig {
+    /// Series stiffness of the clutch-held shaft, N·m/rad.
     pub stiffness_nm_per_rad: f64,
+    /// Backlash at the reducer output, rad.
     pub backlash_rad: f64,
+    /// Stiction at the reducer output, N·m.
     pub stiction_nm: f64,
+    /// Coulomb friction at the reducer output, N·m.
     pub coulomb_nm: f64,
+    /// Viscous friction at the reducer output, N·m·s/rad.
     pub viscous_nm_s_per_rad: f64,
+    /// The clutch-held torsional mode, Hz.
     pub torsional_mode_hz: f64,
+    /// The transducer's zero offset, N·m.
     pub offset_nm: f64,
+    /// The transducer's noise, N·m.
     pub noise_std_nm: f64,
+    /// Motor-side inertia at the reducer output, kg·m².
     pub motor_side_inertia_kg_m2: f64,
+    /// Everything that turns with the reducer output, clutch released, kg·m².
     pub total_inertia_kg_m2: f64,
+    /// The shaft side, kg·m².
     pub shaft_side_inertia_kg_m2: f64,
 }
 
@@ -356,11 +369,15 @@ pub fn write_plots(dir: &Path, c: &Characterization) -> Result<Vec<PathBuf>, Rep
 /// One identified value with what the rig file says (for tables).
 #[derive(Debug, Clone, Copy)]
 pub struct Row {
+    /// The value's name.
     pub name: &'static str,
     /// Unit as shown (after `scale`).
     pub unit: &'static str,
+    /// Factor from SI to the unit shown.
     pub scale: f64,
+    /// The identified value, SI (None: not identified).
     pub estimate: Option<Estimate>,
+    /// What the rig file says, SI (None on a bench).
     pub truth: Option<f64>,
 }
 

@@ -14,7 +14,9 @@ use super::{Sample, Trace};
 #[derive(Debug, thiserror::Error)]
 #[error("cannot draw {path}: {message}")]
 pub struct PlotError {
+    /// The file.
     pub path: String,
+    /// What went wrong.
     pub message: String,
 }
 

@@ -22,8 +22,10 @@ use loadrig_session::gains::GainSets;
 /// Why a recording cannot be replayed.
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
+    /// The recording does not hold a scenario the replay can run (the message says what is missing).
     #[error("{0}")]
     Scenario(String),
+    /// The replay's run failed.
     #[error(transparent)]
     Run(#[from] RunError),
 }
@@ -31,15 +33,19 @@ pub enum ReplayError {
 /// A recorded session's scenario.
 #[derive(Debug, Clone)]
 pub struct Scenario {
+    /// The recorded control mode.
     pub mode: ControlMode,
+    /// The rig the replay runs on.
     pub sim: SimConfig,
     /// Where the rig came from (the recording, or a file given).
     pub rig_source: String,
     /// Whether the recording is of the simulated rig (it has `/sim/truth`).
     pub recorded_simulated: bool,
+    /// The clutch's torque while armed (None: released).
     pub clutch_nm: Option<f64>,
     /// Recorded targets, time since arming.
     pub targets: Vec<(f64, Target)>,
+    /// How long the recording was armed, s.
     pub duration_s: f64,
     /// What the replay cannot take from the recording.
     pub notes: Vec<String>,
@@ -228,6 +234,7 @@ pub fn replay(sc: &Scenario, gains: &GainSets, seed: u64) -> Result<Trace, Repla
 /// What [`replay_to_file`] did.
 #[derive(Debug, Clone)]
 pub struct Replayed {
+    /// What was replayed.
     pub scenario: Scenario,
     /// The replay's recording.
     pub path: std::path::PathBuf,
