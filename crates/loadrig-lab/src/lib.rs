@@ -8,3 +8,8 @@
 pub mod builtin;
 pub mod characterize;
 pub mod experiments;
+
+/// The README's examples, compiled as doc tests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctests;
