@@ -28,7 +28,7 @@ for mode in position-vspid torque-arc; do
   logs=$work/$mode
   /usr/bin/time -f "%e %U %S" -o "$work/$mode.time" \
     xvfb-run -a -s "-screen 0 1600x1000x24" \
-    "$bin" gui --sim --mode "$mode" --log-dir "$logs" --bench-arm --close-after-s "$seconds" \
+    ${WRAP:-} "$bin" gui --sim --mode "$mode" --log-dir "$logs" --bench-arm --close-after-s "$seconds" \
     >"$work/$mode.out" 2>&1 || { cat "$work/$mode.out" >&2; exit 1; }
   file=$(ls "$logs"/*.mcap | head -1)
   read -r wall user sys <"$work/$mode.time"

@@ -49,23 +49,23 @@ impl SessionCore {
             reply: connect_reply,
             note,
         } = c;
-        self.port_name = Some(port.clone());
+        self.link.port_name = Some(port.clone());
         self.phase = Phase::Linked(Drive::Disarmed);
-        self.link_quality.clear();
-        self.handshake = Some(reply);
-        self.limits = Some(RigLimits::from_capabilities(&reply.capabilities));
+        self.health.link_quality.clear();
+        self.link.handshake = Some(reply);
+        self.link.limits = Some(RigLimits::from_capabilities(&reply.capabilities));
         self.bound_arc_to_rig(now, io);
-        self.drive_mode_ok = false;
-        self.tared = false;
-        self.check_faults = true;
-        self.latest = None;
-        self.latest_at = None;
-        self.prev_time_s = None;
-        self.clutch = ClutchStatus::default();
-        self.clutch_since = None;
-        self.last_link_refresh = None;
+        self.device.drive_mode_ok = false;
+        self.rig.tared = false;
+        self.link.check_faults = true;
+        self.device.latest = None;
+        self.device.latest_at = None;
+        self.control.prev_time_s = None;
+        self.rig.clutch = ClutchStatus::default();
+        self.rig.clutch_since = None;
+        self.health.last_link_refresh = None;
         if reconnect {
-            self.counters.reconnects += 1;
+            self.health.counters.reconnects += 1;
         }
         let f = reply.firmware;
         self.event(
@@ -95,9 +95,9 @@ impl SessionCore {
         ]
         .into();
         io.metadata(loadrig_record::metadata_names::DEVICE, meta.clone());
-        self.device_metadata = Some(meta);
-        if self.estop.is_some() && self.send(now, HostMsg::EStop, io).is_some() {
-            self.estop = Some(EStopLatch {
+        self.link.device_metadata = Some(meta);
+        if self.rig.estop.is_some() && self.send(now, HostMsg::EStop, io).is_some() {
+            self.rig.estop = Some(EStopLatch {
                 sent_at: Some(now),
                 confirmed: false,
             });
@@ -108,17 +108,19 @@ impl SessionCore {
     /// Drive mode, servo gains and clutch as the session wants them.
     pub(super) fn configure_device(&mut self, now: Instant, reply: Option<Reply>, io: &mut dyn Io) {
         let _ = self.send_drive_mode(now, "set_mode", reply, io);
-        if uses_device_servo(&self.chain_config) && self.has_capability(capability::SERVO_LOOPS) {
+        if uses_device_servo(&self.control.chain_config)
+            && self.has_capability(capability::SERVO_LOOPS)
+        {
             let _ = self.send_pending(
                 now,
-                HostMsg::SetServoGains(self.servo_gains.to_wire()),
-                PendingKind::ServoGains(self.servo_gains),
+                HostMsg::SetServoGains(self.control.servo_gains.to_wire()),
+                PendingKind::ServoGains(self.control.servo_gains),
                 "set_gains",
                 None,
                 io,
             );
         }
-        if let Some((engaged, torque_nm)) = self.clutch_wanted
+        if let Some((engaged, torque_nm)) = self.rig.clutch_wanted
             && self.has_capability(capability::CLUTCH)
         {
             let _ = self.send_clutch(now, engaged, torque_nm, None, io);
@@ -134,8 +136,8 @@ impl SessionCore {
         reply: Option<Reply>,
         io: &mut dyn Io,
     ) -> Result<u32, CommandError> {
-        self.drive_mode_ok = false;
-        let mode = control_io::drive_mode(self.chain.drive_kind());
+        self.device.drive_mode_ok = false;
+        let mode = control_io::drive_mode(self.control.chain.drive_kind());
         self.send_pending(
             now,
             HostMsg::SetDriveMode(mode),
@@ -177,7 +179,7 @@ impl SessionCore {
         reconnect: bool,
         io: &mut dyn Io,
     ) {
-        self.last_error = Some(error.to_string().into());
+        self.health.last_error = Some(error.to_string().into());
         if !reconnect {
             self.phase = Phase::Disconnected;
             return;
@@ -206,10 +208,10 @@ impl SessionCore {
         let Phase::Linked(drive) = std::mem::replace(&mut self.phase, Phase::Disconnected) else {
             return;
         };
-        self.counters.link_losses += 1;
+        self.health.counters.link_losses += 1;
         self.event(now, EventKind::LinkLoss, err.to_string(), io);
         if let Some(stats) = io.link_stats() {
-            self.link_stats = Some(stats);
+            self.health.link_stats = Some(stats);
             self.record_link(now, &stats, io);
         }
         let was_armed = !matches!(drive, Drive::Disarmed);
@@ -227,11 +229,11 @@ impl SessionCore {
             // The port may still take bytes: ask for the drive off anyway.
             let _ = io.send(HostMsg::Disable);
         }
-        self.tared = false;
-        self.drive_mode_ok = false;
-        self.clutch_since = None;
-        self.latest_at = None;
-        if self.config.auto_reconnect && self.port_name.is_some() && err.is_transient() {
+        self.rig.tared = false;
+        self.device.drive_mode_ok = false;
+        self.rig.clutch_since = None;
+        self.device.latest_at = None;
+        if self.config.auto_reconnect && self.link.port_name.is_some() && err.is_transient() {
             self.phase = Phase::Retrying {
                 failures: 0,
                 next_at: now + self.config.backoff.delay(1),
@@ -244,7 +246,7 @@ impl SessionCore {
         error: impl Fn(&'static str) -> CommandError,
         io: &mut dyn Io,
     ) {
-        for p in std::mem::take(&mut self.pending) {
+        for p in std::mem::take(&mut self.requests.pending) {
             if let Some(r) = p.reply {
                 io.answer(r, Err(error(p.command)));
             }
@@ -256,7 +258,7 @@ impl SessionCore {
         if self.is_linked() {
             let _ = io.send(HostMsg::Disable);
             if let Some(stats) = io.link_stats() {
-                self.link_stats = Some(stats);
+                self.health.link_stats = Some(stats);
                 self.record_link(now, &stats, io);
             }
         }
@@ -285,7 +287,7 @@ impl SessionCore {
         let drive = self.take_drive();
         self.profile_stopped(now, drive, "", io);
         self.fail_pending(|command| CommandError::LinkLost { command }, io);
-        self.latest_at = None;
+        self.device.latest_at = None;
     }
 
     /// The drive disarmed, if linked; the drive as it was (None unlinked).
@@ -319,8 +321,10 @@ impl SessionCore {
 
     /// Arming's pending entries (for disarm and e-stop).
     pub(super) fn take_pending(&mut self, f: impl Fn(&Pending) -> bool) -> Vec<Pending> {
-        let (taken, rest) = std::mem::take(&mut self.pending).into_iter().partition(f);
-        self.pending = rest;
+        let (taken, rest) = std::mem::take(&mut self.requests.pending)
+            .into_iter()
+            .partition(f);
+        self.requests.pending = rest;
         taken
     }
 }

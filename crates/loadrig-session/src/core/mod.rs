@@ -314,6 +314,17 @@ pub struct SessionCore {
     epoch: Instant,
     config: CoreConfig,
     phase: Phase,
+    link: LinkFacts,
+    control: Control,
+    device: DeviceReports,
+    rig: RigState,
+    requests: Requests,
+    health: Health,
+}
+
+/// What the device said at the last connect.
+#[derive(Default)]
+struct LinkFacts {
     port_name: Option<Arc<str>>,
     handshake: Option<HandshakeReply>,
     limits: Option<RigLimits>,
@@ -321,7 +332,10 @@ pub struct SessionCore {
     device_metadata: Option<BTreeMap<String, String>>,
     /// Look at the faults of the first telemetry after a connect.
     check_faults: bool,
+}
 
+/// The controller: its mode and gains, its chain, and its run.
+struct Control {
     mode: ControlMode,
     chain_config: ChainConfig,
     chain: Chain,
@@ -329,26 +343,47 @@ pub struct SessionCore {
     /// A target given while disarmed (SI), taken up at the next arm.
     pending_target: Option<f64>,
     prev_time_s: Option<f64>,
+    last_step: Option<StepOut>,
+    /// The chain failed (its output was not finite): disarmed, said once.
+    control_failed: bool,
+    /// The last set point sent was clamped into the rig's limits (one
+    /// event per run of clamped steps).
+    clamping: bool,
+}
+
+/// The device's latest telemetry and what its status bits say.
+#[derive(Default)]
+struct DeviceReports {
     latest: Option<Telemetry>,
     latest_at: Option<Instant>,
     latest_t_s: f64,
-    last_step: Option<StepOut>,
     drive_mode_ok: bool,
+    /// Armed, but the device reports `SETPOINT_STALE`: it holds on its own.
+    device_holding: bool,
+    /// The device reports `LIMIT_CLAMPED` on the latest set point.
+    device_clamping: bool,
+}
+
+/// What the operator set on the rig: the clutch, the tare, the e-stop.
+#[derive(Default)]
+struct RigState {
     clutch_wanted: Option<(bool, f64)>,
     clutch: ClutchStatus,
     clutch_since: Option<Instant>,
     tared: bool,
     estop: Option<EStopLatch>,
-    /// Armed, but the device reports `SETPOINT_STALE`: it holds on its own.
-    device_holding: bool,
-    /// The device reports `LIMIT_CLAMPED` on the latest set point.
-    device_clamping: bool,
+}
+
+/// Requests to the device awaiting their reply.
+#[derive(Default)]
+struct Requests {
     pending: Vec<Pending>,
     last_disable: Option<Instant>,
-    clamping: bool,
-    /// Why recording stopped, if it did (until a new file is in use).
-    recording_error: Option<Arc<str>>,
+}
 
+/// The link's and the recording's health, for the snapshot.
+#[derive(Default)]
+struct Health {
     counters: Counters,
     last_link_refresh: Option<Instant>,
     last_link_record: Option<Instant>,
@@ -357,8 +392,9 @@ pub struct SessionCore {
     /// refresh, over the last [`LINK_QUALITY_WINDOW`] and one before.
     link_quality: VecDeque<(Instant, u64, u64)>,
     last_error: Option<Arc<str>>,
+    /// Why recording stopped, if it did (until a new file is in use).
+    recording_error: Option<Arc<str>>,
     version: u64,
-    control_failed: bool,
 }
 
 impl SessionCore {
@@ -372,41 +408,22 @@ impl SessionCore {
         SessionCore {
             epoch,
             phase: Phase::Disconnected,
-            port_name: None,
-            handshake: None,
-            limits: None,
-            device_metadata: None,
-            check_faults: false,
-            mode: config.mode,
-            chain_config,
-            chain,
-            servo_gains: config.gains.device,
-            pending_target: None,
-            prev_time_s: None,
-            latest: None,
-            latest_at: None,
-            latest_t_s: 0.0,
-            last_step: None,
-            drive_mode_ok: false,
-            clutch_wanted: None,
-            clutch: ClutchStatus::default(),
-            clutch_since: None,
-            tared: false,
-            estop: None,
-            device_holding: false,
-            device_clamping: false,
-            pending: Vec::new(),
-            last_disable: None,
-            clamping: false,
-            recording_error: None,
-            counters: Counters::default(),
-            last_link_refresh: None,
-            last_link_record: None,
-            link_stats: None,
-            link_quality: VecDeque::new(),
-            last_error: None,
-            version: 0,
-            control_failed: false,
+            link: LinkFacts::default(),
+            control: Control {
+                mode: config.mode,
+                chain_config,
+                chain,
+                servo_gains: config.gains.device,
+                pending_target: None,
+                prev_time_s: None,
+                last_step: None,
+                control_failed: false,
+                clamping: false,
+            },
+            device: DeviceReports::default(),
+            rig: RigState::default(),
+            requests: Requests::default(),
+            health: Health::default(),
             config,
         }
     }
@@ -483,46 +500,46 @@ impl SessionCore {
     }
 
     pub(crate) fn mode(&self) -> ControlMode {
-        self.mode
+        self.control.mode
     }
 
     pub(crate) fn chain_config(&self) -> &ChainConfig {
-        &self.chain_config
+        &self.control.chain_config
     }
 
     pub(crate) fn servo_gains(&self) -> ServoGainsToml {
-        self.servo_gains
+        self.control.servo_gains
     }
 
     pub(crate) fn counters(&self) -> Counters {
-        self.counters
+        self.health.counters
     }
 
     pub(crate) fn counters_mut(&mut self) -> &mut Counters {
-        &mut self.counters
+        &mut self.health.counters
     }
 
     pub(crate) fn last_error(&self) -> Option<Arc<str>> {
-        self.last_error.clone()
+        self.health.last_error.clone()
     }
 
     pub(crate) fn link_stats(&self) -> Option<LinkStats> {
-        self.link_stats
+        self.health.link_stats
     }
 
     #[cfg(test)]
     pub(crate) fn estop_latched(&self) -> bool {
-        self.estop.is_some()
+        self.rig.estop.is_some()
     }
 
     /// A new file is in use: its predecessor's error no longer holds.
     pub(crate) fn recording_started(&mut self) {
-        self.recording_error = None;
+        self.health.recording_error = None;
     }
 
     /// Recording stopped (and no new file is in use yet).
     pub(crate) fn recording_failed_already(&self) -> bool {
-        self.recording_error.is_some()
+        self.health.recording_error.is_some()
     }
 
     /// The present profile target's value (SI), armed only.
@@ -566,12 +583,12 @@ impl SessionCore {
             detail,
         });
         if !delivered {
-            self.counters.events_dropped += 1;
+            self.health.counters.events_dropped += 1;
         }
     }
 
     pub(crate) fn error(&mut self, now: Instant, message: String, io: &mut dyn Io) {
-        self.last_error = Some(message.as_str().into());
+        self.health.last_error = Some(message.as_str().into());
         self.event(now, EventKind::Error, message, io);
     }
 
@@ -620,7 +637,7 @@ impl SessionCore {
     ) -> Result<u32, CommandError> {
         match self.send(now, msg, io) {
             Some(seq) => {
-                self.pending.push(Pending {
+                self.requests.pending.push(Pending {
                     seq,
                     kind,
                     command,
@@ -655,7 +672,8 @@ impl SessionCore {
     }
 
     fn has_capability(&self, flag: u16) -> bool {
-        self.handshake
+        self.link
+            .handshake
             .is_some_and(|h| h.capabilities.flags & flag != 0)
     }
 
@@ -664,9 +682,10 @@ impl SessionCore {
         match &self.phase {
             Phase::Linked(drive) => {
                 let device_faulted = self
+                    .device
                     .latest
                     .is_some_and(|t| matches!(t.state, DriveState::Fault | DriveState::EStop));
-                if self.estop.is_some() || device_faulted {
+                if self.rig.estop.is_some() || device_faulted {
                     SessionState::Faulted
                 } else {
                     SessionState::Connected {
@@ -687,12 +706,12 @@ impl SessionCore {
     /// Everything a display needs; `recording` is the runtime's (it owns
     /// the file).
     pub(crate) fn snapshot(&mut self, now: Instant, recording: RecordingStatus) -> Snapshot {
-        self.version += 1;
+        self.health.version += 1;
         let armed = self.is_armed();
-        let latest = self.latest.map(|telemetry| {
-            let step = self.last_step.filter(|_| armed);
+        let latest = self.device.latest.map(|telemetry| {
+            let step = self.control.last_step.filter(|_| armed);
             Latest {
-                t_s: self.latest_t_s,
+                t_s: self.device.latest_t_s,
                 telemetry,
                 target: step.map(|s| s.target),
                 setpoint: step.map(|s| s.setpoint),
@@ -702,34 +721,35 @@ impl SessionCore {
         Snapshot {
             t_s: self.t_s(now),
             state: self.state(),
-            mode: self.mode,
-            chain_config: self.chain_config,
-            servo_gains: self.servo_gains,
-            port: self.port_name.clone(),
-            handshake: self.handshake,
-            limits: self.limits,
-            link: self.link_stats,
+            mode: self.control.mode,
+            chain_config: self.control.chain_config,
+            servo_gains: self.control.servo_gains,
+            port: self.link.port_name.clone(),
+            handshake: self.link.handshake,
+            limits: self.link.limits,
+            link: self.health.link_stats,
             latest,
-            estop_latched: self.estop.is_some(),
-            estop_confirmed: self.estop.is_some_and(|e| e.confirmed),
-            device_holding: self.device_holding,
-            device_clamping: self.device_clamping,
+            estop_latched: self.rig.estop.is_some(),
+            estop_confirmed: self.rig.estop.is_some_and(|e| e.confirmed),
+            device_holding: self.device.device_holding,
+            device_clamping: self.device.device_clamping,
             clutch: ClutchStatus {
                 engaged_for_s: self
+                    .rig
                     .clutch_since
                     .map(|s| now.saturating_duration_since(s).as_secs_f64()),
-                ..self.clutch
+                ..self.rig.clutch
             },
-            tared: self.tared,
+            tared: self.rig.tared,
             profile: self.target().and_then(|t| t.profile_status()),
             recording: RecordingStatus {
-                error: self.recording_error.clone(),
+                error: self.health.recording_error.clone(),
                 ..recording
             },
-            last_error: self.last_error.clone(),
-            control_failed: self.control_failed,
-            counters: self.counters,
-            version: self.version,
+            last_error: self.health.last_error.clone(),
+            control_failed: self.control.control_failed,
+            counters: self.health.counters,
+            version: self.health.version,
         }
     }
 
@@ -742,7 +762,7 @@ impl SessionCore {
     }
 
     fn angle_feedback(&self, t: &Telemetry) -> f64 {
-        match self.chain_config.position_feedback {
+        match self.control.chain_config.position_feedback {
             PositionFeedback::Shaft => f64::from(t.shaft_angle_rad),
             PositionFeedback::Motor => f64::from(t.motor_angle_rad),
         }
@@ -833,11 +853,12 @@ impl SessionCore {
 
     /// Acknowledgements that did not come, and the link's figures.
     fn tick(&mut self, now: Instant, io: &mut dyn Io) {
-        if self.pending.iter().any(|p| p.deadline <= now) {
-            let (late, rest): (Vec<Pending>, Vec<Pending>) = std::mem::take(&mut self.pending)
-                .into_iter()
-                .partition(|p| p.deadline <= now);
-            self.pending = rest;
+        if self.requests.pending.iter().any(|p| p.deadline <= now) {
+            let (late, rest): (Vec<Pending>, Vec<Pending>) =
+                std::mem::take(&mut self.requests.pending)
+                    .into_iter()
+                    .partition(|p| p.deadline <= now);
+            self.requests.pending = rest;
             let timeout_ms = self.config.ack_timeout.as_millis() as u64;
             for p in late {
                 if p.kind == PendingKind::Arm && self.is_arming() {
@@ -853,21 +874,22 @@ impl SessionCore {
                 }
             }
         }
-        let refresh = due(&mut self.last_link_refresh, now, LINK_REFRESH);
-        let record = due(&mut self.last_link_record, now, LINK_RECORD);
+        let refresh = due(&mut self.health.last_link_refresh, now, LINK_REFRESH);
+        let record = due(&mut self.health.last_link_record, now, LINK_RECORD);
         // The statistics are read once, and only when one of the two is due.
         if (refresh || record)
             && self.is_linked()
             && let Some(stats) = io.link_stats()
         {
             if refresh {
-                self.link_stats = Some(stats);
-                self.link_quality
+                self.health.link_stats = Some(stats);
+                self.health
+                    .link_quality
                     .push_back((now, stats.rx_frames, stats.decode_errors()));
-                while self.link_quality.len() > 1
-                    && self.link_quality[1].0 + LINK_QUALITY_WINDOW <= now
+                while self.health.link_quality.len() > 1
+                    && self.health.link_quality[1].0 + LINK_QUALITY_WINDOW <= now
                 {
-                    self.link_quality.pop_front();
+                    self.health.link_quality.pop_front();
                 }
             }
             if record {
@@ -884,9 +906,9 @@ impl SessionCore {
 
     /// The gains in force, recorded.
     pub(crate) fn record_gains(&self, now: Instant, io: &mut dyn Io) {
-        self.record_gain_change(now, "chain", &self.chain_config, io);
-        if uses_device_servo(&self.chain_config) {
-            self.record_gain_change(now, "device_servo", &self.servo_gains, io);
+        self.record_gain_change(now, "chain", &self.control.chain_config, io);
+        if uses_device_servo(&self.control.chain_config) {
+            self.record_gain_change(now, "device_servo", &self.control.servo_gains, io);
         }
     }
 
@@ -914,7 +936,7 @@ impl SessionCore {
     /// the device's handshake of the last connect (if there was one).
     pub(crate) fn record_file_start(&self, now: Instant, io: &mut dyn Io) {
         self.record_gains(now, io);
-        if let Some(meta) = &self.device_metadata {
+        if let Some(meta) = &self.link.device_metadata {
             io.metadata(loadrig_record::metadata_names::DEVICE, meta.clone());
         }
     }
@@ -922,14 +944,14 @@ impl SessionCore {
     /// The control thread failed: latch the e-stop and try to send it.
     /// True when it went out.
     pub(crate) fn after_panic(&mut self, _now: Instant, io: &mut dyn Io) -> bool {
-        self.estop = Some(EStopLatch {
+        self.rig.estop = Some(EStopLatch {
             sent_at: None,
             confirmed: false,
         });
         if let Phase::Linked(drive) = &mut self.phase {
             *drive = Drive::Disarmed;
         }
-        self.control_failed = true;
+        self.control.control_failed = true;
         self.is_linked() && io.send(HostMsg::EStop).is_ok()
     }
 }

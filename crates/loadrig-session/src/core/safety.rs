@@ -31,11 +31,11 @@ impl SessionCore {
                 "already arming: wait for the device's answer".into(),
             ));
         }
-        if self.estop.is_some() {
+        if self.rig.estop.is_some() {
             return Err(CommandError::EStopLatched);
         }
         if self.config.require_recording {
-            if let Some(e) = &self.recording_error {
+            if let Some(e) = &self.health.recording_error {
                 return Err(CommandError::NotReady {
                     reason: format!("the session is not being recorded ({e})"),
                 });
@@ -53,6 +53,7 @@ impl SessionCore {
         }
         self.require_link("arm")?;
         let age = self
+            .device
             .latest_at
             .map(|at| now.saturating_duration_since(at))
             .ok_or_else(|| CommandError::NotReady {
@@ -67,7 +68,7 @@ impl SessionCore {
             });
         }
         self.check_link_quality(io)?;
-        let Some(t) = self.latest else {
+        let Some(t) = self.device.latest else {
             return Err(CommandError::NotConnected { command: "arm" });
         };
         match t.state {
@@ -81,18 +82,18 @@ impl SessionCore {
             }
             DriveState::Enabled | DriveState::Disabled => {}
         }
-        if !self.drive_mode_ok {
+        if !self.device.drive_mode_ok {
             return Err(CommandError::NotReady {
                 reason: "the device has not acknowledged the drive mode yet: wait a moment, or set the mode again".into(),
             });
         }
-        if self.mode.is_torque() {
-            if !(self.clutch.engaged && t.status & status::CLUTCH_ENGAGED != 0) {
+        if self.control.mode.is_torque() {
+            if !(self.rig.clutch.engaged && t.status & status::CLUTCH_ENGAGED != 0) {
                 return Err(CommandError::NotReady {
                     reason: "torque loading needs the clutch engaged (SetClutch), and about 1.5 s for it to excite".into(),
                 });
             }
-            if !self.tared {
+            if !self.rig.tared {
                 return Err(CommandError::NotReady {
                     reason:
                         "torque loading needs the transducer tared at rest (Tare) after connecting"
@@ -123,6 +124,7 @@ impl SessionCore {
             return Ok(());
         };
         let (ok_then, bad_then) = self
+            .health
             .link_quality
             .front()
             .map(|&(_, ok, bad)| (ok, bad))
@@ -143,20 +145,20 @@ impl SessionCore {
 
     /// The device acknowledged Enable: start controlling.
     pub(super) fn armed_now(&mut self, now: Instant, io: &mut dyn Io) {
-        let Some(t) = self.latest else {
+        let Some(t) = self.device.latest else {
             self.phase = Phase::Linked(Drive::Disarmed);
             self.send(now, HostMsg::Disable, io);
             return;
         };
         let m = control_io::measurement(&t);
-        self.chain.reset(&m);
-        let quantity = self.mode.quantity();
+        self.control.chain.reset(&m);
+        let quantity = self.control.mode.quantity();
         let present = match quantity {
             Quantity::Angle => self.angle_feedback(&t),
             Quantity::Torque => f64::from(t.torque_nm),
         };
         let mut target = TargetGen::hold(quantity, present, self.config.torque_slew_nm_per_s);
-        let pending = self.pending_target.take();
+        let pending = self.control.pending_target.take();
         let what = match (quantity, pending) {
             (Quantity::Angle, Some(to)) => match target.move_to(to, &self.config.angle_motion) {
                 Ok(()) => format!("moving to {:.2}°", to.to_degrees()),
@@ -173,11 +175,11 @@ impl SessionCore {
             target.follow_external();
         }
         self.phase = Phase::Linked(Drive::Armed(Box::new(target)));
-        self.clamping = false;
+        self.control.clamping = false;
         self.event(
             now,
             EventKind::Arm,
-            format!("{}: {what}", self.mode.describe()),
+            format!("{}: {what}", self.control.mode.describe()),
             io,
         );
     }
@@ -207,7 +209,7 @@ impl SessionCore {
     pub(crate) fn do_estop(&mut self, now: Instant, why: &str, io: &mut dyn Io) {
         let drive = self.take_drive();
         let sent = drive.is_some() && self.send(now, HostMsg::EStop, io).is_some();
-        self.estop = Some(EStopLatch {
+        self.rig.estop = Some(EStopLatch {
             sent_at: sent.then_some(now),
             confirmed: false,
         });
@@ -231,12 +233,12 @@ impl SessionCore {
     /// While the session's e-stop is latched, the device must show it: until
     /// its telemetry says `EStop`, send it again every [`ESTOP_RETRY`].
     pub(super) fn confirm_estop(&mut self, now: Instant, t: &Telemetry, io: &mut dyn Io) {
-        let Some(latch) = self.estop else {
+        let Some(latch) = self.rig.estop else {
             return;
         };
         if t.state == DriveState::EStop {
             if !latch.confirmed {
-                self.estop = Some(EStopLatch {
+                self.rig.estop = Some(EStopLatch {
                     confirmed: true,
                     ..latch
                 });
@@ -252,15 +254,15 @@ impl SessionCore {
         let due = latch
             .sent_at
             .is_none_or(|at| now.saturating_duration_since(at) >= ESTOP_RETRY);
-        self.estop = Some(EStopLatch {
+        self.rig.estop = Some(EStopLatch {
             confirmed: false,
             ..latch
         });
         if due && self.send(now, HostMsg::EStop, io).is_some() {
             if latch.sent_at.is_some() {
-                self.counters.estop_resends += 1;
+                self.health.counters.estop_resends += 1;
             }
-            if let Some(l) = self.estop.as_mut() {
+            if let Some(l) = self.rig.estop.as_mut() {
                 l.sent_at = Some(now);
             }
         }
@@ -272,8 +274,8 @@ impl SessionCore {
     pub(super) fn watch_device_status(&mut self, now: Instant, t: &Telemetry, io: &mut dyn Io) {
         let armed = self.is_armed();
         let holding = armed && t.status & status::SETPOINT_STALE != 0;
-        if holding && !self.device_holding {
-            self.counters.device_holds += 1;
+        if holding && !self.device.device_holding {
+            self.health.counters.device_holds += 1;
             self.event(
                 now,
                 EventKind::Error,
@@ -281,9 +283,9 @@ impl SessionCore {
                 io,
             );
         }
-        self.device_holding = holding;
+        self.device.device_holding = holding;
         let clamping = armed && t.status & status::LIMIT_CLAMPED != 0;
-        if clamping && !self.device_clamping {
+        if clamping && !self.device.device_clamping {
             self.event(
                 now,
                 EventKind::Clamp,
@@ -291,7 +293,7 @@ impl SessionCore {
                 io,
             );
         }
-        self.device_clamping = clamping;
+        self.device.device_clamping = clamping;
     }
 
     pub(super) fn clear_fault(
@@ -303,6 +305,7 @@ impl SessionCore {
         self.require_disarmed("clear faults")?;
         self.require_link("clear faults")?;
         if self
+            .device
             .latest
             .is_some_and(|t| t.status & status::HANDSHAKE_DONE == 0)
         {
@@ -339,7 +342,7 @@ impl SessionCore {
                     t.state,
                     records::fault_names(t.faults)
                 );
-                self.last_error = Some(detail.as_str().into());
+                self.health.last_error = Some(detail.as_str().into());
                 self.event(now, EventKind::Fault, detail, io);
             }
             _ => self.event(
@@ -358,7 +361,7 @@ impl SessionCore {
         if t.faults == 0 {
             return;
         }
-        if t.faults == fault::WATCHDOG && self.estop.is_none() {
+        if t.faults == fault::WATCHDOG && self.rig.estop.is_none() {
             // Not cleared here: the operator decides, having seen it.
             self.event(
                 now,
@@ -385,11 +388,11 @@ impl SessionCore {
     /// session disarms, and refuses to arm until a new recording works.
     pub(super) fn recording_failed(&mut self, now: Instant, e: String, io: &mut dyn Io) {
         // `e` says what failed and what to do.
-        if self.recording_error.is_some() {
+        if self.health.recording_error.is_some() {
             return;
         }
         let message = e;
-        self.recording_error = Some(message.as_str().into());
+        self.health.recording_error = Some(message.as_str().into());
         self.error(now, message.clone(), io);
         if self.drive_wanted() {
             self.disarm(

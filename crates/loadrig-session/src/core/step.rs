@@ -18,7 +18,7 @@ impl SessionCore {
         match msg {
             DeviceMsg::Ack { seq } => self.resolve(now, seq, Ok(()), io),
             DeviceMsg::Reject { seq, reason } => {
-                if let Some(p) = self.pending.iter().find(|p| p.seq == seq) {
+                if let Some(p) = self.requests.pending.iter().find(|p| p.seq == seq) {
                     let command = p.command;
                     self.resolve(
                         now,
@@ -34,13 +34,13 @@ impl SessionCore {
                     // Not a command awaiting an answer: a set point (or a
                     // heartbeat). While armed the device is then not
                     // following the controller: disarm, say why.
-                    self.counters.setpoint_rejects += 1;
+                    self.health.counters.setpoint_rejects += 1;
                     if self.is_armed() {
                         let detail = format!(
                             "the device refused set point #{seq} ({reason:?}: {}); disarmed",
                             reject_hint(reason)
                         );
-                        self.last_error = Some(detail.as_str().into());
+                        self.health.last_error = Some(detail.as_str().into());
                         self.disarm(now, &detail, io);
                     }
                 }
@@ -68,15 +68,15 @@ impl SessionCore {
         result: Result<(), CommandError>,
         io: &mut dyn Io,
     ) {
-        let Some(index) = self.pending.iter().position(|p| p.seq == seq) else {
+        let Some(index) = self.requests.pending.iter().position(|p| p.seq == seq) else {
             return;
         };
-        let p = self.pending.remove(index);
+        let p = self.requests.pending.remove(index);
         match (&result, p.kind) {
             (Ok(()), PendingKind::Arm) => self.armed_now(now, io),
-            (Ok(()), PendingKind::DriveMode) => self.drive_mode_ok = true,
+            (Ok(()), PendingKind::DriveMode) => self.device.drive_mode_ok = true,
             (Ok(()), PendingKind::ServoGains(g)) => {
-                if g != self.servo_gains {
+                if g != self.control.servo_gains {
                     self.take_servo_gains(
                         now,
                         g,
@@ -86,9 +86,9 @@ impl SessionCore {
                 }
             }
             (Ok(()), PendingKind::Clutch { engaged, torque_nm }) => {
-                self.clutch.engaged = engaged;
-                self.clutch.torque_nm = if engaged { torque_nm } else { 0.0 };
-                self.clutch_since = engaged.then_some(now);
+                self.rig.clutch.engaged = engaged;
+                self.rig.clutch.torque_nm = if engaged { torque_nm } else { 0.0 };
+                self.rig.clutch_since = engaged.then_some(now);
                 self.event(
                     now,
                     EventKind::Clutch,
@@ -101,8 +101,11 @@ impl SessionCore {
                 );
             }
             (Ok(()), PendingKind::Tare) => {
-                self.tared = true;
-                let reading = self.latest.map_or(f64::NAN, |t| f64::from(t.torque_nm));
+                self.rig.tared = true;
+                let reading = self
+                    .device
+                    .latest
+                    .map_or(f64::NAN, |t| f64::from(t.torque_nm));
                 self.event(
                     now,
                     EventKind::Tare,
@@ -112,6 +115,7 @@ impl SessionCore {
             }
             (Ok(()), PendingKind::ZeroMotor) => {
                 let before = self
+                    .device
                     .latest
                     .map_or(f64::NAN, |t| f64::from(t.motor_angle_rad));
                 self.event(
@@ -125,7 +129,7 @@ impl SessionCore {
                 );
             }
             (Ok(()), PendingKind::ClearFault) => {
-                self.estop = None;
+                self.rig.estop = None;
                 self.event(
                     now,
                     EventKind::FaultCleared,
@@ -158,9 +162,9 @@ impl SessionCore {
     ) {
         let t_s = self.t_s(now);
         let n_stale = stale.len() as u64;
-        self.counters.telemetry_frames += 1 + n_stale;
-        self.counters.stale_frames_skipped += n_stale;
-        if std::mem::take(&mut self.check_faults) {
+        self.health.counters.telemetry_frames += 1 + n_stale;
+        self.health.counters.stale_frames_skipped += n_stale;
+        if std::mem::take(&mut self.link.check_faults) {
             self.after_connect_faults(now, &t, io);
         }
         if self.is_armed() && t.state != DriveState::Enabled {
@@ -169,16 +173,17 @@ impl SessionCore {
         if !self.drive_wanted()
             && t.state == DriveState::Enabled
             && self
+                .requests
                 .last_disable
                 .is_none_or(|d| now.saturating_duration_since(d) >= DISABLE_RETRY)
         {
             // Enabled without the session's consent (a late ack, a
             // reconnect within the watchdog period): off.
-            self.last_disable = Some(now);
+            self.requests.last_disable = Some(now);
             self.send(now, HostMsg::Disable, io);
         }
-        if t.faults & fault::ESTOP != 0 && self.estop.is_none() {
-            self.estop = Some(EStopLatch {
+        if t.faults & fault::ESTOP != 0 && self.rig.estop.is_none() {
+            self.rig.estop = Some(EStopLatch {
                 sent_at: None,
                 confirmed: false,
             });
@@ -196,24 +201,32 @@ impl SessionCore {
         if self.config.catch_up && self.is_armed() {
             for old in stale {
                 let mo = control_io::measurement(old);
-                let dt_s = self.prev_time_s.map_or(1e-3, |p| mo.time_s - p).max(1e-6);
-                self.prev_time_s = Some(mo.time_s);
+                let dt_s = self
+                    .control
+                    .prev_time_s
+                    .map_or(1e-3, |p| mo.time_s - p)
+                    .max(1e-6);
+                self.control.prev_time_s = Some(mo.time_s);
                 if let Some(g) = self.target_mut() {
                     let (target, _) = g.sample(mo.time_s, dt_s, external);
                     // Stale: the command is not sent.
-                    let _ = self.chain.step(&mo, &target, dt_s);
+                    let _ = self.control.chain.step(&mo, &target, dt_s);
                 }
             }
         }
         let m = control_io::measurement(&t);
-        let dt_s = self.prev_time_s.map_or(1e-3, |p| m.time_s - p).max(1e-6);
-        self.prev_time_s = Some(m.time_s);
+        let dt_s = self
+            .control
+            .prev_time_s
+            .map_or(1e-3, |p| m.time_s - p)
+            .max(1e-6);
+        self.control.prev_time_s = Some(m.time_s);
         let mut step = None;
         let sampled = self
             .target_mut()
             .map(|g| g.sample(m.time_s, dt_s, external));
         if let Some((target, note)) = sampled {
-            let command = self.chain.step(&m, &target, dt_s);
+            let command = self.control.chain.step(&m, &target, dt_s);
             let setpoint = control_io::setpoint(&command);
             if !setpoint.is_finite() {
                 self.send(now, HostMsg::Disable, io);
@@ -221,20 +234,20 @@ impl SessionCore {
                 let detail =
                     "the controller produced a non-finite set point: disarmed, nothing sent"
                         .to_string();
-                self.last_error = Some(detail.as_str().into());
+                self.health.last_error = Some(detail.as_str().into());
                 self.event(now, EventKind::Fault, detail, io);
             } else {
-                let (setpoint, clamped) = match &self.limits {
+                let (setpoint, clamped) = match &self.link.limits {
                     Some(l) => l.clamp(setpoint),
                     None => (setpoint, false),
                 };
                 if let Some(seq) = self.send(now, HostMsg::SetPoint(setpoint), io) {
                     io.setpoint_sent();
-                    self.counters.control_steps += 1;
-                    self.counters.setpoints_sent += 1;
+                    self.health.counters.control_steps += 1;
+                    self.health.counters.setpoints_sent += 1;
                     if clamped {
-                        self.counters.setpoints_clamped += 1;
-                        if !self.clamping {
+                        self.health.counters.setpoints_clamped += 1;
+                        if !self.control.clamping {
                             self.event(
                                 now,
                                 EventKind::Clamp,
@@ -245,7 +258,7 @@ impl SessionCore {
                             );
                         }
                     }
-                    self.clamping = clamped;
+                    self.control.clamping = clamped;
                     step = Some(StepOut {
                         target,
                         setpoint,
@@ -257,11 +270,11 @@ impl SessionCore {
         }
 
         // The set point is out: record, publish.
-        self.latest = Some(t);
-        self.latest_at = Some(now);
-        self.latest_t_s = t_s;
-        self.last_step = step;
-        let internals = step.map(|_| self.chain.internals());
+        self.device.latest = Some(t);
+        self.device.latest_at = Some(now);
+        self.device.latest_t_s = t_s;
+        self.control.last_step = step;
+        let internals = step.map(|_| self.control.chain.internals());
         if io.recording() {
             for s in stale {
                 io.record(records::telemetry(t_s, s).into());
@@ -275,7 +288,9 @@ impl SessionCore {
                 if let Some(o) = records::observer(t_s, &internals) {
                     io.record(o.into());
                 }
-                io.record(records::lower_loop(t_s, &self.chain_config.lower, &internals).into());
+                io.record(
+                    records::lower_loop(t_s, &self.control.chain_config.lower, &internals).into(),
+                );
             }
         }
         if step.is_some_and(|s| s.note == SampleNote::ProfileFinished) {
@@ -295,7 +310,7 @@ impl SessionCore {
             internals,
         });
         if !delivered {
-            self.counters.live_dropped += 1;
+            self.health.counters.live_dropped += 1;
         }
     }
 }

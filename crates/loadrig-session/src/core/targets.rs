@@ -24,25 +24,25 @@ impl SessionCore {
         self.require_disarmed("change the mode")?;
         let config = mode.chain_config(&self.config.gains);
         let chain = Chain::new(&config).map_err(|e| CommandError::Gains(e.to_string()))?;
-        let quantity_changed = mode.quantity() != self.mode.quantity();
-        let previous = self.mode;
-        self.mode = mode;
-        self.chain_config = config;
-        self.chain = chain;
+        let quantity_changed = mode.quantity() != self.control.mode.quantity();
+        let previous = self.control.mode;
+        self.control.mode = mode;
+        self.control.chain_config = config;
+        self.control.chain = chain;
         self.bound_arc_to_rig(now, io);
         if quantity_changed {
-            self.pending_target = None;
+            self.control.pending_target = None;
         }
-        self.drive_mode_ok = false;
+        self.device.drive_mode_ok = false;
         let changed = mode != previous;
         self.event(now, EventKind::Mode, mode.describe(), io);
         self.record_gains(now, io);
         if changed
             && let Err(e) = io.split_recording(
                 &format!("the mode changed to {}", mode.describe()),
-                self.mode,
-                &self.chain_config,
-                &self.servo_gains,
+                self.control.mode,
+                &self.control.chain_config,
+                &self.control.servo_gains,
             )
         {
             self.error(
@@ -63,10 +63,10 @@ impl SessionCore {
         angle_rad: f64,
         io: &mut dyn Io,
     ) -> Result<(), CommandError> {
-        if self.mode.is_torque() {
+        if self.control.mode.is_torque() {
             return Err(CommandError::Invalid(format!(
                 "the session runs {}: give a torque target (N·m), or change to a position mode",
-                self.mode.describe()
+                self.control.mode.describe()
             )));
         }
         self.target_limits()?.check_angle_target(angle_rad)?;
@@ -79,10 +79,10 @@ impl SessionCore {
         torque_nm: f64,
         io: &mut dyn Io,
     ) -> Result<(), CommandError> {
-        if !self.mode.is_torque() {
+        if !self.control.mode.is_torque() {
             return Err(CommandError::Invalid(format!(
                 "the session runs {}: give an angle target (degrees), or change to torque-arc",
-                self.mode.describe()
+                self.control.mode.describe()
             )));
         }
         self.target_limits()?.check_torque_target(torque_nm)?;
@@ -91,7 +91,7 @@ impl SessionCore {
 
     /// The rig's limits targets are checked against.
     fn target_limits(&self) -> Result<RigLimits, CommandError> {
-        self.limits.ok_or(CommandError::Invalid(
+        self.link.limits.ok_or(CommandError::Invalid(
             "connect first: targets are checked against the rig's limits from its handshake".into(),
         ))
     }
@@ -99,9 +99,9 @@ impl SessionCore {
     /// A checked target (SI, in the mode's quantity): the armed target moves
     /// to it (a running profile is replaced), or it waits for the next arm.
     fn retarget(&mut self, now: Instant, value: f64, io: &mut dyn Io) -> Result<(), CommandError> {
-        let (quantity, motion) = (self.mode.quantity(), self.config.angle_motion);
+        let (quantity, motion) = (self.control.mode.quantity(), self.config.angle_motion);
         let Some(target) = self.target_mut() else {
-            self.pending_target = Some(value);
+            self.control.pending_target = Some(value);
             return Ok(());
         };
         let stopped = target.stop_profile();
@@ -140,9 +140,10 @@ impl SessionCore {
             });
         }
         let limits = self
+            .link
             .limits
             .ok_or_else(|| refuse("no handshake limits: connect first".into()))?;
-        let quantity = self.mode.quantity();
+        let quantity = self.control.mode.quantity();
         let plimits = limits.profile_limits(
             quantity,
             &self.config.angle_motion,
@@ -217,17 +218,20 @@ impl SessionCore {
             config
                 .validate()
                 .map_err(|e| CommandError::Gains(e.to_string()))?;
-            let kind_changes = config.lower.drive_kind() != self.chain.drive_kind();
+            let kind_changes = config.lower.drive_kind() != self.control.chain.drive_kind();
             if kind_changes && self.drive_wanted() {
                 return Err(CommandError::MustDisarm {
                     command: "change the lower loop's drive mode",
                 });
             }
-            self.chain
+            self.control
+                .chain
                 .retune(&config)
                 .map_err(|e| CommandError::Gains(e.to_string()))?;
-            self.chain_config = config;
-            self.mode.store_chain_config(&mut self.config.gains, config);
+            self.control.chain_config = config;
+            self.control
+                .mode
+                .store_chain_config(&mut self.config.gains, config);
             self.bound_arc_to_rig(now, io);
             self.record_gain_change(now, "chain", &config, io);
             self.event(now, EventKind::Gains, "controller gains changed".into(), io);
@@ -265,7 +269,8 @@ impl SessionCore {
     /// (anti-windup) instead of letting them run on against a clamp it
     /// does not see. Narrower bounds in the gains are kept.
     pub(super) fn bound_arc_to_rig(&mut self, now: Instant, io: &mut dyn Io) {
-        let (Some(limits), Some(mut arc)) = (self.limits, self.chain_config.upper) else {
+        let (Some(limits), Some(mut arc)) = (self.link.limits, self.control.chain_config.upper)
+        else {
             return;
         };
         let lo = arc
@@ -281,10 +286,10 @@ impl SessionCore {
         arc.q_c_max_rad = Some(hi);
         let config = ChainConfig {
             upper: Some(arc),
-            ..self.chain_config
+            ..self.control.chain_config
         };
-        match self.chain.retune(&config) {
-            Ok(()) => self.chain_config = config,
+        match self.control.chain.retune(&config) {
+            Ok(()) => self.control.chain_config = config,
             Err(e) => self.error(
                 now,
                 format!(
@@ -303,7 +308,7 @@ impl SessionCore {
         what: &str,
         io: &mut dyn Io,
     ) {
-        self.servo_gains = servo;
+        self.control.servo_gains = servo;
         self.record_gain_change(now, "device_servo", &servo, io);
         self.event(now, EventKind::Gains, what.to_string(), io);
     }
@@ -335,18 +340,18 @@ impl SessionCore {
         reply: &mut Option<Reply>,
         io: &mut dyn Io,
     ) -> Result<(), CommandError> {
-        let max = self.limits.map_or(f64::INFINITY, |l| l.clutch_max_nm);
+        let max = self.link.limits.map_or(f64::INFINITY, |l| l.clutch_max_nm);
         if !torque_nm.is_finite() || torque_nm < 0.0 || torque_nm > max {
             return Err(CommandError::OutOfLimits(format!(
                 "the clutch torque {torque_nm} N·m is outside [0, {max}] N·m (the clutch's rating from the handshake): choose one inside"
             )));
         }
-        if !engaged && self.mode.is_torque() && self.drive_wanted() {
+        if !engaged && self.control.mode.is_torque() && self.drive_wanted() {
             return Err(CommandError::MustDisarm {
                 command: "release the clutch under torque loading",
             });
         }
-        self.clutch_wanted = Some((engaged, torque_nm));
+        self.rig.clutch_wanted = Some((engaged, torque_nm));
         if !self.is_linked() {
             // Applied at the next connect.
             return Ok(());
