@@ -399,20 +399,33 @@ impl Queued {
 /// The device core. See the crate docs.
 pub struct Device {
     cfg: DeviceConfig,
+    stats: DeviceStats,
+    now_us: u64,
+    /// Servo period, µs.
+    servo_period_us: u64,
+    servo: ServoLoops,
+    /// Servo period, s.
+    dt_s: f32,
+    /// What the board reports about its resets (sent with every handshake
+    /// reply).
+    board_health: BoardHealth,
+    host: HostLink,
+    drive: Drive,
+    motor: MotorLink,
+    sensors: Sensors,
+    telemetry: TelemetrySchedule,
+}
+
+/// The link to the host: its decoder, the transmit queue, the handshake, and
+/// the watchdog's and set points' sequence.
+struct HostLink {
     decoder: Decoder<HostFrame>,
     tx: [Option<Queued>; TX_QUEUE],
     tx_head: usize,
     tx_len: usize,
-    stats: DeviceStats,
-
-    now_us: u64,
     handshake_done: bool,
     /// Telemetry flows from the first handshake on.
     streaming: bool,
-    state: DriveState,
-    mode: DriveMode,
-    faults: u16,
-    status: u16,
     last_host_frame_us: u64,
     /// Servo ticks since the last host frame: the watchdog trips on this or
     /// on the clock, whichever says later, so a clock that stops or goes
@@ -420,21 +433,33 @@ pub struct Device {
     ticks_since_host_frame: u32,
     last_host_seq: Option<u32>,
     last_setpoint_seq: u32,
+}
+
+/// The drive: its state, mode, faults and status bits, the set point in force,
+/// and the clutch.
+struct Drive {
+    state: DriveState,
+    mode: DriveMode,
+    faults: u16,
+    status: u16,
     setpoint: SetPoint,
     /// When the last set point arrived (or the drive was enabled).
     last_setpoint_us: u64,
     /// Servo ticks since then (as for the watchdog).
     ticks_since_setpoint: u32,
-    /// Servo period, µs.
-    servo_period_us: u64,
     /// Motor angle held while the set point is stale.
     stale_hold_rad: f32,
     /// The motor PD's position command: follows the set point at no more
     /// than the velocity limit (None: start from the motor's angle).
     pd_ref_rad: Option<f32>,
+    torque_cmd_nm: f32,
+    clutch_engaged: bool,
+    clutch_torque_nm: f32,
+}
 
-    servo: ServoLoops,
-    shaft_obs: TrackingObserver,
+/// The motor over CAN: its settings, what it last reported, and the mode and
+/// zero frames in flight.
+struct MotorLink {
     motor_cfg: MotorConfig,
     /// The motor has answered since power-up.
     motor_seen: bool,
@@ -459,27 +484,27 @@ pub struct Device {
     motor_angle_rad: f32,
     motor_velocity_rad_s: f32,
     motor_torque_nm: f32,
+    /// Half an LSB of the motor's torque field.
+    t_half_lsb_nm: f32,
+}
+
+/// The shaft encoder's observer and the torque transducer's readings and tare.
+struct Sensors {
+    shaft_obs: TrackingObserver,
     shaft_angle_rad: f32,
     torque_raw_nm: f32,
     torque_saturated: bool,
     torque_filtered_raw_nm: f32,
     tare_nm: f32,
-    torque_cmd_nm: f32,
+}
 
+/// When telemetry goes out, and its sequence number.
+struct TelemetrySchedule {
     telemetry_period_us: u64,
     next_telemetry_us: u64,
-    /// Servo period, s.
-    dt_s: f32,
-    /// Half an LSB of the motor's torque field.
-    t_half_lsb_nm: f32,
     /// Start the telemetry grid at the next tick (after a handshake).
     telemetry_restart: bool,
     telemetry_seq: u32,
-    clutch_engaged: bool,
-    clutch_torque_nm: f32,
-    /// What the board reports about its resets (sent with every handshake
-    /// reply).
-    board_health: BoardHealth,
 }
 
 impl Device {
@@ -490,58 +515,68 @@ impl Device {
         cfg.validate()?;
         let dt = 1.0 / cfg.servo_rate_hz.max(1) as f32;
         Ok(Self {
-            decoder: Decoder::new(),
-            tx: [None; TX_QUEUE],
-            tx_head: 0,
-            tx_len: 0,
             stats: DeviceStats::default(),
             now_us: 0,
-            handshake_done: false,
-            streaming: false,
-            state: DriveState::Disabled,
-            mode: DriveMode::Torque,
-            faults: 0,
-            status: 0,
-            last_host_frame_us: 0,
-            ticks_since_host_frame: 0,
-            last_host_seq: None,
-            last_setpoint_seq: 0,
-            setpoint: SetPoint::Torque { torque_nm: 0.0 },
-            last_setpoint_us: 0,
-            ticks_since_setpoint: 0,
             servo_period_us: 1_000_000 / u64::from(cfg.servo_rate_hz.max(1)),
-            stale_hold_rad: 0.0,
-            pd_ref_rad: None,
             servo: ServoLoops::new(cfg.default_gains),
-            shaft_obs: TrackingObserver::new(cfg.velocity_observer_hz, dt),
-            motor_cfg: motor,
-            motor_seen: false,
-            ticks_since_reply: 0,
-            motor_mode: false,
-            exit_needed: false,
-            zero_requested: false,
-            zero_attempts: 0,
-            zero_verify_ticks: 0,
-            mode_wait: None,
-            sent: [Sent::Nothing; 2],
-            motor_angle_rad: 0.0,
-            motor_velocity_rad_s: 0.0,
-            motor_torque_nm: 0.0,
-            shaft_angle_rad: 0.0,
-            torque_raw_nm: 0.0,
-            torque_saturated: false,
-            torque_filtered_raw_nm: 0.0,
-            tare_nm: 0.0,
-            torque_cmd_nm: 0.0,
-            telemetry_period_us: period_us(cfg.telemetry_rate_hz),
             dt_s: dt,
-            t_half_lsb_nm: 0.5 * motor.limits.t_nm.lsb(loadrig_mit::TORQUE_BITS),
-            next_telemetry_us: 0,
-            telemetry_restart: false,
-            telemetry_seq: 0,
-            clutch_engaged: false,
-            clutch_torque_nm: 0.0,
             board_health: BoardHealth::POWER_ON,
+            host: HostLink {
+                decoder: Decoder::new(),
+                tx: [None; TX_QUEUE],
+                tx_head: 0,
+                tx_len: 0,
+                handshake_done: false,
+                streaming: false,
+                last_host_frame_us: 0,
+                ticks_since_host_frame: 0,
+                last_host_seq: None,
+                last_setpoint_seq: 0,
+            },
+            drive: Drive {
+                state: DriveState::Disabled,
+                mode: DriveMode::Torque,
+                faults: 0,
+                status: 0,
+                setpoint: SetPoint::Torque { torque_nm: 0.0 },
+                last_setpoint_us: 0,
+                ticks_since_setpoint: 0,
+                stale_hold_rad: 0.0,
+                pd_ref_rad: None,
+                torque_cmd_nm: 0.0,
+                clutch_engaged: false,
+                clutch_torque_nm: 0.0,
+            },
+            motor: MotorLink {
+                motor_cfg: motor,
+                motor_seen: false,
+                ticks_since_reply: 0,
+                motor_mode: false,
+                exit_needed: false,
+                zero_requested: false,
+                zero_attempts: 0,
+                zero_verify_ticks: 0,
+                mode_wait: None,
+                sent: [Sent::Nothing; 2],
+                motor_angle_rad: 0.0,
+                motor_velocity_rad_s: 0.0,
+                motor_torque_nm: 0.0,
+                t_half_lsb_nm: 0.5 * motor.limits.t_nm.lsb(loadrig_mit::TORQUE_BITS),
+            },
+            sensors: Sensors {
+                shaft_obs: TrackingObserver::new(cfg.velocity_observer_hz, dt),
+                shaft_angle_rad: 0.0,
+                torque_raw_nm: 0.0,
+                torque_saturated: false,
+                torque_filtered_raw_nm: 0.0,
+                tare_nm: 0.0,
+            },
+            telemetry: TelemetrySchedule {
+                telemetry_period_us: period_us(cfg.telemetry_rate_hz),
+                next_telemetry_us: 0,
+                telemetry_restart: false,
+                telemetry_seq: 0,
+            },
             cfg,
         })
     }
@@ -553,23 +588,23 @@ impl Device {
 
     /// State of the drive now.
     pub fn state(&self) -> DriveState {
-        self.state
+        self.drive.state
     }
 
     /// Drive mode the set points are taken in.
     pub fn mode(&self) -> DriveMode {
-        self.mode
+        self.drive.mode
     }
 
     /// Faults latched now, one bit per [`fault`] flag.
     pub fn faults(&self) -> u16 {
-        self.faults
+        self.drive.faults
     }
 
     /// Counters since creation, the host decoder's included.
     pub fn stats(&self) -> DeviceStats {
         DeviceStats {
-            rx: *self.decoder.stats(),
+            rx: *self.host.decoder.stats(),
             ..self.stats
         }
     }
@@ -577,7 +612,7 @@ impl Device {
     /// The capabilities reported in the handshake.
     pub fn capabilities(&self) -> Capabilities {
         Capabilities {
-            telemetry_rate_hz: (1_000_000 / self.telemetry_period_us.max(1)) as u16,
+            telemetry_rate_hz: (1_000_000 / self.telemetry.telemetry_period_us.max(1)) as u16,
             max_telemetry_rate_hz: self.cfg.max_telemetry_rate_hz,
             servo_rate_hz: self.cfg.servo_rate_hz,
             watchdog_ms: self.cfg.watchdog_ms,
@@ -595,7 +630,7 @@ impl Device {
     pub fn receive(&mut self, now_us: u64, bytes: &[u8]) {
         self.advance_clock(now_us);
         let mut rest = bytes;
-        while let Some(result) = self.decoder.pull(&mut rest) {
+        while let Some(result) = self.host.decoder.pull(&mut rest) {
             if let Ok(frame) = result {
                 self.handle(frame);
             }
@@ -604,7 +639,7 @@ impl Device {
 
     /// The motor's configuration.
     pub fn motor_config(&self) -> &MotorConfig {
-        &self.motor_cfg
+        &self.motor.motor_cfg
     }
 
     /// The board's reset cause and counters, for the next handshake replies
@@ -617,21 +652,21 @@ impl Device {
     /// returned (bus busy, off or not running): no reply will answer it.
     /// Called before the next tick.
     pub fn motor_frame_not_sent(&mut self) {
-        self.sent[0] = Sent::Nothing;
+        self.motor.sent[0] = Sent::Nothing;
     }
 
     /// The driver is in motor mode: the motor answered an enter frame and no
     /// exit frame since (what `status::MOTOR_MODE` reports).
     pub fn motor_mode(&self) -> bool {
-        self.motor_mode
+        self.motor.motor_mode
     }
 
     /// One servo tick at `now_us` with fresh readings; returns what to apply.
     pub fn tick(&mut self, now_us: u64, inputs: &Inputs) -> Outputs {
         let dt_s = self.dt_s;
         self.advance_clock(now_us);
-        self.ticks_since_host_frame = self.ticks_since_host_frame.saturating_add(1);
-        self.ticks_since_setpoint = self.ticks_since_setpoint.saturating_add(1);
+        self.host.ticks_since_host_frame = self.host.ticks_since_host_frame.saturating_add(1);
+        self.drive.ticks_since_setpoint = self.drive.ticks_since_setpoint.saturating_add(1);
         let finite = inputs.shaft_angle_rad.is_finite()
             && inputs.torque_raw_nm.is_finite()
             && inputs.motor.is_none_or(|m| {
@@ -645,39 +680,40 @@ impl Device {
             self.raise(fault::NOT_FINITE);
         }
         // A reply this tick answers the frame of two ticks ago.
-        let answered = match (inputs.motor, self.sent[1]) {
+        let answered = match (inputs.motor, self.motor.sent[1]) {
             (Some(_), Sent::Mode(f)) => Some(f),
             _ => None,
         };
         match inputs.motor.filter(|_| finite) {
             Some(m) => {
-                self.motor_seen = true;
-                self.ticks_since_reply = 0;
+                self.motor.motor_seen = true;
+                self.motor.ticks_since_reply = 0;
                 self.stats.motor_replies += 1;
-                self.motor_angle_rad = m.angle_rad;
-                self.motor_velocity_rad_s = m.velocity_rad_s;
-                self.motor_torque_nm = m.torque_nm;
+                self.motor.motor_angle_rad = m.angle_rad;
+                self.motor.motor_velocity_rad_s = m.velocity_rad_s;
+                self.motor.motor_torque_nm = m.torque_nm;
             }
             None => {
-                self.ticks_since_reply = self.ticks_since_reply.saturating_add(1);
+                self.motor.ticks_since_reply = self.motor.ticks_since_reply.saturating_add(1);
                 self.stats.motor_reply_misses += 1;
             }
         }
-        self.torque_saturated = inputs.torque_saturated;
+        self.sensors.torque_saturated = inputs.torque_saturated;
         if finite {
-            self.shaft_angle_rad = inputs.shaft_angle_rad;
-            self.torque_raw_nm = inputs.torque_raw_nm;
+            self.sensors.shaft_angle_rad = inputs.shaft_angle_rad;
+            self.sensors.torque_raw_nm = inputs.torque_raw_nm;
             // ~10 ms low-pass of the raw torque, used by the tare.
             let a = (dt_s / 0.01).min(1.0);
-            self.torque_filtered_raw_nm += a * (inputs.torque_raw_nm - self.torque_filtered_raw_nm);
-            self.shaft_obs.update(inputs.shaft_angle_rad, dt_s);
+            self.sensors.torque_filtered_raw_nm +=
+                a * (inputs.torque_raw_nm - self.sensors.torque_filtered_raw_nm);
+            self.sensors.shaft_obs.update(inputs.shaft_angle_rad, dt_s);
         }
 
         if self.motor_silent() {
             self.raise(fault::MOTOR_COMM);
         }
         self.check_watchdog();
-        self.check_limits(self.motor_velocity_rad_s);
+        self.check_limits(self.motor.motor_velocity_rad_s);
 
         self.confirm(answered, inputs.motor.is_some() && finite);
         let mut request = self.motor_request(dt_s);
@@ -687,8 +723,8 @@ impl Device {
                 // Not finite: never send it; leave motor mode instead.
                 self.raise(fault::NOT_FINITE);
                 request = MotorRequest::ExitMotorMode;
-                self.exit_needed = true;
-                self.mode_wait = Some((ModeFrame::Exit, 1));
+                self.motor.exit_needed = true;
+                self.motor.mode_wait = Some((ModeFrame::Exit, 1));
                 EXIT_MOTOR_MODE
             }
         };
@@ -698,36 +734,36 @@ impl Device {
             MotorRequest::ExitMotorMode => Sent::Mode(ModeFrame::Exit),
             MotorRequest::SetZero => Sent::Mode(ModeFrame::Zero),
         };
-        self.sent = [sent, self.sent[0]];
-        if self.motor_mode {
-            self.status |= status::MOTOR_MODE;
+        self.motor.sent = [sent, self.motor.sent[0]];
+        if self.motor.motor_mode {
+            self.drive.status |= status::MOTOR_MODE;
         } else {
-            self.status &= !status::MOTOR_MODE;
+            self.drive.status &= !status::MOTOR_MODE;
         }
 
-        if core::mem::take(&mut self.telemetry_restart) {
-            self.next_telemetry_us = self.now_us;
+        if core::mem::take(&mut self.telemetry.telemetry_restart) {
+            self.telemetry.next_telemetry_us = self.now_us;
         }
-        if self.streaming && self.now_us >= self.next_telemetry_us {
+        if self.host.streaming && self.now_us >= self.telemetry.next_telemetry_us {
             self.send_telemetry();
             // Keep the schedule on a fixed grid; skip missed slots.
-            self.next_telemetry_us += self.telemetry_period_us;
-            if self.next_telemetry_us <= self.now_us {
-                self.next_telemetry_us = self.now_us + self.telemetry_period_us;
+            self.telemetry.next_telemetry_us += self.telemetry.telemetry_period_us;
+            if self.telemetry.next_telemetry_us <= self.now_us {
+                self.telemetry.next_telemetry_us = self.now_us + self.telemetry.telemetry_period_us;
             }
         }
 
         let max = self.cfg.clutch_max_nm;
-        let clutch_duty = if self.clutch_engaged && max > 0.0 {
-            (self.clutch_torque_nm / max).clamp(0.0, 1.0)
+        let clutch_duty = if self.drive.clutch_engaged && max > 0.0 {
+            (self.drive.clutch_torque_nm / max).clamp(0.0, 1.0)
         } else {
             0.0
         };
         Outputs {
             motor: request,
             motor_frame: frame,
-            clutch_engaged: self.clutch_engaged,
-            clutch_torque_nm: self.clutch_torque_nm,
+            clutch_engaged: self.drive.clutch_engaged,
+            clutch_torque_nm: self.drive.clutch_torque_nm,
             clutch_duty,
         }
     }
@@ -737,36 +773,43 @@ impl Device {
     /// reply was taken).
     fn confirm(&mut self, answered: Option<ModeFrame>, fresh: bool) {
         match answered {
-            Some(ModeFrame::Enter) if self.state == DriveState::Enabled && !self.motor_mode => {
-                self.motor_mode = true;
+            Some(ModeFrame::Enter)
+                if self.drive.state == DriveState::Enabled && !self.motor.motor_mode =>
+            {
+                self.motor.motor_mode = true;
                 self.servo.reset();
-                self.pd_ref_rad = None;
+                self.drive.pd_ref_rad = None;
             }
             // Already in motor mode, or entered after the drive was
             // disabled (the exit cycle follows).
             Some(ModeFrame::Enter) => {}
             Some(ModeFrame::Exit) => {
-                self.motor_mode = false;
-                self.exit_needed = false;
+                self.motor.motor_mode = false;
+                self.motor.exit_needed = false;
             }
-            Some(ModeFrame::Zero) => self.zero_verify_ticks = MODE_ANSWER_TICKS,
+            Some(ModeFrame::Zero) => self.motor.zero_verify_ticks = MODE_ANSWER_TICKS,
             None => {}
         }
         if answered.is_some() {
-            self.mode_wait = None;
+            self.motor.mode_wait = None;
         }
-        if self.zero_verify_ticks > 0 {
+        if self.motor.zero_verify_ticks > 0 {
             // The reply to the set-zero frame itself may still carry the old
             // angle (the reference driver packs it before its loop re-reads
             // the encoder): the next reply counts too.
-            let lsb = self.motor_cfg.limits.p_rad.lsb(loadrig_mit::POSITION_BITS);
-            let tolerance_rad = ZERO_TOLERANCE_LSB * lsb / self.motor_cfg.gear;
-            if fresh && libm::fabsf(self.motor_angle_rad) <= tolerance_rad {
-                self.zero_requested = false;
-                self.zero_attempts = 0;
-                self.zero_verify_ticks = 0;
+            let lsb = self
+                .motor
+                .motor_cfg
+                .limits
+                .p_rad
+                .lsb(loadrig_mit::POSITION_BITS);
+            let tolerance_rad = ZERO_TOLERANCE_LSB * lsb / self.motor.motor_cfg.gear;
+            if fresh && libm::fabsf(self.motor.motor_angle_rad) <= tolerance_rad {
+                self.motor.zero_requested = false;
+                self.motor.zero_attempts = 0;
+                self.motor.zero_verify_ticks = 0;
             } else {
-                self.zero_verify_ticks -= 1;
+                self.motor.zero_verify_ticks -= 1;
             }
         }
     }
@@ -776,9 +819,9 @@ impl Device {
     /// or not the driver is in motor mode. Sent again once its reply is
     /// overdue ([`MODE_ANSWER_TICKS`]).
     fn mode_frame(&mut self, frame: ModeFrame) -> MotorRequest {
-        match self.mode_wait {
+        match self.motor.mode_wait {
             Some((f, ticks)) if f == frame && ticks < MODE_ANSWER_TICKS => {
-                self.mode_wait = Some((f, ticks + 1));
+                self.motor.mode_wait = Some((f, ticks + 1));
                 return MotorRequest::Command(Command::ZERO_TORQUE);
             }
             Some((f, _)) if f == frame => {
@@ -786,15 +829,15 @@ impl Device {
             }
             _ => {}
         }
-        self.mode_wait = Some((frame, 1));
+        self.motor.mode_wait = Some((frame, 1));
         match frame {
             ModeFrame::Enter => {
-                self.exit_needed = true;
+                self.motor.exit_needed = true;
                 MotorRequest::EnterMotorMode
             }
             ModeFrame::Exit => MotorRequest::ExitMotorMode,
             ModeFrame::Zero => {
-                self.zero_attempts += 1;
+                self.motor.zero_attempts += 1;
                 MotorRequest::SetZero
             }
         }
@@ -804,16 +847,16 @@ impl Device {
     /// carries one exchange per command period. Mode frames are repeated
     /// until the motor's replies confirm them ([`Device::confirm`]).
     fn motor_request(&mut self, dt_s: f32) -> MotorRequest {
-        let enabled = self.state == DriveState::Enabled;
+        let enabled = self.drive.state == DriveState::Enabled;
         if !enabled {
-            self.torque_cmd_nm = 0.0;
-            if self.exit_needed {
+            self.drive.torque_cmd_nm = 0.0;
+            if self.motor.exit_needed {
                 return self.mode_frame(ModeFrame::Exit);
             }
-            if self.zero_requested && self.zero_verify_ticks == 0 {
-                if self.zero_attempts >= ZERO_ATTEMPTS {
-                    self.zero_requested = false;
-                    self.zero_attempts = 0;
+            if self.motor.zero_requested && self.motor.zero_verify_ticks == 0 {
+                if self.motor.zero_attempts >= ZERO_ATTEMPTS {
+                    self.motor.zero_requested = false;
+                    self.motor.zero_attempts = 0;
                     self.stats.zero_failures += 1;
                 } else {
                     return self.mode_frame(ModeFrame::Zero);
@@ -823,21 +866,21 @@ impl Device {
             // them: a zero-torque command keeps the motor's state fresh.
             return MotorRequest::Command(Command::ZERO_TORQUE);
         }
-        if !self.motor_mode {
+        if !self.motor.motor_mode {
             return self.mode_frame(ModeFrame::Enter);
         }
-        let out = self.servo_output(self.motor_velocity_rad_s, dt_s);
-        MotorRequest::Command(self.motor_cfg.command(out))
+        let out = self.servo_output(self.motor.motor_velocity_rad_s, dt_s);
+        MotorRequest::Command(self.motor.motor_cfg.command(out))
     }
 
     /// The motor has answered since power-up and not been silent for
     /// longer than its reply timeout.
     fn motor_online(&self) -> bool {
-        self.motor_seen && !self.motor_silent()
+        self.motor.motor_seen && !self.motor_silent()
     }
 
     fn motor_silent(&self) -> bool {
-        self.ticks_since_reply > u32::from(self.motor_cfg.reply_timeout_ticks)
+        self.motor.ticks_since_reply > u32::from(self.motor.motor_cfg.reply_timeout_ticks)
     }
 
     /// Pack `request`. For a command, the quantization residuals of the
@@ -856,7 +899,7 @@ impl Device {
             MotorRequest::ExitMotorMode => Some(EXIT_MOTOR_MODE),
             MotorRequest::SetZero => Some(SET_ZERO),
             MotorRequest::Command(c) => {
-                let lim = &self.motor_cfg.limits;
+                let lim = &self.motor.motor_cfg.limits;
                 let finite = c.p_des_rad.is_finite()
                     && c.v_des_rad_s.is_finite()
                     && c.kp_nm_per_rad.is_finite()
@@ -883,7 +926,7 @@ impl Device {
                     let v_q = uint_to_float(v, lim.v_rad_s, VELOCITY_BITS);
                     c.t_ff_nm += kd_q * (c.v_des_rad_s - v_q);
                 }
-                let half_lsb = self.t_half_lsb_nm;
+                let half_lsb = self.motor.t_half_lsb_nm;
                 if c.t_ff_nm + half_lsb < lim.t_nm.max {
                     c.t_ff_nm += half_lsb;
                 }
@@ -897,12 +940,12 @@ impl Device {
     }
     /// Encode the next queued message into `out`; returns the frame bytes.
     pub fn poll_transmit<'a>(&mut self, out: &'a mut [u8; MAX_FRAME_LEN]) -> Option<&'a [u8]> {
-        while self.tx_len > 0 {
-            let msg = self.tx[self.tx_head]
+        while self.host.tx_len > 0 {
+            let msg = self.host.tx[self.host.tx_head]
                 .take()
                 .map(|q| q.message(self.board_health));
-            self.tx_head = (self.tx_head + 1) % TX_QUEUE;
-            self.tx_len -= 1;
+            self.host.tx_head = (self.host.tx_head + 1) % TX_QUEUE;
+            self.host.tx_len -= 1;
             if let Some(msg) = msg {
                 // Every DeviceMsg fits MAX_PAYLOAD_LEN (a proto test checks
                 // the worst case), so encoding cannot fail here.
@@ -920,13 +963,13 @@ impl Device {
     }
 
     fn queue(&mut self, msg: DeviceMsg) {
-        if self.tx_len == TX_QUEUE {
+        if self.host.tx_len == TX_QUEUE {
             self.stats.tx_dropped += 1;
             return;
         }
-        let idx = (self.tx_head + self.tx_len) % TX_QUEUE;
-        self.tx[idx] = Some(Queued::of(msg));
-        self.tx_len += 1;
+        let idx = (self.host.tx_head + self.host.tx_len) % TX_QUEUE;
+        self.host.tx[idx] = Some(Queued::of(msg));
+        self.host.tx_len += 1;
     }
 
     fn ack(&mut self, seq: u32) {
@@ -938,17 +981,17 @@ impl Device {
     }
 
     fn raise(&mut self, bits: u16) {
-        let new = bits & !self.faults;
+        let new = bits & !self.drive.faults;
         if new == 0 {
             return;
         }
-        self.faults |= bits;
-        if self.state == DriveState::Enabled || self.state == DriveState::Disabled {
-            self.state = DriveState::Fault;
+        self.drive.faults |= bits;
+        if self.drive.state == DriveState::Enabled || self.drive.state == DriveState::Disabled {
+            self.drive.state = DriveState::Fault;
         }
         self.queue(DeviceMsg::Fault {
             time_us: self.now_us,
-            faults: self.faults,
+            faults: self.drive.faults,
         });
     }
 
@@ -964,15 +1007,15 @@ impl Device {
     /// A frame from a host that has completed the handshake (only such a
     /// host feeds the watchdog).
     fn feed_watchdog(&mut self) {
-        self.last_host_frame_us = self.now_us;
-        self.ticks_since_host_frame = 0;
+        self.host.last_host_frame_us = self.now_us;
+        self.host.ticks_since_host_frame = 0;
     }
 
     /// A set point arrived (or the drive was enabled): the set-point
     /// timeout starts again.
     fn restart_setpoint_timer(&mut self) {
-        self.last_setpoint_us = self.now_us;
-        self.ticks_since_setpoint = 0;
+        self.drive.last_setpoint_us = self.now_us;
+        self.drive.ticks_since_setpoint = 0;
     }
 
     /// Time since `since_us`, or the servo ticks since then, whichever is
@@ -985,33 +1028,36 @@ impl Device {
 
     fn check_watchdog(&mut self) {
         let period_us = u64::from(self.cfg.watchdog_ms) * 1000;
-        if self.state == DriveState::Enabled
-            && self.elapsed_us(self.last_host_frame_us, self.ticks_since_host_frame) > period_us
+        if self.drive.state == DriveState::Enabled
+            && self.elapsed_us(
+                self.host.last_host_frame_us,
+                self.host.ticks_since_host_frame,
+            ) > period_us
         {
             self.stats.watchdog_trips += 1;
             self.raise(fault::WATCHDOG);
             // The host is presumed gone: it must handshake again before
             // commanding anything. Telemetry keeps flowing.
-            self.handshake_done = false;
-            self.status &= !status::HANDSHAKE_DONE;
+            self.host.handshake_done = false;
+            self.drive.status &= !status::HANDSHAKE_DONE;
         }
     }
 
     fn check_limits(&mut self, motor_vel_rad_s: f32) {
-        if self.state != DriveState::Enabled {
+        if self.drive.state != DriveState::Enabled {
             return;
         }
         // Each check is written "within the limit, else trip", so that a
         // NaN trips. The torque is checked raw and tared: the tare is
         // bounded, but the transducer's range is what the trip protects.
         let trip = self.cfg.torque_trip_nm;
-        let tared = self.torque_raw_nm - self.tare_nm;
-        let within = libm::fabsf(self.torque_raw_nm) <= trip && libm::fabsf(tared) <= trip;
-        if self.torque_saturated || !within {
+        let tared = self.sensors.torque_raw_nm - self.sensors.tare_nm;
+        let within = libm::fabsf(self.sensors.torque_raw_nm) <= trip && libm::fabsf(tared) <= trip;
+        if self.sensors.torque_saturated || !within {
             self.raise(fault::OVER_TORQUE);
         }
         let m = self.cfg.angle_trip_margin_rad;
-        let a = self.motor_angle_rad;
+        let a = self.motor.motor_angle_rad;
         if !(a >= self.cfg.angle_min_rad - m && a <= self.cfg.angle_max_rad + m) {
             self.raise(fault::ANGLE_LIMIT);
         }
@@ -1027,37 +1073,40 @@ impl Device {
         let vlim = self.cfg.velocity_limit_rad_s;
         let timeout_us = u64::from(self.cfg.setpoint_timeout_us);
         let stale = timeout_us > 0
-            && self.elapsed_us(self.last_setpoint_us, self.ticks_since_setpoint) > timeout_us
+            && self.elapsed_us(self.drive.last_setpoint_us, self.drive.ticks_since_setpoint)
+                > timeout_us
             && self.has(capability::SERVO_LOOPS);
         let command = if stale {
-            if self.status & status::SETPOINT_STALE == 0 {
+            if self.drive.status & status::SETPOINT_STALE == 0 {
                 // The host is late: hold where the motor is, taking over
                 // from the last command without a jump.
-                self.status |= status::SETPOINT_STALE;
+                self.drive.status |= status::SETPOINT_STALE;
                 self.stats.setpoint_timeouts += 1;
-                self.stale_hold_rad = self.motor_angle_rad;
-                if !matches!(self.setpoint, SetPoint::Position { .. }) {
-                    self.pd_ref_rad = None;
+                self.drive.stale_hold_rad = self.motor.motor_angle_rad;
+                if !matches!(self.drive.setpoint, SetPoint::Position { .. }) {
+                    self.drive.pd_ref_rad = None;
                 }
-                match self.setpoint {
+                match self.drive.setpoint {
                     SetPoint::Torque { torque_nm } => self.servo.preload(torque_nm, limit),
-                    SetPoint::Velocity { .. } => self.servo.preload(self.torque_cmd_nm, limit),
+                    SetPoint::Velocity { .. } => {
+                        self.servo.preload(self.drive.torque_cmd_nm, limit)
+                    }
                     SetPoint::Position { .. } => {}
                 }
             }
-            let hold_rad = match self.setpoint {
+            let hold_rad = match self.drive.setpoint {
                 SetPoint::Position { angle_rad, .. } => angle_rad,
-                _ => self.stale_hold_rad,
+                _ => self.drive.stale_hold_rad,
             };
             self.position_loop(hold_rad, 0.0, 0.0, motor_vel_rad_s, dt_s)
         } else {
-            if self.status & status::SETPOINT_STALE != 0 {
-                self.status &= !status::SETPOINT_STALE;
-                if !matches!(self.setpoint, SetPoint::Position { .. }) {
+            if self.drive.status & status::SETPOINT_STALE != 0 {
+                self.drive.status &= !status::SETPOINT_STALE;
+                if !matches!(self.drive.setpoint, SetPoint::Position { .. }) {
                     self.servo.reset();
                 }
             }
-            match self.setpoint {
+            match self.drive.setpoint {
                 SetPoint::Torque { torque_nm } => Command {
                     t_ff_nm: torque_nm.clamp(-limit, limit),
                     ..Command::ZERO_TORQUE
@@ -1095,8 +1144,8 @@ impl Device {
             }
         };
         // What the motor will apply, estimated on the reported state.
-        self.torque_cmd_nm = command.t_ff_nm
-            + command.kp_nm_per_rad * (command.p_des_rad - self.motor_angle_rad)
+        self.drive.torque_cmd_nm = command.t_ff_nm
+            + command.kp_nm_per_rad * (command.p_des_rad - self.motor.motor_angle_rad)
             + command.kd_nm_s_per_rad * (command.v_des_rad_s - motor_vel_rad_s);
         command
     }
@@ -1116,7 +1165,7 @@ impl Device {
             LowerLoop::Cascade => {
                 let v_ref = self
                     .servo
-                    .position(angle_ref_rad, velocity_ff_rad_s, self.motor_angle_rad)
+                    .position(angle_ref_rad, velocity_ff_rad_s, self.motor.motor_angle_rad)
                     .clamp(-vlim, vlim);
                 let t = self
                     .servo
@@ -1131,11 +1180,11 @@ impl Device {
                 // The driver's PD acts on the position error itself: a far
                 // target would accelerate the motor past the velocity
                 // limit. Approach it at no more than the limit instead.
-                let from = self.pd_ref_rad.unwrap_or(self.motor_angle_rad);
+                let from = self.drive.pd_ref_rad.unwrap_or(self.motor.motor_angle_rad);
                 let max_step = vlim * dt_s;
                 let step = (angle_ref_rad - from).clamp(-max_step, max_step);
                 let p_des_rad = from + step;
-                self.pd_ref_rad = Some(p_des_rad);
+                self.drive.pd_ref_rad = Some(p_des_rad);
                 let v_des_rad_s = if p_des_rad == angle_ref_rad {
                     velocity_ff_rad_s
                 } else {
@@ -1146,7 +1195,7 @@ impl Device {
                 // reported state) and stops where the torque saturates.
                 let v_ref = self
                     .servo
-                    .position(p_des_rad, v_des_rad_s, self.motor_angle_rad);
+                    .position(p_des_rad, v_des_rad_s, self.motor.motor_angle_rad);
                 self.servo
                     .velocity(v_ref, accel_ff_rad_s2, motor_vel_rad_s, limit, dt_s);
                 Command {
@@ -1163,13 +1212,14 @@ impl Device {
 
     /// The set point that holds the drive where it is in the present mode.
     fn holding_setpoint(&self) -> SetPoint {
-        match self.mode {
+        match self.drive.mode {
             DriveMode::Torque => SetPoint::Torque { torque_nm: 0.0 },
             DriveMode::Velocity => SetPoint::Velocity {
                 velocity_rad_s: 0.0,
             },
             DriveMode::Position => SetPoint::Position {
                 angle_rad: self
+                    .motor
                     .motor_angle_rad
                     .clamp(self.cfg.angle_min_rad, self.cfg.angle_max_rad),
                 velocity_rad_s: 0.0,
@@ -1214,15 +1264,15 @@ impl Device {
 
     fn handle(&mut self, frame: HostFrame) {
         let seq = frame.seq;
-        if self.handshake_done {
+        if self.host.handshake_done {
             self.feed_watchdog();
         }
-        if let Some(prev) = self.last_host_seq
+        if let Some(prev) = self.host.last_host_seq
             && seq != prev.wrapping_add(1)
         {
             self.stats.host_seq_gaps += 1;
         }
-        self.last_host_seq = Some(seq);
+        self.host.last_host_seq = Some(seq);
 
         match frame.msg {
             HostMsg::Hello { protocol_version } => {
@@ -1232,17 +1282,17 @@ impl Device {
                 // mean what we read in its commands): no commands, no
                 // telemetry, and a host that was connected is dropped.
                 let same = protocol_version == self.cfg.protocol_version;
-                self.handshake_done = same;
+                self.host.handshake_done = same;
                 if same {
-                    self.status |= status::HANDSHAKE_DONE;
+                    self.drive.status |= status::HANDSHAKE_DONE;
                     self.feed_watchdog();
-                    if !self.streaming {
-                        self.streaming = true;
-                        self.telemetry_restart = true;
+                    if !self.host.streaming {
+                        self.host.streaming = true;
+                        self.telemetry.telemetry_restart = true;
                     }
                 } else {
-                    self.status &= !status::HANDSHAKE_DONE;
-                    self.streaming = false;
+                    self.drive.status &= !status::HANDSHAKE_DONE;
+                    self.host.streaming = false;
                 }
                 let reply = HandshakeReply {
                     protocol_version: self.cfg.protocol_version,
@@ -1265,13 +1315,13 @@ impl Device {
                 return;
             }
             HostMsg::Disable => {
-                if self.state == DriveState::Enabled {
-                    self.state = DriveState::Disabled;
+                if self.drive.state == DriveState::Enabled {
+                    self.drive.state = DriveState::Disabled;
                 }
                 self.ack(seq);
                 return;
             }
-            _ if !self.handshake_done => {
+            _ if !self.host.handshake_done => {
                 self.reject(seq, RejectReason::NoHandshake);
                 return;
             }
@@ -1283,21 +1333,21 @@ impl Device {
             | HostMsg::Heartbeat { .. }
             | HostMsg::EStop
             | HostMsg::Disable => {}
-            HostMsg::Enable => match self.state {
+            HostMsg::Enable => match self.drive.state {
                 DriveState::Disabled if !self.motor_online() => {
                     self.reject(seq, RejectReason::MotorOffline)
                 }
                 DriveState::Disabled => {
-                    self.state = DriveState::Enabled;
+                    self.drive.state = DriveState::Enabled;
                     // A zero not confirmed by now is dropped: it must not
                     // run when this session ends.
-                    self.zero_requested = false;
-                    self.zero_attempts = 0;
-                    self.zero_verify_ticks = 0;
+                    self.motor.zero_requested = false;
+                    self.motor.zero_attempts = 0;
+                    self.motor.zero_verify_ticks = 0;
                     self.servo.reset();
-                    self.setpoint = self.holding_setpoint();
+                    self.drive.setpoint = self.holding_setpoint();
                     self.restart_setpoint_timer();
-                    self.status &= !status::SETPOINT_STALE;
+                    self.drive.status &= !status::SETPOINT_STALE;
                     self.ack(seq);
                 }
                 DriveState::Enabled => self.ack(seq),
@@ -1306,20 +1356,20 @@ impl Device {
                 }
             },
             HostMsg::ClearFault => {
-                self.faults = 0;
-                if self.state != DriveState::Enabled {
-                    self.state = DriveState::Disabled;
+                self.drive.faults = 0;
+                if self.drive.state != DriveState::Enabled {
+                    self.drive.state = DriveState::Disabled;
                 }
                 self.ack(seq);
             }
             HostMsg::SetDriveMode(mode) => {
                 if mode != DriveMode::Torque && !self.has(capability::SERVO_LOOPS) {
                     self.reject(seq, RejectReason::Unsupported);
-                } else if self.state == DriveState::Enabled {
+                } else if self.drive.state == DriveState::Enabled {
                     self.reject(seq, RejectReason::NotDisabled);
                 } else {
-                    self.mode = mode;
-                    self.setpoint = self.holding_setpoint();
+                    self.drive.mode = mode;
+                    self.drive.setpoint = self.holding_setpoint();
                     self.servo.reset();
                     self.ack(seq);
                 }
@@ -1327,19 +1377,19 @@ impl Device {
             HostMsg::SetPoint(sp) => {
                 if !sp.is_finite() {
                     self.reject(seq, RejectReason::NotFinite);
-                } else if sp.mode() != self.mode {
+                } else if sp.mode() != self.drive.mode {
                     self.reject(seq, RejectReason::WrongMode);
-                } else if self.state != DriveState::Enabled {
+                } else if self.drive.state != DriveState::Enabled {
                     self.reject(seq, RejectReason::NotEnabled);
                 } else {
                     let (sp, clamped) = self.clamp_setpoint(sp);
                     if clamped {
-                        self.status |= status::LIMIT_CLAMPED;
+                        self.drive.status |= status::LIMIT_CLAMPED;
                     } else {
-                        self.status &= !status::LIMIT_CLAMPED;
+                        self.drive.status &= !status::LIMIT_CLAMPED;
                     }
-                    self.setpoint = sp;
-                    self.last_setpoint_seq = seq;
+                    self.drive.setpoint = sp;
+                    self.host.last_setpoint_seq = seq;
                     self.restart_setpoint_timer();
                 }
             }
@@ -1365,27 +1415,28 @@ impl Device {
                 if rate_hz == 0 || rate_hz > self.cfg.max_telemetry_rate_hz {
                     self.reject(seq, RejectReason::OutOfRange);
                 } else {
-                    self.telemetry_period_us = period_us(rate_hz);
-                    self.next_telemetry_us = self.now_us + self.telemetry_period_us;
+                    self.telemetry.telemetry_period_us = period_us(rate_hz);
+                    self.telemetry.next_telemetry_us =
+                        self.now_us + self.telemetry.telemetry_period_us;
                     self.ack(seq);
                 }
             }
             HostMsg::ZeroMotor => {
-                if self.state == DriveState::Enabled {
+                if self.drive.state == DriveState::Enabled {
                     self.reject(seq, RejectReason::NotDisabled);
                 } else {
-                    self.zero_requested = true;
-                    self.zero_attempts = 0;
+                    self.motor.zero_requested = true;
+                    self.motor.zero_attempts = 0;
                     self.ack(seq);
                 }
             }
             HostMsg::TareTorque => {
                 if !self.has(capability::TORQUE_SENSOR) {
                     self.reject(seq, RejectReason::Unsupported);
-                } else if self.state == DriveState::Enabled {
+                } else if self.drive.state == DriveState::Enabled {
                     self.reject(seq, RejectReason::NotDisabled);
-                } else if libm::fabsf(self.torque_filtered_raw_nm) <= self.cfg.tare_max_nm {
-                    self.tare_nm = self.torque_filtered_raw_nm;
+                } else if libm::fabsf(self.sensors.torque_filtered_raw_nm) <= self.cfg.tare_max_nm {
+                    self.sensors.tare_nm = self.sensors.torque_filtered_raw_nm;
                     self.ack(seq);
                 } else {
                     // More than a zero offset (or NaN): a load on the shaft,
@@ -1401,12 +1452,12 @@ impl Device {
                 } else if !(0.0..=self.cfg.clutch_max_nm).contains(&torque_nm) {
                     self.reject(seq, RejectReason::OutOfRange);
                 } else {
-                    self.clutch_engaged = engaged;
-                    self.clutch_torque_nm = torque_nm;
+                    self.drive.clutch_engaged = engaged;
+                    self.drive.clutch_torque_nm = torque_nm;
                     if engaged {
-                        self.status |= status::CLUTCH_ENGAGED;
+                        self.drive.status |= status::CLUTCH_ENGAGED;
                     } else {
-                        self.status &= !status::CLUTCH_ENGAGED;
+                        self.drive.status &= !status::CLUTCH_ENGAGED;
                     }
                     self.ack(seq);
                 }
@@ -1415,13 +1466,13 @@ impl Device {
     }
 
     fn estop(&mut self, seq: u32) {
-        self.state = DriveState::EStop;
+        self.drive.state = DriveState::EStop;
         self.ack(seq);
-        if self.faults & fault::ESTOP == 0 {
-            self.faults |= fault::ESTOP;
+        if self.drive.faults & fault::ESTOP == 0 {
+            self.drive.faults |= fault::ESTOP;
             self.queue(DeviceMsg::Fault {
                 time_us: self.now_us,
-                faults: self.faults,
+                faults: self.drive.faults,
             });
         }
     }
@@ -1429,24 +1480,24 @@ impl Device {
     fn send_telemetry(&mut self) {
         let t = Telemetry {
             time_us: self.now_us,
-            seq: self.telemetry_seq,
-            motor_angle_rad: self.motor_angle_rad,
-            shaft_angle_rad: self.shaft_angle_rad,
-            motor_velocity_rad_s: self.motor_velocity_rad_s,
-            shaft_velocity_rad_s: self.shaft_obs.velocity_rad_s(),
-            torque_nm: self.torque_raw_nm - self.tare_nm,
+            seq: self.telemetry.telemetry_seq,
+            motor_angle_rad: self.motor.motor_angle_rad,
+            shaft_angle_rad: self.sensors.shaft_angle_rad,
+            motor_velocity_rad_s: self.motor.motor_velocity_rad_s,
+            shaft_velocity_rad_s: self.sensors.shaft_obs.velocity_rad_s(),
+            torque_nm: self.sensors.torque_raw_nm - self.sensors.tare_nm,
             current_a: if self.cfg.torque_constant_nm_per_a > 0.0 {
-                self.motor_torque_nm / self.cfg.torque_constant_nm_per_a
+                self.motor.motor_torque_nm / self.cfg.torque_constant_nm_per_a
             } else {
                 0.0
             },
-            state: self.state,
-            mode: self.mode,
-            faults: self.faults,
-            status: self.status,
-            last_setpoint_seq: self.last_setpoint_seq,
+            state: self.drive.state,
+            mode: self.drive.mode,
+            faults: self.drive.faults,
+            status: self.drive.status,
+            last_setpoint_seq: self.host.last_setpoint_seq,
         };
-        self.telemetry_seq = self.telemetry_seq.wrapping_add(1);
+        self.telemetry.telemetry_seq = self.telemetry.telemetry_seq.wrapping_add(1);
         self.stats.telemetry_sent += 1;
         self.queue(DeviceMsg::Telemetry(t));
     }
