@@ -15,6 +15,7 @@ mod report;
 mod reproduce;
 mod run;
 mod sim;
+mod test;
 mod tune;
 
 /// loadrig: control station for a position and torque loading test bench.
@@ -100,6 +101,12 @@ pub enum Command {
     /// again in lockstep on the simulated rig with other gains; prints both
     /// error tables and records the replay for review's overlay.
     Replay(replay::ReplayArgs),
+    /// Run a test plan (steps with limits, configs/plans) through the
+    /// session on --sim or --port: a line per step, the run recorded with
+    /// its /test marks, optionally a report (--report DIR). Exit 0 when
+    /// every step passed, 3 when a limit failed or the plan was aborted, 1
+    /// on an error, 130 on Ctrl-C.
+    Test(test::TestArgs),
 }
 
 /// A run stopped by the operator (Ctrl-C) after it shut down cleanly: the
@@ -110,11 +117,13 @@ pub enum Command {
 pub struct Interrupted(pub String);
 
 /// The exit code for the outcome of [`main`]: 0, 130 for [`Interrupted`],
-/// 1 for any other error (clap exits with 2 on bad arguments by itself).
+/// 3 for a test plan that failed ([`test::PlanFailed`]), 1 for any other
+/// error (clap exits with 2 on bad arguments by itself).
 pub fn exit_code(result: &anyhow::Result<()>) -> u8 {
     match result {
         Ok(()) => 0,
         Err(e) if e.downcast_ref::<Interrupted>().is_some() => 130,
+        Err(e) if e.downcast_ref::<test::PlanFailed>().is_some() => 3,
         Err(_) => 1,
     }
 }
@@ -139,5 +148,6 @@ pub fn main() -> anyhow::Result<()> {
         Some(Command::Relay(args)) => relay::run(args),
         Some(Command::Characterize(args)) => characterize::run(args),
         Some(Command::Replay(args)) => replay::run(args),
+        Some(Command::Test(args)) => test::run(args),
     }
 }

@@ -4,7 +4,8 @@
 //! built-in simulated rig unless told otherwise); the other subcommands are
 //! headless.
 //!
-//! Exit codes: 0 done, 1 failed, 2 bad arguments (clap), 130 stopped by
+//! Exit codes: 0 done, 1 failed, 2 bad arguments (clap), 3 a test plan
+//! failed (`loadrig test`), 130 stopped by
 //! Ctrl-C after a clean shutdown (`cli::Interrupted`).
 
 use std::process::ExitCode;

@@ -60,7 +60,7 @@ pub use reader::{AttachedFile, ChannelInfo, MAX_RECORD_BYTES, ReadStatus, Stampe
 pub use records::{
     ArcInternals, ChannelKind, Event, FoxgloveTime, GainChange, LinkStats, LogMessage, LowerLoop,
     ObserverState, OperatorCommand, Record, RecorderStats, Recording, SetPointSample, SimCan,
-    SimTruth, TelemetrySample, codes, log_level,
+    SimTruth, TelemetrySample, TestMark, codes, log_level,
 };
 pub use schema::{MESSAGE_ENCODING, SCHEMA_ENCODING};
 pub use writer::{

@@ -351,6 +351,27 @@ pub struct SimCan {
     pub data_hex: String,
 }
 
+/// One mark of a test plan's run (`/test`): the plan's start and end, and
+/// each step's start and end with its verdict and figures. Written by
+/// `loadrig test` (the `loadrig-plan` crate) beside the session's channels.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
+pub struct TestMark {
+    /// Session time of the mark, s.
+    #[serde(deserialize_with = "f64_or_nan")]
+    pub t_s: f64,
+    /// "plan_start", "step_start", "step_end" or "plan_end".
+    pub kind: String,
+    /// The step's position in the run, from 0 (0 for the plan's marks).
+    pub index: u32,
+    /// The step's name (the plan's name for the plan's marks).
+    pub name: String,
+    /// "pass", "fail" or "aborted" at an end; empty at a start.
+    pub verdict: String,
+    /// Everything else, a JSON object: the step's figures and limits at its
+    /// end, the plan's description at its start.
+    pub detail: serde_json::Value,
+}
+
 /// The recorder's own health (`/recorder`), written by the writer thread at
 /// most once a second and once more at finish. Not a [`Record`]: the
 /// station does not write these.
@@ -605,6 +626,8 @@ channels! {
     SimTruth(SimTruth) => sim_truth, "/sim/truth";
     /// `/sim/can`: every frame on the simulated rig's motor bus.
     SimCan(SimCan) => sim_can, "/sim/can";
+    /// `/test`: a test plan's marks (plan and step starts and ends).
+    Test(TestMark) => test, "/test";
 }
 
 /// Number of channels, the recorder's included.

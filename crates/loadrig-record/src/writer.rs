@@ -246,7 +246,7 @@ impl RecorderHandle {
         let record = record.into();
         let essential = matches!(
             record.channel(),
-            ChannelKind::Event | ChannelKind::Command | ChannelKind::Gains
+            ChannelKind::Event | ChannelKind::Command | ChannelKind::Gains | ChannelKind::Test
         );
         let routine_room = self.inner.capacity - self.inner.capacity / 4;
         if !essential && self.inner.shared.queued.load(Ordering::Relaxed) >= routine_room.max(1) {

@@ -68,6 +68,7 @@ fn every_channel_has_a_json_schema_naming_its_fields() {
             loadrig_record::Record::Gains(r) => serde_json::to_value(r),
             loadrig_record::Record::SimTruth(r) => serde_json::to_value(r),
             loadrig_record::Record::SimCan(r) => serde_json::to_value(r),
+            loadrig_record::Record::Test(r) => serde_json::to_value(r),
             other => panic!("a new record type: add it to one_of_each ({other:?})"),
         }
         .expect("json");

@@ -33,6 +33,13 @@ pub enum Command {
     NewRecording,
     /// Stop the session (sent by `Session::shutdown` and its drop).
     Shutdown,
+    /// Write one record from whoever drives the session (a test plan's
+    /// marks on `/test`) to the present recording, as given; refused when
+    /// nothing is being recorded.
+    Record(Box<loadrig_record::Record>),
+    /// Attach a file (a test plan as run) to the present recording; refused
+    /// when nothing is being recorded.
+    Attach(loadrig_record::FileAttachment),
     /// Fault injection, for tests of the device's watchdog: drop the link
     /// at once without a word to the device (no Disable), as a crashed
     /// station would. The device keeps running; nothing reconnects until
@@ -115,6 +122,8 @@ impl Command {
             Command::Disconnect => "disconnect",
             Command::NewRecording => "new_recording",
             Command::Shutdown => "shutdown",
+            Command::Record(_) => "record",
+            Command::Attach(_) => "attach",
             #[cfg(feature = "fault-injection")]
             Command::AbandonLink => "abandon_link",
             #[cfg(feature = "fault-injection")]

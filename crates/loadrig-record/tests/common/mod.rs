@@ -207,5 +207,14 @@ pub fn one_of_each() -> Vec<Record> {
         gains(0.001).into(),
         sim_truth(1).into(),
         sim_can(1).into(),
+        loadrig_record::TestMark {
+            t_s: 0.002,
+            kind: "step_end".into(),
+            index: 1,
+            name: "hold".into(),
+            verdict: "pass".into(),
+            detail: serde_json::json!({ "figures": { "rms_error": 0.1 } }),
+        }
+        .into(),
     ]
 }

@@ -464,7 +464,10 @@ impl Runtime {
         let Envelope { command, reply } = env;
         let mut reply = reply;
         let name = command.name();
-        if !matches!(command, Command::Core(_)) {
+        if !matches!(
+            command,
+            Command::Core(_) | Command::Record(_) | Command::Attach(_)
+        ) {
             let args = command.args();
             self.with_core(None, |core, now, io| {
                 core.record_command(now, name, args, io)
@@ -491,6 +494,22 @@ impl Runtime {
                 self.stop = true;
                 Ok(())
             }
+            Command::Record(record) => match &self.files.recorder {
+                Some(r) => r
+                    .try_record(*record)
+                    .map_err(|e| CommandError::Invalid(format!("cannot record: {e}"))),
+                None => Err(CommandError::Invalid(
+                    "nothing is being recorded: connect first".into(),
+                )),
+            },
+            Command::Attach(file) => match &self.files.recorder {
+                Some(r) => r
+                    .try_attach(file)
+                    .map_err(|e| CommandError::Invalid(format!("cannot attach: {e}"))),
+                None => Err(CommandError::Invalid(
+                    "nothing is being recorded: connect first".into(),
+                )),
+            },
             #[cfg(feature = "fault-injection")]
             Command::InjectPanic => panic!("fault injection: InjectPanic"),
         };
