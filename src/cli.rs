@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 pub use gui::GuiArgs;
 
 mod characterize;
+mod compare;
 mod cpu;
 mod gui;
 mod ports;
@@ -107,6 +108,10 @@ pub enum Command {
     /// every step passed, 3 when a limit failed or the plan was aborted, 1
     /// on an error, 130 on Ctrl-C.
     Test(test::TestArgs),
+    /// Compare two recordings: aligned on their steps (test plan runs) or
+    /// constant-target levels, each figure of both with its difference;
+    /// --plots DIR draws the overlays aligned on each step's start.
+    Compare(compare::CompareArgs),
 }
 
 /// A run stopped by the operator (Ctrl-C) after it shut down cleanly: the
@@ -149,5 +154,6 @@ pub fn main() -> anyhow::Result<()> {
         Some(Command::Characterize(args)) => characterize::run(args),
         Some(Command::Replay(args)) => replay::run(args),
         Some(Command::Test(args)) => test::run(args),
+        Some(Command::Compare(args)) => compare::run(args),
     }
 }

@@ -28,6 +28,11 @@ pub struct ReportArgs {
     /// Report on this quantity instead of the one the recording suggests.
     #[arg(long, value_enum)]
     pub mode: Option<ModeArg>,
+    /// A test plan's run (`loadrig test`): write its report (index.html,
+    /// summary.json, junit.xml) into this folder, rebuilt from the
+    /// recording alone, instead of the error table.
+    #[arg(long, value_name = "DIR")]
+    pub report: Option<PathBuf>,
 }
 
 /// `--mode`: what the segments are about.
@@ -40,6 +45,27 @@ pub enum ModeArg {
 }
 
 pub fn run(args: ReportArgs) -> anyhow::Result<()> {
+    if let Some(dir) = &args.report {
+        let run = loadrig_plan::report::read(&args.file)?;
+        let files = loadrig_plan::report::write(dir, &run, None)?;
+        if args.json {
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&loadrig_plan::report::summary_json(&run, None))?
+            );
+        }
+        eprintln!(
+            "plan {}: {}; report: {}",
+            run.result.plan,
+            run.result.verdict.name(),
+            files
+                .iter()
+                .map(|f| f.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        return Ok(());
+    }
     let options = ReportOptions {
         hold_s: args.hold_s,
         min_segment_s: args.min_segment_s,

@@ -189,6 +189,11 @@ fn series_of(data: &StepData, signal: Signal, source: Source) -> Option<Vec<(f64
             .map(|s| (s.t_s, s.value(signal)))
             .collect(),
     };
+    let mut s = s;
+    // The truth's session times are the frames' less the device's delay,
+    // so the jitter of the frames' arrival can put one a little before the
+    // one it follows: in time order for the metrics.
+    s.sort_by(|a, b| a.0.total_cmp(&b.0));
     (!s.is_empty()).then_some(s)
 }
 

@@ -26,6 +26,11 @@ pub struct LiveBench<'a> {
     live: Receiver<LiveSample>,
     events: Receiver<SessionEvent>,
     truth: Option<Receiver<Record>>,
+    /// Truth taken from the mirror and not handed out yet (newer than the
+    /// newest frame handed out).
+    truth_buf: std::collections::VecDeque<TruthSample>,
+    /// Session time of the newest truth sample seen.
+    truth_t_s: f64,
     now_s: f64,
     stop: Arc<AtomicBool>,
     problems: Vec<String>,
@@ -57,11 +62,36 @@ impl<'a> LiveBench<'a> {
             live,
             events,
             truth,
+            truth_buf: std::collections::VecDeque::new(),
+            truth_t_s: f64::NEG_INFINITY,
             now_s,
             stop,
             problems: Vec::new(),
             prompt,
             on_event,
+        }
+    }
+
+    /// Move the mirror's truth into the buffer.
+    fn pull_truth(&mut self) {
+        if let Some(rx) = &self.truth {
+            while let Ok(r) = rx.try_recv() {
+                if let Record::SimTruth(t) = r {
+                    self.truth_t_s = self.truth_t_s.max(t.t_s);
+                    self.truth_buf.push_back(TruthSample {
+                        t_s: t.t_s,
+                        angle_rad: t.shaft_angle_rad,
+                        torque_nm: t.transducer_torque_nm,
+                    });
+                }
+            }
+        }
+    }
+
+    /// Hand out the buffered truth up to `t_s`.
+    fn hand_truth(&mut self, t_s: f64, truth: &mut Vec<TruthSample>) {
+        while self.truth_buf.front().is_some_and(|s| s.t_s <= t_s) {
+            truth.extend(self.truth_buf.pop_front());
         }
     }
 
@@ -124,17 +154,8 @@ impl Bench for LiveBench<'_> {
                     return Err("the session's control thread stopped".into());
                 }
             }
-            if let Some(rx) = &self.truth {
-                while let Ok(r) = rx.try_recv() {
-                    if let Record::SimTruth(t) = r {
-                        truth.push(TruthSample {
-                            t_s: t.t_s,
-                            angle_rad: t.shaft_angle_rad,
-                            torque_nm: t.transducer_torque_nm,
-                        });
-                    }
-                }
-            }
+            self.pull_truth();
+            self.hand_truth(self.now_s, truth);
             self.take_events();
             if self.now_s >= end_s || self.stop.load(Ordering::SeqCst) {
                 return Ok(());
@@ -153,6 +174,24 @@ impl Bench for LiveBench<'_> {
 
     fn now_s(&self) -> f64 {
         self.now_s
+    }
+
+    fn catch_up(&mut self, truth: &mut Vec<TruthSample>) {
+        if self.truth.is_none() {
+            return;
+        }
+        // The truth comes through the recorder's writer thread, a little
+        // behind the frames: wait (at most a second) until it has passed
+        // the newest frame.
+        let deadline = Instant::now() + Duration::from_secs(1);
+        loop {
+            self.pull_truth();
+            if self.truth_t_s >= self.now_s || Instant::now() >= deadline {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        self.hand_truth(self.now_s, truth);
     }
 
     fn mark(&mut self, mark: TestMark) {

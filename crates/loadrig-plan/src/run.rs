@@ -27,6 +27,11 @@ pub trait Bench {
     ) -> Result<(), String>;
     /// Session time of the newest frame, s.
     fn now_s(&self) -> f64;
+    /// Append the truth up to the newest frame that has not come yet (the
+    /// live session's comes a little behind its frames).
+    fn catch_up(&mut self, truth: &mut Vec<TruthSample>) {
+        let _ = truth;
+    }
     /// Write a mark on `/test`.
     fn mark(&mut self, mark: TestMark);
     /// Attach a file to the recording.
@@ -296,6 +301,7 @@ impl Runner<'_> {
         });
         let mut data = StepData::default();
         let outcome = self.act(step, &mut data);
+        self.bench.catch_up(&mut data.truth);
         let t_end_s = self.bench.now_s();
         let (measure, failure, stop) = match outcome {
             Ok((m, failure)) => (m, failure, None),
