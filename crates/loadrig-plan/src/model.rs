@@ -694,7 +694,7 @@ impl Parser<'_> {
                     return Err(self.error(
                         def_at,
                         format!(
-                            "the profile is a {} profile but {} needs a {} profile: pick the other mode or another profile",
+                            "the profile is of {} but {} loads {}: pick the other mode or another profile",
                             q.name(),
                             mode.name(),
                             mode.quantity().name()
