@@ -17,7 +17,8 @@ const BIN: &str = env!("CARGO_BIN_EXE_loadrig");
 static LIVE: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn live_slot() -> std::sync::MutexGuard<'static, ()> {
-    LIVE.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    LIVE.lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 fn smoke_text() -> String {
@@ -80,7 +81,11 @@ fn the_smoke_plan_passes_and_its_report_is_rebuilt_from_the_recording() {
         }
     }
     // The true figures are there beside the measured ones (simulated rig).
-    assert!(steps[0]["figures"]["true.encoder.mean_error_deg"].as_f64().is_some());
+    assert!(
+        steps[0]["figures"]["true.encoder.mean_error_deg"]
+            .as_f64()
+            .is_some()
+    );
     assert!(stderr.contains("[1/7] to 30°"), "{stderr}");
 
     // The recording: one file, /test marks, the plan attached.
@@ -105,12 +110,19 @@ fn the_smoke_plan_passes_and_its_report_is_rebuilt_from_the_recording() {
         .arg(&rebuilt)
         .output()
         .expect("loadrig report");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     for name in ["index.html", "summary.json", "junit.xml"] {
         let written = std::fs::read(report_a.join(name)).expect("written");
         let again = std::fs::read(rebuilt.join(name)).expect("rebuilt");
         assert!(!written.is_empty());
-        assert!(written == again, "{name} differs between the run and the rebuild");
+        assert!(
+            written == again,
+            "{name} differs between the run and the rebuild"
+        );
     }
     let html = std::fs::read_to_string(report_a.join("index.html")).expect("html");
     assert_eq!(html.matches("<svg").count(), 4, "a plot per target step");
@@ -121,7 +133,12 @@ fn the_smoke_plan_passes_and_its_report_is_rebuilt_from_the_recording() {
     let (b, report_b) = (dir.join("b.mcap"), dir.join("report-b"));
     let golden = a.to_string_lossy().into_owned();
     let out = test_plan(&plan, &b, &report_b, &["--seed", "2", "--golden", &golden]);
-    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let json = json_of(&out);
     assert_eq!(json["golden"]["steps"].as_array().map(Vec::len), Some(7));
     let html = std::fs::read_to_string(report_b.join("index.html")).expect("html");
@@ -137,7 +154,11 @@ fn the_smoke_plan_passes_and_its_report_is_rebuilt_from_the_recording() {
         .arg(&plots)
         .output()
         .expect("loadrig compare");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let c = json_of(&out);
     assert_eq!(c["aligned_on"], "steps");
     let rows = c["rows"].as_array().expect("rows");
@@ -151,7 +172,10 @@ fn the_smoke_plan_passes_and_its_report_is_rebuilt_from_the_recording() {
         row["diff"].as_f64().expect("diff"),
     );
     assert!((d - (vb - va)).abs() < 1e-12);
-    assert!((va - 5.0).abs() < 0.25 && (vb - 5.0).abs() < 0.25, "{va} {vb}");
+    assert!(
+        (va - 5.0).abs() < 0.25 && (vb - 5.0).abs() < 0.25,
+        "{va} {vb}"
+    );
     let svgs = std::fs::read_dir(&plots).expect("plots").count();
     assert_eq!(svgs, 4);
 }
@@ -181,14 +205,20 @@ fn an_impossible_limit_fails_its_step_with_exit_code_3() {
         .filter_map(|s| s["name"].as_str())
         .collect();
     assert_eq!(failed, ["back to 0°"]);
-    assert!(stderr.contains("the plan failed at: back to 0°"), "{stderr}");
+    assert!(
+        stderr.contains("the plan failed at: back to 0°"),
+        "{stderr}"
+    );
     let junit = std::fs::read_to_string(report.join("junit.xml")).expect("junit");
     assert!(junit.contains("failures=\"1\""), "{junit}");
     let case = junit
         .split("<testcase ")
         .find(|c| c.starts_with("name=\"back to 0°\""))
         .expect("the step's test case");
-    assert!(case.contains("<failure message=\"encoder.rms_error_deg"), "{case}");
+    assert!(
+        case.contains("<failure message=\"encoder.rms_error_deg"),
+        "{case}"
+    );
 }
 
 /// Leaving the envelope (here its velocity) aborts the plan: exit 3, the
@@ -231,7 +261,9 @@ duration_s = 1.0
     let json = json_of(&out);
     assert_eq!(json["verdict"], "aborted");
     assert!(
-        json["reason"].as_str().is_some_and(|r| r.contains("envelope breached") && r.contains("velocity")),
+        json["reason"]
+            .as_str()
+            .is_some_and(|r| r.contains("envelope breached") && r.contains("velocity")),
         "{json:#}"
     );
     let steps = json["steps"].as_array().expect("steps");
@@ -243,7 +275,10 @@ duration_s = 1.0
     let last = rec.telemetry.last().expect("telemetry");
     assert_eq!(last.value.state, "Disabled", "the drive is off at the end");
     let end = rec.test.last().expect("marks");
-    assert_eq!((end.value.kind.as_str(), end.value.verdict.as_str()), ("plan_end", "aborted"));
+    assert_eq!(
+        (end.value.kind.as_str(), end.value.verdict.as_str()),
+        ("plan_end", "aborted")
+    );
     let disarm = rec.events.iter().find(|e| e.value.kind == "disarm");
     assert!(disarm.is_some_and(|d| d.value.t_s >= steps[0]["t_start_s"].as_f64().unwrap_or(0.0)));
 }
@@ -264,7 +299,8 @@ fn a_bad_plan_is_refused_with_its_line_before_anything_starts() {
     let out = test_plan(&plan, &record, &dir.join("report"), &[]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{stderr}");
-    let want = format!("bad.toml:{line}:8: unknown step kind \"tare-it\": write one of target, hold");
+    let want =
+        format!("bad.toml:{line}:8: unknown step kind \"tare-it\": write one of target, hold");
     assert!(stderr.contains(&want), "{stderr}");
     assert!(!record.exists(), "nothing was started");
 }
@@ -304,9 +340,15 @@ fn ctrl_c_mid_plan_stops_cleanly_with_exit_code_130() {
     assert_eq!(json["interrupted"], true);
     let steps = json["steps"].as_array().expect("steps");
     assert!((2..7).contains(&steps.len()), "{json:#}");
-    assert_eq!(steps.last().map(|s| &s["verdict"]), Some(&Value::from("aborted")));
+    assert_eq!(
+        steps.last().map(|s| &s["verdict"]),
+        Some(&Value::from("aborted"))
+    );
     assert!(report.join("junit.xml").exists());
     let rec = Recording::open(&record).expect("the recording reads");
     assert!(rec.is_complete(), "the recording was finished");
-    assert_eq!(rec.telemetry.last().map(|t| t.value.state.as_str()), Some("Disabled"));
+    assert_eq!(
+        rec.telemetry.last().map(|t| t.value.state.as_str()),
+        Some("Disabled")
+    );
 }

@@ -24,8 +24,13 @@ pub struct CompareArgs {
 }
 
 pub fn run(args: CompareArgs) -> anyhow::Result<()> {
-    let c = loadrig_plan::compare::compare_files(&args.a, &args.b)
-        .with_context(|| format!("cannot compare {} with {}", args.a.display(), args.b.display()))?;
+    let c = loadrig_plan::compare::compare_files(&args.a, &args.b).with_context(|| {
+        format!(
+            "cannot compare {} with {}",
+            args.a.display(),
+            args.b.display()
+        )
+    })?;
     if let Some(dir) = &args.plots {
         let files = loadrig_plan::compare::write_plots(dir, &c)?;
         eprintln!("{} overlays in {}", files.len(), dir.display());

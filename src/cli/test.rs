@@ -127,7 +127,8 @@ pub fn run(args: TestArgs) -> anyhow::Result<()> {
     };
     let golden = match &args.golden {
         Some(path) => Some(
-            report::read(path).with_context(|| format!("cannot use the golden run {}", path.display()))?,
+            report::read(path)
+                .with_context(|| format!("cannot use the golden run {}", path.display()))?,
         ),
         None => None,
     };
@@ -145,7 +146,9 @@ pub fn run(args: TestArgs) -> anyhow::Result<()> {
         if let Err(e) = ctrlc::set_handler(move || {
             stop.store(true, Ordering::SeqCst);
             if INTERRUPTS.fetch_add(1, Ordering::SeqCst) > 0 {
-                eprintln!("\nsecond Ctrl-C: exiting at once (the device's watchdog disables the drive)");
+                eprintln!(
+                    "\nsecond Ctrl-C: exiting at once (the device's watchdog disables the drive)"
+                );
                 std::process::exit(130);
             }
         }) {
@@ -176,8 +179,12 @@ pub fn run(args: TestArgs) -> anyhow::Result<()> {
         None
     };
     let mut session = Session::start(config).context("cannot start the session")?;
-    let events = session.take_events().context("the session's events are gone")?;
-    let live = session.take_live().context("the session's live samples are gone")?;
+    let events = session
+        .take_events()
+        .context("the session's events are gone")?;
+    let live = session
+        .take_live()
+        .context("the session's live samples are gone")?;
     eprintln!("recording to {}; connecting ...", path.display());
     session
         .request(Command::Connect(port), CONNECT_TIMEOUT)
@@ -201,7 +208,10 @@ pub fn run(args: TestArgs) -> anyhow::Result<()> {
                 && mode != session.snapshot().mode
             {
                 session
-                    .request(loadrig_session::CoreCommand::SetMode(mode), Duration::from_secs(3))
+                    .request(
+                        loadrig_session::CoreCommand::SetMode(mode),
+                        Duration::from_secs(3),
+                    )
                     .map_err(anyhow::Error::new)
                     .context("cannot set the plan's first mode")?;
             }
@@ -220,17 +230,31 @@ pub fn run(args: TestArgs) -> anyhow::Result<()> {
             Box::new(move |message: &str| ask(message, yes)),
             Box::new(|e| eprintln!("[{:>8.3} s] {}: {}", e.t_s, e.kind.as_str(), e.detail)),
         );
-        eprintln!("plan {} ({} steps) from {}", plan.name, total, plan.file_name());
+        eprintln!(
+            "plan {} ({} steps) from {}",
+            plan.name,
+            total,
+            plan.file_name()
+        );
         loadrig_plan::run::run(&plan, &mut bench, &mut |s| print_step(s, total))
     };
-    let report = session.shutdown().context("the session did not end cleanly")?;
+    let report = session
+        .shutdown()
+        .context("the session did not end cleanly")?;
     match report.recording {
         Some(Ok(_)) => {}
         Some(Err(e)) => bail!("the recording {} failed: {e}", path.display()),
         None => bail!("no recording was made"),
     }
-    let run = report::read(&path).with_context(|| format!("cannot read back {}", path.display()))?;
-    finish(&run, &result, golden.as_ref(), args.json, args.report.as_deref())
+    let run =
+        report::read(&path).with_context(|| format!("cannot read back {}", path.display()))?;
+    finish(
+        &run,
+        &result,
+        golden.as_ref(),
+        args.json,
+        args.report.as_deref(),
+    )
 }
 
 /// Print, write the report, and turn the verdict into the exit code.
@@ -253,17 +277,28 @@ fn finish(
         let files = report::write(dir, run, golden)?;
         eprintln!(
             "report: {}",
-            files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>().join(", ")
+            files
+                .iter()
+                .map(|f| f.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
         );
     }
     if json {
-        println!("{}", serde_json::to_string_pretty(&report::summary_json(run, golden))?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&report::summary_json(run, golden))?
+        );
     } else {
         println!(
             "Plan {}: {}{} ({} steps, recording {})",
             run.result.plan,
             run.result.verdict.name().to_uppercase(),
-            run.result.reason.as_ref().map(|r| format!(": {r}")).unwrap_or_default(),
+            run.result
+                .reason
+                .as_ref()
+                .map(|r| format!(": {r}"))
+                .unwrap_or_default(),
             run.result.steps.len(),
             run.recording
         );
@@ -302,9 +337,11 @@ fn count_steps(plan: &Plan) -> usize {
         steps
             .iter()
             .map(|s| match &s.action {
-                Action::Repeat { count, steps, drift } => {
-                    *count as usize * n(steps) + usize::from(drift.is_some())
-                }
+                Action::Repeat {
+                    count,
+                    steps,
+                    drift,
+                } => *count as usize * n(steps) + usize::from(drift.is_some()),
                 _ => 1,
             })
             .sum()
@@ -332,7 +369,10 @@ fn print_step(s: &StepResult, total: usize) {
         s.t_start_s,
         s.t_end_s,
         figures.join(", "),
-        s.reason.as_ref().map(|r| format!("  ({r})")).unwrap_or_default()
+        s.reason
+            .as_ref()
+            .map(|r| format!("  ({r})"))
+            .unwrap_or_default()
     );
 }
 

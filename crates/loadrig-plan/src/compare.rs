@@ -104,7 +104,12 @@ fn by_steps(a: &report::PlanRun, b: &report::PlanRun) -> Comparison {
         keys.sort();
         keys.dedup();
         for k in keys {
-            rows.push(row(&sa.name, k, sa.figures.get(k).copied(), sb.figures.get(k).copied()));
+            rows.push(row(
+                &sa.name,
+                k,
+                sa.figures.get(k).copied(),
+                sb.figures.get(k).copied(),
+            ));
         }
         if let (Some(Some(ta)), Some(Some(tb)), Some(p)) =
             (a.traces.get(i), b.traces.get(j), &sa.plot)
@@ -200,7 +205,11 @@ pub fn text(c: &Comparison) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "A: {}\nB: {}\naligned on {}", c.a, c.b, c.aligned_on);
     let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
-    let _ = writeln!(s, "{:<44} {:<34} {:>10} {:>10} {:>10}", "step", "figure", "A", "B", "B - A");
+    let _ = writeln!(
+        s,
+        "{:<44} {:<34} {:>10} {:>10} {:>10}",
+        "step", "figure", "A", "B", "B - A"
+    );
     for r in &c.rows {
         let _ = writeln!(
             s,
@@ -226,7 +235,10 @@ pub fn write_plots(dir: &Path, c: &Comparison) -> Result<Vec<std::path::PathBuf>
         let svg = report::svg_plot(
             &[(&o.a, "#1f5fbf", false), (&o.b, "#d62728", false)],
             None,
-            &format!("{}: A (blue) and B (red), {} against time from the step's start (s)", o.step, o.unit),
+            &format!(
+                "{}: A (blue) and B (red), {} against time from the step's start (s)",
+                o.step, o.unit
+            ),
         );
         let body = svg
             .trim_start_matches("<figure>")

@@ -132,7 +132,8 @@ pub fn figures(data: &StepData, measure: &Measure, controlled: Signal) -> BTreeM
                 let Some(series) = series_of(data, controlled, source) else {
                     continue;
                 };
-                let errors: Vec<(f64, f64)> = series.iter().map(|&(t, y)| (t, target - y)).collect();
+                let errors: Vec<(f64, f64)> =
+                    series.iter().map(|&(t, y)| (t, target - y)).collect();
                 window_figures(&mut out, &series, &errors, window, controlled, source, true);
                 let level = Level {
                     target,

@@ -101,8 +101,12 @@ impl<'a> LiveBench<'a> {
                 e.kind,
                 EventKind::Fault | EventKind::EStop | EventKind::LinkLoss
             ) {
-                self.problems
-                    .push(format!("{} at t = {:.3} s: {}", e.kind.as_str(), e.t_s, e.detail));
+                self.problems.push(format!(
+                    "{} at t = {:.3} s: {}",
+                    e.kind.as_str(),
+                    e.t_s,
+                    e.detail
+                ));
             }
             (self.on_event)(&e);
         }

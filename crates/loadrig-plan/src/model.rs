@@ -503,7 +503,7 @@ pub fn parse(text: &str, path: &Path, rig: &RigContext) -> Result<Plan, PlanErro
     };
     let raw: RawPlan = toml::from_str(text).map_err(|e| {
         let offset = e.span().map_or(0, |s| s.start);
-        p.error(offset, format!("{}", e.message().trim()))
+        p.error(offset, e.message().trim().to_string())
     })?;
     let envelope = Envelope {
         angle_min_rad: raw.envelope.angle_min_deg.to_radians(),
@@ -635,7 +635,10 @@ impl Parser<'_> {
                     (false, _, _) => {
                         return Err(self.error(
                             at,
-                            format!("a target step in {} needs angle_deg (and no torque_nm)", mode.name()),
+                            format!(
+                                "a target step in {} needs angle_deg (and no torque_nm)",
+                                mode.name()
+                            ),
                         ));
                     }
                     (true, _, _) => {
@@ -702,13 +705,18 @@ impl Parser<'_> {
                     ));
                 }
                 let limits = if mode.is_torque() {
-                    let m = envelope.torque_max_nm.min(self.rig.limits.torque_target_max_nm());
+                    let m = envelope
+                        .torque_max_nm
+                        .min(self.rig.limits.torque_target_max_nm());
                     ProfileLimits::torque(-m, m)
                 } else {
                     ProfileLimits::angle(envelope.angle_min_rad, envelope.angle_max_rad)
                 };
                 let start = definition.start_value.unwrap_or(0.0);
-                let profile = definition.build::<{ loadrig_control::profile::DEFAULT_PROFILE_CAPACITY }>(start, &limits);
+                let profile = definition
+                    .build::<{ loadrig_control::profile::DEFAULT_PROFILE_CAPACITY }>(
+                        start, &limits,
+                    );
                 if let Err(e) = profile {
                     return Err(self.error(
                         def_at,
@@ -779,7 +787,11 @@ impl Parser<'_> {
                             format!(
                                 "a settle step in {} needs {}",
                                 mode.name(),
-                                if mode.is_torque() { "band_nm" } else { "band_deg" }
+                                if mode.is_torque() {
+                                    "band_nm"
+                                } else {
+                                    "band_deg"
+                                }
                             ),
                         ));
                     }
@@ -803,10 +815,15 @@ impl Parser<'_> {
                 let count_at = raw.count.as_ref().map_or(at, |c| c.span().start);
                 let count = raw.count.as_ref().map_or(0, |c| *c.get_ref());
                 if count == 0 {
-                    return Err(self.error(count_at, "a repeat step needs count = N (N >= 1)".into()));
+                    return Err(
+                        self.error(count_at, "a repeat step needs count = N (N >= 1)".into())
+                    );
                 }
                 if raw.step.is_empty() {
-                    return Err(self.error(at, "a repeat step needs its block: [[step.step]] tables".into()));
+                    return Err(self.error(
+                        at,
+                        "a repeat step needs its block: [[step.step]] tables".into(),
+                    ));
                 }
                 let mut steps = Vec::new();
                 for (i, s) in raw.step.into_iter().enumerate() {
@@ -828,16 +845,27 @@ impl Parser<'_> {
                             ));
                         };
                         let figure = Figure::parse(&d.figure).ok_or_else(|| {
-                            self.error(d_at, format!("unknown figure {:?}: write one of {}", d.figure, figure_names()))
+                            self.error(
+                                d_at,
+                                format!(
+                                    "unknown figure {:?}: write one of {}",
+                                    d.figure,
+                                    figure_names()
+                                ),
+                            )
                         })?;
                         let signal = match d.signal.as_deref() {
                             None => None,
                             Some(s) => Some(parse_signal(s).ok_or_else(|| {
-                                self.error(d_at, format!("unknown signal {s:?}: write encoder or transducer"))
+                                self.error(
+                                    d_at,
+                                    format!("unknown signal {s:?}: write encoder or transducer"),
+                                )
                             })?),
                         };
                         let produced = produces(&target.action, self.mode);
-                        let signal = signal.unwrap_or_else(|| self.mode.map_or(Signal::Encoder, Signal::of_mode));
+                        let signal = signal
+                            .unwrap_or_else(|| self.mode.map_or(Signal::Encoder, Signal::of_mode));
                         if !produced.contains(&(figure, signal)) {
                             return Err(self.error(
                                 d_at,
@@ -873,13 +901,23 @@ impl Parser<'_> {
             let figure = Figure::parse(l.figure.get_ref()).ok_or_else(|| {
                 self.error(
                     l.figure.span().start,
-                    format!("unknown figure {:?}: write one of {}", l.figure.get_ref(), figure_names()),
+                    format!(
+                        "unknown figure {:?}: write one of {}",
+                        l.figure.get_ref(),
+                        figure_names()
+                    ),
                 )
             })?;
             let signal = match &l.signal {
                 None => self.mode.map_or(Signal::Encoder, Signal::of_mode),
                 Some(s) => parse_signal(s.get_ref()).ok_or_else(|| {
-                    self.error(s.span().start, format!("unknown signal {:?}: write encoder or transducer", s.get_ref()))
+                    self.error(
+                        s.span().start,
+                        format!(
+                            "unknown signal {:?}: write encoder or transducer",
+                            s.get_ref()
+                        ),
+                    )
                 })?,
             };
             let source = match &l.source {
@@ -914,7 +952,10 @@ impl Parser<'_> {
                 ));
             }
             if l.min.is_none() && l.max.is_none() {
-                return Err(self.error(l_at, "a limit needs min = ... or max = ... (or both)".into()));
+                return Err(self.error(
+                    l_at,
+                    "a limit needs min = ... or max = ... (or both)".into(),
+                ));
             }
             if [l.min, l.max].iter().flatten().any(|v| !v.is_finite()) {
                 return Err(self.error(l_at, "a limit's min and max must be finite numbers".into()));
@@ -943,7 +984,8 @@ impl Parser<'_> {
         let Some(m) = &raw.mode else {
             return Err(self.error(
                 at,
-                "this step needs mode = \"position-pd\", \"position-vspid\" or \"torque-arc\"".into(),
+                "this step needs mode = \"position-pd\", \"position-vspid\" or \"torque-arc\""
+                    .into(),
             ));
         };
         let mode = ControlMode::parse(m.get_ref(), raw.lower.as_deref())
@@ -969,7 +1011,9 @@ impl Parser<'_> {
         envelope: &Envelope,
     ) -> Result<(), PlanError> {
         if mode.is_torque() {
-            let max = envelope.torque_max_nm.min(self.rig.limits.torque_target_max_nm());
+            let max = envelope
+                .torque_max_nm
+                .min(self.rig.limits.torque_target_max_nm());
             if !(target.is_finite() && target.abs() <= max) {
                 return Err(self.error(
                     at,

@@ -198,7 +198,11 @@ pub fn summary_json(run: &PlanRun, golden: Option<&PlanRun>) -> serde_json::Valu
 
 /// Write `index.html`, `summary.json` and `junit.xml` into `dir`; the
 /// files written.
-pub fn write(dir: &Path, run: &PlanRun, golden: Option<&PlanRun>) -> Result<Vec<PathBuf>, ReportError> {
+pub fn write(
+    dir: &Path,
+    run: &PlanRun,
+    golden: Option<&PlanRun>,
+) -> Result<Vec<PathBuf>, ReportError> {
     std::fs::create_dir_all(dir).map_err(|source| ReportError::Write {
         path: dir.display().to_string(),
         source,
@@ -243,8 +247,16 @@ pub fn escape(s: &str) -> String {
 /// reason, aborted steps as errors.
 pub fn junit(run: &PlanRun) -> String {
     let r = &run.result;
-    let failures = r.steps.iter().filter(|s| s.verdict == Verdict::Fail).count();
-    let errors = r.steps.iter().filter(|s| s.verdict == Verdict::Aborted).count();
+    let failures = r
+        .steps
+        .iter()
+        .filter(|s| s.verdict == Verdict::Fail)
+        .count();
+    let errors = r
+        .steps
+        .iter()
+        .filter(|s| s.verdict == Verdict::Aborted)
+        .count();
     let time: f64 = r.steps.iter().map(|s| s.t_end_s - s.t_start_s).sum();
     let mut x = String::from("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n");
     let _ = writeln!(
@@ -270,10 +282,16 @@ pub fn junit(run: &PlanRun) -> String {
         match s.verdict {
             Verdict::Pass => x.push_str("/>\n"),
             Verdict::Fail => {
-                let _ = writeln!(x, ">\n      <failure message=\"{reason}\" type=\"limit\"/>\n    </testcase>");
+                let _ = writeln!(
+                    x,
+                    ">\n      <failure message=\"{reason}\" type=\"limit\"/>\n    </testcase>"
+                );
             }
             Verdict::Aborted => {
-                let _ = writeln!(x, ">\n      <error message=\"{reason}\" type=\"aborted\"/>\n    </testcase>");
+                let _ = writeln!(
+                    x,
+                    ">\n      <error message=\"{reason}\" type=\"aborted\"/>\n    </testcase>"
+                );
             }
         }
     }
@@ -315,7 +333,11 @@ pre{background:#f4f4f4;padding:1em;overflow:auto}svg{background:#fff;border:1px 
     if !run.description.is_empty() {
         let _ = writeln!(h, "<p>{}</p>", escape(&run.description));
     }
-    let _ = writeln!(h, "<p>Recording: <code>{}</code></p>", escape(&run.recording));
+    let _ = writeln!(
+        h,
+        "<p>Recording: <code>{}</code></p>",
+        escape(&run.recording)
+    );
     if let Some(reason) = &r.reason {
         let _ = writeln!(h, "<p class=\"aborted\">Aborted: {}</p>", escape(reason));
     }
@@ -386,11 +408,16 @@ pre{background:#f4f4f4;padding:1em;overflow:auto}svg{background:#fff;border:1px 
             verdict_class(s.verdict),
             s.verdict.name()
         );
-        let band = p.band.map(|[a, b, lo, hi]| [a - s.t_start_s, b - s.t_start_s, lo, hi]);
+        let band = p
+            .band
+            .map(|[a, b, lo, hi]| [a - s.t_start_s, b - s.t_start_s, lo, hi]);
         h.push_str(&svg_plot(
             &[(&t.measured, "#1f5fbf", false), (&t.target, "#444", true)],
             band,
-            &format!("{} ({unit}) against time from the step's start (s)", p.signal),
+            &format!(
+                "{} ({unit}) against time from the step's start (s)",
+                p.signal
+            ),
         ));
     }
     if let Some(text) = &run.plan_text {
@@ -409,19 +436,40 @@ fn bounds(min: Option<f64>, max: Option<f64>) -> String {
     }
 }
 
-/// An SVG line plot of `lines` (points, colour, dashed), with the limit
-/// band `[t0, t1, lo, hi]` shaded.
-pub fn svg_plot(lines: &[(&[(f64, f64)], &str, bool)], band: Option<[f64; 4]>, caption: &str) -> String {
+/// One line of a plot: its `(x, y)` points, its colour, dashed or not.
+pub type Line<'a> = (&'a [(f64, f64)], &'a str, bool);
+
+/// An SVG line plot of `lines`, with the limit band `[t0, t1, lo, hi]`
+/// shaded.
+pub fn svg_plot(
+    lines: &[Line<'_>],
+    band: Option<[f64; 4]>,
+    caption: &str,
+) -> String {
     let (w, hgt, m) = (640.0, 220.0, 48.0);
-    let mut xs = lines.iter().flat_map(|l| l.0.iter().map(|p| p.0)).collect::<Vec<_>>();
-    let mut ys = lines.iter().flat_map(|l| l.0.iter().map(|p| p.1)).collect::<Vec<_>>();
+    let mut xs = lines
+        .iter()
+        .flat_map(|l| l.0.iter().map(|p| p.0))
+        .collect::<Vec<_>>();
+    let mut ys = lines
+        .iter()
+        .flat_map(|l| l.0.iter().map(|p| p.1))
+        .collect::<Vec<_>>();
     if let Some([a, b, lo, hi]) = band {
         xs.extend([a, b]);
         ys.extend([lo, hi]);
     }
     let range = |v: &[f64]| {
-        let lo = v.iter().copied().filter(|x| x.is_finite()).fold(f64::INFINITY, f64::min);
-        let hi = v.iter().copied().filter(|x| x.is_finite()).fold(f64::NEG_INFINITY, f64::max);
+        let lo = v
+            .iter()
+            .copied()
+            .filter(|x| x.is_finite())
+            .fold(f64::INFINITY, f64::min);
+        let hi = v
+            .iter()
+            .copied()
+            .filter(|x| x.is_finite())
+            .fold(f64::NEG_INFINITY, f64::max);
         if !lo.is_finite() {
             (0.0, 1.0)
         } else if hi - lo < 1e-9 {
@@ -480,10 +528,18 @@ pub fn svg_plot(lines: &[(&[(f64, f64)], &str, bool)], band: Option<[f64; 4]>, c
         let _ = writeln!(
             s,
             "<polyline fill=\"none\" stroke=\"{colour}\" stroke-width=\"1.2\"{} points=\"{}\"/>",
-            if *dashed { " stroke-dasharray=\"5,3\"" } else { "" },
+            if *dashed {
+                " stroke-dasharray=\"5,3\""
+            } else {
+                ""
+            },
             pts.join(" ")
         );
     }
-    let _ = writeln!(s, "</svg><figcaption>{}</figcaption></figure>", escape(caption));
+    let _ = writeln!(
+        s,
+        "</svg><figcaption>{}</figcaption></figure>",
+        escape(caption)
+    );
     s
 }

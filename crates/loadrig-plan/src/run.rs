@@ -140,7 +140,8 @@ pub fn run(plan: &Plan, bench: &mut dyn Bench, on_step: &mut dyn FnMut(&StepResu
         target: None,
         on_step,
     };
-    r.bench.attach(&format!("plan {}", plan_file_name(plan)), &plan.text);
+    r.bench
+        .attach(&format!("plan {}", plan_file_name(plan)), &plan.text);
     let t0 = r.bench.now_s();
     r.bench.mark(TestMark {
         t_s: t0,
@@ -163,7 +164,9 @@ pub fn run(plan: &Plan, bench: &mut dyn Bench, on_step: &mut dyn FnMut(&StepResu
     });
     let (verdict, reason, interrupted) = match outcome {
         Err(Stop::Abort { reason, operator }) => (Verdict::Aborted, Some(reason), operator),
-        Ok(()) if r.results.iter().all(|s| s.verdict == Verdict::Pass) => (Verdict::Pass, None, false),
+        Ok(()) if r.results.iter().all(|s| s.verdict == Verdict::Pass) => {
+            (Verdict::Pass, None, false)
+        }
         Ok(()) => (Verdict::Fail, None, false),
     };
     let result = RunResult {
@@ -209,7 +212,12 @@ struct Runner<'a> {
 impl Runner<'_> {
     fn steps(&mut self, steps: &[Step], suffix: &str) -> Result<(), Stop> {
         for step in steps {
-            if let Action::Repeat { count, steps, drift } = &step.action {
+            if let Action::Repeat {
+                count,
+                steps,
+                drift,
+            } = &step.action
+            {
                 let first_index = self.results.len();
                 for i in 1..=*count {
                     self.steps(steps, &format!("{suffix} [{i}/{count}]"))?;
@@ -258,7 +266,10 @@ impl Runner<'_> {
         let index = self.results.len() as u32;
         let result = StepResult {
             index,
-            name: format!("{}{suffix}: drift of {} between the first and last of {count}", step.name, d.step),
+            name: format!(
+                "{}{suffix}: drift of {} between the first and last of {count}",
+                step.name, d.step
+            ),
             kind: "drift".into(),
             verdict: if pass { Verdict::Pass } else { Verdict::Fail },
             figures,
@@ -266,8 +277,14 @@ impl Runner<'_> {
             t_start_s: now,
             t_end_s: now,
             reason: (!pass).then(|| match drift {
-                Some(v) => format!("{} moved by {v:.4} between the first and the last time through (limit ±{})", d.key, d.max),
-                None => format!("{} was not produced by both the first and the last time through", d.key),
+                Some(v) => format!(
+                    "{} moved by {v:.4} between the first and the last time through (limit ±{})",
+                    d.key, d.max
+                ),
+                None => format!(
+                    "{} was not produced by both the first and the last time through",
+                    d.key
+                ),
             }),
             plot: None,
         };
@@ -324,11 +341,9 @@ impl Runner<'_> {
                     .iter()
                     .filter(|l| !l.pass)
                     .map(|l| match l.value {
-                        Some(v) => format!(
-                            "{} = {v:.4} is not {}",
-                            l.figure,
-                            describe(l.min, l.max)
-                        ),
+                        Some(v) => {
+                            format!("{} = {v:.4} is not {}", l.figure, describe(l.min, l.max))
+                        }
                         None => format!("{} was not measured", l.figure),
                     })
                     .collect();
@@ -665,7 +680,11 @@ impl Runner<'_> {
     /// How `s` leaves the plan's envelope, if it does.
     fn breach(&self, s: &Sample) -> Option<String> {
         let e = &self.plan.envelope;
-        if !(s.angle_rad >= e.angle_min_rad && s.angle_rad <= e.angle_max_rad) {
+        // "Within, else breached": a reading that is not a number breaches.
+        let angle_within = s.angle_rad >= e.angle_min_rad && s.angle_rad <= e.angle_max_rad;
+        let torque_within = s.torque_nm.abs() <= e.torque_max_nm;
+        let velocity_within = s.velocity_rad_s.abs() <= e.velocity_max_rad_s;
+        if !angle_within {
             return Some(format!(
                 "envelope breached at t = {:.3} s: the shaft angle {:.2}° left [{:.2}°, {:.2}°]",
                 s.t_s,
@@ -674,13 +693,13 @@ impl Runner<'_> {
                 e.angle_max_rad.to_degrees()
             ));
         }
-        if !(s.torque_nm.abs() <= e.torque_max_nm) {
+        if !torque_within {
             return Some(format!(
                 "envelope breached at t = {:.3} s: the torque {:.3} N·m is beyond ±{} N·m",
                 s.t_s, s.torque_nm, e.torque_max_nm
             ));
         }
-        if !(s.velocity_rad_s.abs() <= e.velocity_max_rad_s) {
+        if !velocity_within {
             return Some(format!(
                 "envelope breached at t = {:.3} s: the shaft velocity {:.1}°/s is beyond ±{:.1}°/s",
                 s.t_s,

@@ -40,8 +40,8 @@ fn line_of(text: &str, needle: &str) -> usize {
 
 fn refuse(body: &str, dir: &Path, has_truth: bool) -> (String, PlanError) {
     let text = format!("{HEAD}{body}");
-    let e = model::parse(&text, &dir.join("p.toml"), &rig(has_truth))
-        .expect_err("the plan is refused");
+    let e =
+        model::parse(&text, &dir.join("p.toml"), &rig(has_truth)).expect_err("the plan is refused");
     (text, e)
 }
 
@@ -56,7 +56,11 @@ mod bad_plans {
         assert_eq!(e.column, 8);
         assert!(e.message.contains("unknown step kind \"wiggle\""), "{e}");
         assert!(e.message.contains("target, hold, profile"), "{e}");
-        assert!(e.to_string().starts_with(&format!("{}:{}:8: ", dir.path().join("p.toml").display(), e.line)));
+        assert!(e.to_string().starts_with(&format!(
+            "{}:{}:8: ",
+            dir.path().join("p.toml").display(),
+            e.line
+        )));
     }
 
     #[test]
@@ -79,8 +83,15 @@ max = 0.5
 "#;
         let (text, e) = refuse(body, dir.path(), true);
         assert_eq!(e.line, line_of(&text, "settling_time"));
-        assert!(e.message.contains("a hold step does not produce settling_time on the encoder"), "{e}");
-        assert!(e.message.contains("it produces mean_error (encoder)"), "{e}");
+        assert!(
+            e.message
+                .contains("a hold step does not produce settling_time on the encoder"),
+            "{e}"
+        );
+        assert!(
+            e.message.contains("it produces mean_error (encoder)"),
+            "{e}"
+        );
         // And a clutch step produces nothing at all.
         let body = "\n[[step]]\nkind = \"clutch\"\ntorque_nm = 10.0\n[[step.limit]]\nfigure = \"mean\"\nmax = 1.0\n";
         let (text, e) = refuse(body, dir.path(), true);
@@ -89,7 +100,11 @@ max = 0.5
         // An error figure needs the target: not on the other sensor.
         let body = "\n[[step]]\nkind = \"target\"\nmode = \"position-pd\"\nangle_deg = 5.0\nduration_s = 1.0\n[[step.limit]]\nfigure = \"rms_error\"\nsignal = \"transducer\"\nmax = 1.0\n";
         let (_, e) = refuse(body, dir.path(), true);
-        assert!(e.message.contains("does not produce rms_error on the transducer"), "{e}");
+        assert!(
+            e.message
+                .contains("does not produce rms_error on the transducer"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -99,7 +114,10 @@ max = 0.5
         let (text, e) = refuse(body, dir.path(), true);
         assert_eq!(e.line, line_of(&text, "angle_deg = 120"));
         assert_eq!(e.column, 13);
-        assert!(e.message.contains("120.00° is outside [-90.00°, 90.00°]"), "{e}");
+        assert!(
+            e.message.contains("120.00° is outside [-90.00°, 90.00°]"),
+            "{e}"
+        );
         // An envelope wider than the rig.
         let text = HEAD.replace("angle_max_deg = 90.0", "angle_max_deg = 900.0")
             + "\n[[step]]\nkind = \"tare\"\n";
@@ -125,7 +143,8 @@ max = 0.5
     #[test]
     fn a_profile_that_does_not_load_is_refused() {
         let dir = tempfile::tempdir().expect("dir");
-        let body = "\n[[step]]\nkind = \"profile\"\nmode = \"position-pd\"\nfile = \"missing.toml\"\n";
+        let body =
+            "\n[[step]]\nkind = \"profile\"\nmode = \"position-pd\"\nfile = \"missing.toml\"\n";
         let (text, e) = refuse(body, dir.path(), true);
         assert_eq!(e.line, line_of(&text, "missing.toml"));
         assert!(e.message.contains("cannot read the profile file"), "{e}");
@@ -137,11 +156,18 @@ max = 0.5
         let body = "\n[[step]]\nkind = \"profile\"\nmode = \"position-pd\"\nfile = \"bad.toml\"\n";
         let (text, e) = refuse(body, dir.path(), true);
         assert_eq!(e.line, line_of(&text, "bad.toml"));
-        assert!(e.message.contains("the profile file") && e.message.contains("does not load"), "{e}");
+        assert!(
+            e.message.contains("the profile file") && e.message.contains("does not load"),
+            "{e}"
+        );
         // A torque profile in a position mode.
         let body = "\n[[step]]\nkind = \"profile\"\nmode = \"position-pd\"\n[step.profile]\nquantity = \"torque\"\nunit = \"N·m\"\n[[step.profile.segment]]\nkind = \"hold\"\nduration_s = 1.0\n";
         let (_, e) = refuse(body, dir.path(), true);
-        assert!(e.message.contains("the profile is of torque but position-pd loads angle"), "{e}");
+        assert!(
+            e.message
+                .contains("the profile is of torque but position-pd loads angle"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -156,7 +182,14 @@ max = 0.5
         let (text, e) = refuse(body, dir.path(), false);
         assert_eq!(e.line, line_of(&text, "source = \"true\""));
         assert!(e.message.contains("needs a simulated rig"), "{e}");
-        assert!(model::parse(&format!("{HEAD}{body}"), &dir.path().join("p.toml"), &rig(true)).is_ok());
+        assert!(
+            model::parse(
+                &format!("{HEAD}{body}"),
+                &dir.path().join("p.toml"),
+                &rig(true)
+            )
+            .is_ok()
+        );
     }
 
     #[test]
@@ -198,7 +231,7 @@ mod figures {
                     velocity_rad_s: 0.0,
                     torque_nm: match k {
                         ..1000 => 0.0,
-                        ..1500 => 9.0,
+                        1000..1500 => 9.0,
                         _ => 11.0,
                     },
                     target: Some(10.0),
@@ -225,7 +258,10 @@ mod figures {
         close(f.get("transducer.drift_nm"), 2.0);
         close(f.get("encoder.mean_deg"), 0.1f64.to_degrees());
         close(f.get("encoder.ripple_deg"), 0.0);
-        assert!(!f.contains_key("encoder.rms_error_deg"), "no target for the encoder");
+        assert!(
+            !f.contains_key("encoder.rms_error_deg"),
+            "no target for the encoder"
+        );
         assert!(!f.keys().any(|k| k.starts_with("true.")), "no truth given");
     }
 }
@@ -287,7 +323,8 @@ message = "Is the specimen mounted?"
         );
         let plan = model::parse(&text, &dir.path().join("live.toml"), &super::rig(true))
             .unwrap_or_else(|e| panic!("{e}"));
-        let mut config = SessionConfig::new(ControlMode::PositionPd, GainSets::shipped().expect("gains"));
+        let mut config =
+            SessionConfig::new(ControlMode::PositionPd, GainSets::shipped().expect("gains"));
         let file = dir.path().join("live.mcap");
         config.recording.path = Some(file.clone());
         config.recording.options.sync_to_disk = false;
@@ -336,11 +373,25 @@ message = "Is the specimen mounted?"
         for s in &result.steps[..4] {
             assert_eq!(s.verdict, Verdict::Pass, "{s:?}");
         }
-        assert!(result.steps[0].figures.contains_key("true.encoder.rms_error_deg"));
-        assert!(result.steps[3].figures.contains_key("drift.encoder.mean_deg"));
+        assert!(
+            result.steps[0]
+                .figures
+                .contains_key("true.encoder.rms_error_deg")
+        );
+        assert!(
+            result.steps[3]
+                .figures
+                .contains_key("drift.encoder.mean_deg")
+        );
         assert_eq!(result.verdict, Verdict::Aborted);
         assert!(result.interrupted);
-        assert!(result.reason.as_deref().is_some_and(|r| r.contains("declined")), "{result:?}");
+        assert!(
+            result
+                .reason
+                .as_deref()
+                .is_some_and(|r| r.contains("declined")),
+            "{result:?}"
+        );
         assert!(!snapshot.state.is_armed(), "the drive is off");
         assert!(!snapshot.clutch.engaged);
         // Everything is in the recording, and reads back the same.
