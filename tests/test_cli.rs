@@ -352,3 +352,37 @@ fn ctrl_c_mid_plan_stops_cleanly_with_exit_code_130() {
         Some("Disabled")
     );
 }
+
+/// The shipped acceptance and endurance plans pass on the simulated rig in
+/// lockstep (virtual time: seconds for a plan of half a minute), recorded
+/// like a live run; the endurance plan's drift check is its own step.
+#[test]
+fn the_acceptance_and_endurance_plans_pass_in_lockstep() {
+    let dir = common::tmp_dir("test_cli", "lockstep");
+    let plans = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/plans");
+    for (name, steps) in [("acceptance", 13), ("endurance", 29)] {
+        let record = dir.join(format!("{name}.mcap"));
+        let out = Command::new(BIN)
+            .arg("test")
+            .arg(plans.join(format!("{name}.toml")))
+            .args(["--lockstep", "--yes", "--json", "--record"])
+            .arg(&record)
+            .output()
+            .expect("loadrig runs");
+        assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+        let json = json_of(&out);
+        assert_eq!(json["verdict"], "pass", "{json:#}");
+        let got = json["steps"].as_array().expect("steps");
+        assert_eq!(got.len(), steps);
+        if name == "endurance" {
+            let drift = &got[27];
+            assert_eq!(drift["kind"], "drift");
+            let v = drift["figures"]["drift.transducer.mean_nm"].as_f64().expect("drift");
+            assert!(v.abs() <= 0.1, "{v}");
+        }
+        let rec = Recording::open(&record).expect("the recording reads");
+        assert!(rec.is_complete());
+        assert!(!rec.sim_truth.is_empty(), "the truth is recorded");
+        assert_eq!(rec.test.last().map(|m| m.value.verdict.as_str()), Some("pass"));
+    }
+}

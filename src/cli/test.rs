@@ -1,5 +1,6 @@
 //! `loadrig test PLAN.toml`: run a test plan through the session core on
-//! the built-in simulated rig (`--sim`) or a bench (`--port`), print a line
+//! the built-in simulated rig (`--sim`, in real time over a pty;
+//! `--lockstep`, in virtual time) or a bench (`--port`), print a line
 //! per step, record the run (one file, with `/test` and the plan attached)
 //! and optionally write its report. Exit codes: 0 every step passed, 3 a
 //! limit failed or the plan was aborted (envelope, fault), 1 an error, 130
@@ -20,11 +21,15 @@ use loadrig_session::{Command, ControlMode, Port, RigLimits, Session, SessionCon
 use loadrig_sim::{RigParams, SimConfig};
 
 #[derive(Debug, clap::Args)]
-#[command(group(clap::ArgGroup::new("device").required(true).args(["sim", "port"])))]
+#[command(group(clap::ArgGroup::new("device").required(true).args(["sim", "port", "lockstep"])))]
 pub struct TestArgs {
     /// The plan file (see configs/plans and docs/user-guide.md).
     #[arg(value_name = "PLAN.toml")]
     pub plan: PathBuf,
+    /// Run on the simulated rig in virtual time: the station's session core
+    /// against the rig through the real framing, as fast as it computes.
+    #[arg(long)]
+    pub lockstep: bool,
     /// Run on the built-in simulated rig, on a pseudo-terminal in real time.
     #[arg(long)]
     pub sim: bool,
@@ -114,7 +119,8 @@ pub fn run(args: TestArgs) -> anyhow::Result<()> {
     // On the simulated rig the plan is checked against the rig file's limits
     // before anything starts; on a bench against the handshake's, after the
     // connect and before anything moves.
-    let plan = if args.sim {
+    let simulated = args.sim || args.lockstep;
+    let plan = if simulated {
         Some(model::load(
             &args.plan,
             &RigContext {
@@ -133,7 +139,7 @@ pub fn run(args: TestArgs) -> anyhow::Result<()> {
         None => None,
     };
     let port = if args.sim {
-        loadrig_lab::builtin::simulated_port(sim_config, args.seed)
+        loadrig_lab::builtin::simulated_port(sim_config.clone(), args.seed)
     } else {
         Port::Serial {
             path: args.port.clone().unwrap_or_default(),
@@ -160,13 +166,42 @@ pub fn run(args: TestArgs) -> anyhow::Result<()> {
         .as_ref()
         .and_then(|p| first_mode(&p.steps))
         .unwrap_or(ControlMode::PositionPd);
-    let mut config = SessionConfig::new(start_mode, gains);
-    config.rig_config_toml = if args.sim { rig_text } else { String::new() };
     let log_dir = loadrig_session::dirs::recordings_dir(args.log_dir.as_deref());
     let path = match &args.record {
         Some(p) => p.clone(),
         None => loadrig_record::default_path(&log_dir, "test"),
     };
+    if args.lockstep {
+        let plan = plan.context("the plan was not loaded")?;
+        let total = count_steps(&plan);
+        let yes = args.yes;
+        let flag = stop.clone();
+        let mut bench = loadrig_plan::lockstep::LockstepBench::start(
+            &sim_config,
+            &rig_text,
+            args.seed,
+            start_mode,
+            gains,
+            &path,
+            Box::new(move |message: &str| ask(message, yes)),
+            Box::new(move || flag.load(Ordering::SeqCst)),
+        )?;
+        eprintln!(
+            "plan {} ({} steps) from {} in lockstep; recording to {}",
+            plan.name,
+            total,
+            plan.file_name(),
+            path.display()
+        );
+        let result = loadrig_plan::run::run(&plan, &mut bench, &mut |s| print_step(s, total));
+        bench
+            .finish()
+            .with_context(|| format!("the recording {} failed", path.display()))?;
+        let run = report::read(&path).with_context(|| format!("cannot read back {}", path.display()))?;
+        return finish(&run, &result, golden.as_ref(), args.json, args.report.as_deref());
+    }
+    let mut config = SessionConfig::new(start_mode, gains);
+    config.rig_config_toml = if args.sim { rig_text } else { String::new() };
     config.recording.log_dir = log_dir;
     // One file for the whole plan, whatever modes it changes between.
     config.recording.path = Some(path.clone());

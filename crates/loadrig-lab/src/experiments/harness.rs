@@ -208,6 +208,12 @@ impl LockstepHost {
         })
     }
 
+    /// Every message of the last [`LockstepHost::next_telemetry`], in
+    /// order (the acknowledgements a session core waits for among them).
+    pub fn messages(&self) -> &[DeviceMsg] {
+        &self.inbox
+    }
+
     /// The device's last handshake reply.
     pub fn handshake_reply(&self) -> Option<&loadrig_proto::HandshakeReply> {
         self.handshake_reply.as_ref()
