@@ -369,7 +369,12 @@ fn the_acceptance_and_endurance_plans_pass_in_lockstep() {
             .arg(&record)
             .output()
             .expect("loadrig runs");
-        assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+        assert_eq!(
+            out.status.code(),
+            Some(0),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let json = json_of(&out);
         assert_eq!(json["verdict"], "pass", "{json:#}");
         let got = json["steps"].as_array().expect("steps");
@@ -377,12 +382,17 @@ fn the_acceptance_and_endurance_plans_pass_in_lockstep() {
         if name == "endurance" {
             let drift = &got[27];
             assert_eq!(drift["kind"], "drift");
-            let v = drift["figures"]["drift.transducer.mean_nm"].as_f64().expect("drift");
+            let v = drift["figures"]["drift.transducer.mean_nm"]
+                .as_f64()
+                .expect("drift");
             assert!(v.abs() <= 0.1, "{v}");
         }
         let rec = Recording::open(&record).expect("the recording reads");
         assert!(rec.is_complete());
         assert!(!rec.sim_truth.is_empty(), "the truth is recorded");
-        assert_eq!(rec.test.last().map(|m| m.value.verdict.as_str()), Some("pass"));
+        assert_eq!(
+            rec.test.last().map(|m| m.value.verdict.as_str()),
+            Some("pass")
+        );
     }
 }

@@ -197,8 +197,15 @@ pub fn run(args: TestArgs) -> anyhow::Result<()> {
         bench
             .finish()
             .with_context(|| format!("the recording {} failed", path.display()))?;
-        let run = report::read(&path).with_context(|| format!("cannot read back {}", path.display()))?;
-        return finish(&run, &result, golden.as_ref(), args.json, args.report.as_deref());
+        let run =
+            report::read(&path).with_context(|| format!("cannot read back {}", path.display()))?;
+        return finish(
+            &run,
+            &result,
+            golden.as_ref(),
+            args.json,
+            args.report.as_deref(),
+        );
     }
     let mut config = SessionConfig::new(start_mode, gains);
     config.rig_config_toml = if args.sim { rig_text } else { String::new() };

@@ -76,7 +76,9 @@ impl RecordSink for Sinks<'_> {
     }
 
     fn attach(&mut self, attachment: FileAttachment) -> Result<(), String> {
-        self.recorder.try_attach(attachment).map_err(|e| e.to_string())
+        self.recorder
+            .try_attach(attachment)
+            .map_err(|e| e.to_string())
     }
 }
 
@@ -177,11 +179,9 @@ impl LockstepBench {
             .next_telemetry()
             .map_err(|e| LockstepError::Start(e.to_string()))?;
         bench.now = bench.epoch + Duration::from_micros(first.time_us);
-        let handshake = bench
-            .host
-            .handshake_reply()
-            .copied()
-            .ok_or_else(|| LockstepError::Start("the simulated device did not answer the handshake".into()))?;
+        let handshake = bench.host.handshake_reply().copied().ok_or_else(|| {
+            LockstepError::Start("the simulated device did not answer the handshake".into())
+        })?;
         let (tx, rx) = std::sync::mpsc::sync_channel(1);
         bench.feed(Input::Connected(Connected {
             handshake,
@@ -199,11 +199,15 @@ impl LockstepBench {
                 .step(&mut Vec::new(), &mut Vec::new())
                 .map_err(LockstepError::Start)?;
         }
-        Err(LockstepError::Start("the drive mode was never acknowledged".into()))
+        Err(LockstepError::Start(
+            "the drive mode was never acknowledged".into(),
+        ))
     }
 
     /// Finish the recording; the file's summary.
-    pub fn finish(mut self) -> Result<loadrig_record::RecordingSummary, loadrig_record::RecordError> {
+    pub fn finish(
+        mut self,
+    ) -> Result<loadrig_record::RecordingSummary, loadrig_record::RecordError> {
         self.feed(Input::Disconnect {
             why: "the plan ended".into(),
         });
@@ -233,14 +237,22 @@ impl LockstepBench {
                 e.kind,
                 EventKind::Fault | EventKind::EStop | EventKind::LinkLoss
             ) {
-                self.problems
-                    .push(format!("{} at t = {:.3} s: {}", e.kind.as_str(), e.t_s, e.detail));
+                self.problems.push(format!(
+                    "{} at t = {:.3} s: {}",
+                    e.kind.as_str(),
+                    e.t_s,
+                    e.detail
+                ));
             }
         }
     }
 
     /// One telemetry frame through the core, its truth recorded.
-    fn step(&mut self, samples: &mut Vec<Sample>, truth: &mut Vec<TruthSample>) -> Result<(), String> {
+    fn step(
+        &mut self,
+        samples: &mut Vec<Sample>,
+        truth: &mut Vec<TruthSample>,
+    ) -> Result<(), String> {
         let t = self.host.next_telemetry().map_err(|e| e.to_string())?;
         self.now = self.epoch + Duration::from_micros(t.time_us);
         let others: Vec<DeviceMsg> = self

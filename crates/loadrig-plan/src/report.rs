@@ -441,11 +441,7 @@ pub type Line<'a> = (&'a [(f64, f64)], &'a str, bool);
 
 /// An SVG line plot of `lines`, with the limit band `[t0, t1, lo, hi]`
 /// shaded.
-pub fn svg_plot(
-    lines: &[Line<'_>],
-    band: Option<[f64; 4]>,
-    caption: &str,
-) -> String {
+pub fn svg_plot(lines: &[Line<'_>], band: Option<[f64; 4]>, caption: &str) -> String {
     let (w, hgt, m) = (640.0, 220.0, 48.0);
     let mut xs = lines
         .iter()
@@ -479,7 +475,12 @@ pub fn svg_plot(
             (lo - pad, hi + pad)
         }
     };
-    let (x0, x1) = range(&xs);
+    let (x0, x1) = {
+        let (lo, hi) = range(&xs);
+        // No padding in time: the plot starts at the step's start.
+        let pad = (hi - lo) / 1.1 * 0.05;
+        (lo + pad, hi - pad)
+    };
     let (y0, y1) = range(&ys);
     let px = |x: f64| m + (x - x0) / (x1 - x0) * (w - 2.0 * m);
     let py = |y: f64| hgt - m + (y - y0) / (y1 - y0) * -(hgt - 2.0 * m);
@@ -512,8 +513,7 @@ pub fn svg_plot(
     ] {
         let _ = writeln!(
             s,
-            "<text x=\"{x:.1}\" y=\"{y:.1}\" font-size=\"10\" text-anchor=\"{anchor}\">{}</text>",
-            fmt(v)
+            "<text x=\"{x:.1}\" y=\"{y:.1}\" font-size=\"10\" text-anchor=\"{anchor}\">{v:.2}</text>"
         );
     }
     for (points, colour, dashed) in lines {
