@@ -304,6 +304,8 @@ fn verdict_class(v: Verdict) -> &'static str {
 }
 
 fn fmt(v: f64) -> String {
+    // No "-0.0000" for a value that rounds to zero.
+    let v = if v.abs() < 5e-5 { 0.0 } else { v };
     if v.abs() >= 100.0 {
         format!("{v:.1}")
     } else {
@@ -321,7 +323,7 @@ pub fn html(run: &PlanRun, golden: Option<&PlanRun>) -> String {
         "<style>body{font-family:sans-serif;margin:2em;max-width:70em}table{border-collapse:collapse;margin:1em 0}\
 td,th{border:1px solid #bbb;padding:.25em .5em;text-align:left;vertical-align:top}\
 .pass{color:#0a6b0a;font-weight:bold}.fail{color:#b00;font-weight:bold}.aborted{color:#b06000;font-weight:bold}\
-pre{background:#f4f4f4;padding:1em;overflow:auto}svg{background:#fff;border:1px solid #ccc}</style>\n</head><body>\n",
+pre{background:#f4f4f4;padding:1em;overflow:auto}table.fig{margin:0;font-size:90%}table.fig td,table.fig th{padding:.1em .4em}svg{background:#fff;border:1px solid #ccc}</style>\n</head><body>\n",
     );
     let _ = writeln!(
         h,
@@ -366,17 +368,7 @@ pre{background:#f4f4f4;padding:1em;overflow:auto}svg{background:#fff;border:1px 
                 )
             })
             .collect();
-        let figures: Vec<String> = s
-            .figures
-            .iter()
-            .map(|(k, v)| {
-                let g = golden_step
-                    .and_then(|g| g.figures.get(k))
-                    .map(|gv| format!(" (golden {}, Δ {})", fmt(*gv), fmt(v - gv)))
-                    .unwrap_or_default();
-                format!("{} = {}{g}", escape(k), fmt(*v))
-            })
-            .collect();
+        let figures = figure_table(s, golden_step);
         let _ = writeln!(
             h,
             "<tr><td>{}</td><td>{}{}</td><td class=\"{}\">{}</td><td>{:.3}–{:.3}</td><td>{}</td><td>{}</td></tr>",
@@ -391,7 +383,7 @@ pre{background:#f4f4f4;padding:1em;overflow:auto}svg{background:#fff;border:1px 
             s.t_start_s,
             s.t_end_s,
             limits.join("<br>"),
-            figures.join("<br>")
+            figures
         );
     }
     h.push_str("</table>\n<h2>Plots</h2>\n");
@@ -425,6 +417,52 @@ pre{background:#f4f4f4;padding:1em;overflow:auto}svg{background:#fff;border:1px 
     }
     h.push_str("</body></html>\n");
     h
+}
+
+/// A step's figures as a small table: measured, true (simulated rig) and,
+/// with a golden run, its measured value and the difference.
+fn figure_table(s: &StepResult, golden: Option<&StepResult>) -> String {
+    if s.figures.is_empty() {
+        return String::new();
+    }
+    let mut names: Vec<&str> = s
+        .figures
+        .keys()
+        .map(|k| k.strip_prefix("true.").unwrap_or(k))
+        .collect();
+    names.dedup();
+    names.sort_unstable();
+    names.dedup();
+    let cell = |v: Option<f64>| v.map_or("—".to_string(), fmt);
+    let mut t =
+        String::from("<table class=\"fig\"><tr><th>figure</th><th>measured</th><th>true</th>");
+    if golden.is_some() {
+        t.push_str("<th>golden</th><th>Δ</th>");
+    }
+    t.push_str("</tr>");
+    for name in names {
+        let measured = s.figures.get(name).copied();
+        let truth = s.figures.get(&format!("true.{name}")).copied();
+        let _ = write!(
+            t,
+            "<tr><td>{}</td><td>{}</td><td>{}</td>",
+            escape(name),
+            cell(measured),
+            cell(truth)
+        );
+        if let Some(g) = golden {
+            let gv = g.figures.get(name).copied();
+            let _ = write!(
+                t,
+                "<td>{}</td><td>{}</td>",
+                cell(gv),
+                cell(measured.zip(gv).map(|(a, b)| a - b))
+            );
+        }
+        t.push_str("</tr>");
+    }
+    t.push_str("</table>");
+    t
 }
 
 fn bounds(min: Option<f64>, max: Option<f64>) -> String {
@@ -511,6 +549,7 @@ pub fn svg_plot(lines: &[Line<'_>], band: Option<[f64; 4]>, caption: &str) -> St
         (x0, m, hgt - m + 14.0, "middle"),
         (x1, w - m, hgt - m + 14.0, "middle"),
     ] {
+        let v = if v.abs() < 5e-3 { 0.0 } else { v };
         let _ = writeln!(
             s,
             "<text x=\"{x:.1}\" y=\"{y:.1}\" font-size=\"10\" text-anchor=\"{anchor}\">{v:.2}</text>"
