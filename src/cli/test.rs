@@ -176,6 +176,7 @@ pub fn run(args: TestArgs) -> anyhow::Result<()> {
         let total = count_steps(&plan);
         let yes = args.yes;
         let flag = stop.clone();
+        let asked = stop.clone();
         let mut bench = loadrig_plan::lockstep::LockstepBench::start(
             &sim_config,
             &rig_text,
@@ -183,7 +184,7 @@ pub fn run(args: TestArgs) -> anyhow::Result<()> {
             start_mode,
             gains,
             &path,
-            Box::new(move |message: &str| ask(message, yes)),
+            Box::new(move |message: &str| ask(message, yes, &asked)),
             Box::new(move || flag.load(Ordering::SeqCst)),
         )?;
         eprintln!(
@@ -262,6 +263,7 @@ pub fn run(args: TestArgs) -> anyhow::Result<()> {
     };
     let yes = args.yes;
     let total = count_steps(&plan);
+    let asked = stop.clone();
     let result = {
         let mut bench = loadrig_plan::live::LiveBench::new(
             &session,
@@ -269,7 +271,7 @@ pub fn run(args: TestArgs) -> anyhow::Result<()> {
             events,
             mirror,
             stop.clone(),
-            Box::new(move |message: &str| ask(message, yes)),
+            Box::new(move |message: &str| ask(message, yes, &asked)),
             Box::new(|e| eprintln!("[{:>8.3} s] {}: {}", e.t_s, e.kind.as_str(), e.detail)),
         );
         eprintln!(
@@ -419,14 +421,25 @@ fn print_step(s: &StepResult, total: usize) {
 }
 
 /// An operator prompt: yes with `--yes`, else Enter on stdin (end of input
-/// declines).
-fn ask(message: &str, yes: bool) -> bool {
+/// declines); Ctrl-C while it waits stops the plan.
+fn ask(message: &str, yes: bool, stop: &AtomicBool) -> bool {
     eprintln!("PROMPT: {message}");
     if yes {
         eprintln!("  (--yes: going on)");
         return true;
     }
     eprintln!("  press Enter to go on (Ctrl-C to stop)");
-    let mut line = String::new();
-    matches!(std::io::stdin().lock().read_line(&mut line), Ok(n) if n > 0)
+    // The read blocks: on a thread of its own, so that Ctrl-C is seen.
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut line = String::new();
+        let _ = tx.send(matches!(std::io::stdin().lock().read_line(&mut line), Ok(n) if n > 0));
+    });
+    loop {
+        match rx.recv_timeout(Duration::from_millis(50)) {
+            Ok(answer) => return answer && !stop.load(Ordering::SeqCst),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) if !stop.load(Ordering::SeqCst) => {}
+            Err(_) => return false,
+        }
+    }
 }

@@ -563,8 +563,13 @@ impl Runner<'_> {
                 if self.bench.prompt(message) {
                     Ok((Measure::None, None))
                 } else {
+                    // Stopped while the prompt waited (Ctrl-C), or declined.
+                    let reason = self
+                        .bench
+                        .stop_requested()
+                        .unwrap_or_else(|| format!("the operator declined the prompt {message:?}"));
                     Err(Stop::Abort {
-                        reason: format!("the operator declined the prompt {message:?}"),
+                        reason,
                         operator: true,
                     })
                 }
