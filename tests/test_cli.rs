@@ -142,7 +142,10 @@ fn the_smoke_plan_passes_and_its_report_is_rebuilt_from_the_recording() {
     let json = json_of(&out);
     assert_eq!(json["golden"]["steps"].as_array().map(Vec::len), Some(7));
     let html = std::fs::read_to_string(report_b.join("index.html")).expect("html");
-    assert!(html.contains("(golden "), "the golden figures beside");
+    assert!(
+        html.contains("<th>golden</th><th>Δ</th>"),
+        "the golden figures beside"
+    );
 
     let plots = dir.join("plots");
     let out = Command::new(BIN)
