@@ -94,6 +94,15 @@ pub enum Measure {
         /// Its end, s.
         end_s: f64,
     },
+    /// A profile over `[start_s, end_s)`: the errors against the frames'
+    /// targets only (a mean, ripple or drift of a moving target means
+    /// nothing).
+    Profile {
+        /// Its start, s.
+        start_s: f64,
+        /// Its end, s.
+        end_s: f64,
+    },
     /// A settle step that settled `settled_after_s` after its start.
     Settled {
         /// Seconds from the step's start.
@@ -157,6 +166,16 @@ pub fn figures(data: &StepData, measure: &Measure, controlled: Signal) -> BTreeM
                 if let Some(series) = series_of(data, other, source) {
                     window_figures(&mut out, &series, &[], window, other, source, false);
                 }
+            }
+        }
+        Measure::Profile { start_s, end_s } => {
+            let window = Span::new(start_s, end_s);
+            for source in [Source::Measured, Source::True] {
+                let Some(series) = series_of(data, controlled, source) else {
+                    continue;
+                };
+                let errors = errors_against_frames(data, &series);
+                error_figures(&mut out, &errors, window, controlled, source);
             }
         }
         Measure::Window { window_s, end_s } => {
@@ -226,25 +245,10 @@ fn window_figures(
     source: Source,
     with_errors: bool,
 ) {
-    let q = signal.quantity();
-    let y = Series::new(q, series);
+    let y = Series::new(signal.quantity(), series);
     let shown = |v: f64| signal.to_display(v);
     if with_errors {
-        let e = Series::new(q, errors);
-        if let (Ok(m), Ok(r), Ok(max)) = (
-            metrics::mean(e, window),
-            metrics::ripple_rms(e, window),
-            metrics::max_deviation(e, 0.0, window),
-        ) {
-            out.insert(Figure::MeanError.key(signal, source), shown(m.abs()));
-            // mean(e²) = var(e) + mean(e)²: the RMS error from the ripple of
-            // the error about its mean and that mean.
-            out.insert(
-                Figure::RmsError.key(signal, source),
-                shown((r * r + m * m).sqrt()),
-            );
-            out.insert(Figure::MaxError.key(signal, source), shown(max));
-        }
+        error_figures(out, errors, window, signal, source);
     }
     if let (Ok(m), Ok(r)) = (metrics::mean(y, window), metrics::ripple_rms(y, window)) {
         out.insert(Figure::Mean.key(signal, source), shown(m));
@@ -255,6 +259,32 @@ fn window_figures(
     let second = Span::new(window.start_s + half, window.end_s);
     if let (Ok(a), Ok(b)) = (metrics::mean(y, first), metrics::mean(y, second)) {
         out.insert(Figure::Drift.key(signal, source), shown(b - a));
+    }
+}
+
+/// The error figures over `window` from `errors` (`target − y`).
+fn error_figures(
+    out: &mut BTreeMap<String, f64>,
+    errors: &[(f64, f64)],
+    window: Span,
+    signal: Signal,
+    source: Source,
+) {
+    let e = Series::new(signal.quantity(), errors);
+    let shown = |v: f64| signal.to_display(v);
+    if let (Ok(m), Ok(r), Ok(max)) = (
+        metrics::mean(e, window),
+        metrics::ripple_rms(e, window),
+        metrics::max_deviation(e, 0.0, window),
+    ) {
+        out.insert(Figure::MeanError.key(signal, source), shown(m.abs()));
+        // mean(e²) = var(e) + mean(e)²: the RMS error from the ripple of
+        // the error about its mean and that mean.
+        out.insert(
+            Figure::RmsError.key(signal, source),
+            shown((r * r + m * m).sqrt()),
+        );
+        out.insert(Figure::MaxError.key(signal, source), shown(max));
     }
 }
 

@@ -380,6 +380,7 @@ impl Runner<'_> {
                 ..
             } => (Some(target), end_s - window_s, end_s),
             Measure::Window { window_s, end_s } => (self.target, end_s - window_s, end_s),
+            Measure::Profile { start_s, end_s } => (None, start_s, end_s),
             Measure::Settled { .. } | Measure::None => return None,
         };
         let band = target.and_then(|r| {
@@ -475,11 +476,10 @@ impl Runner<'_> {
                 let start_s = self.bench.now_s();
                 self.run_for(*duration_s, data, |_| false)?;
                 self.target = data.samples.iter().rev().find_map(|s| s.target);
-                let end_s = self.bench.now_s();
                 Ok((
-                    Measure::Window {
-                        window_s: end_s - start_s,
-                        end_s,
+                    Measure::Profile {
+                        start_s,
+                        end_s: self.bench.now_s(),
                     },
                     None,
                 ))
