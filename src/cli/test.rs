@@ -169,7 +169,7 @@ pub fn run(args: TestArgs) -> anyhow::Result<()> {
     let log_dir = loadrig_session::dirs::recordings_dir(args.log_dir.as_deref());
     let path = match &args.record {
         Some(p) => p.clone(),
-        None => loadrig_record::default_path(&log_dir, "test"),
+        None => loadrig_plan::run::new_recording_path(&log_dir),
     };
     if args.lockstep {
         let plan = plan.context("the plan was not loaded")?;

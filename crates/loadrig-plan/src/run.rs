@@ -724,3 +724,24 @@ fn describe(min: Option<f64>, max: Option<f64>) -> String {
         (None, None) => "any".into(),
     }
 }
+
+/// A new file for a plan's run: `<log_dir>/<timestamp>-test.mcap`, or
+/// `...-test-2.mcap` and so on when one of that name exists (two runs in
+/// the same second).
+pub fn new_recording_path(log_dir: &std::path::Path) -> std::path::PathBuf {
+    let first = loadrig_record::default_path(log_dir, "test");
+    let stem = first
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    (1..100)
+        .map(|n| {
+            if n == 1 {
+                first.clone()
+            } else {
+                first.with_file_name(format!("{stem}-{n}.mcap"))
+            }
+        })
+        .find(|p| !p.exists())
+        .unwrap_or(first)
+}

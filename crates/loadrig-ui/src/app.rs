@@ -137,6 +137,8 @@ pub enum View {
     Review,
     /// Identify the rig's parameters from measured responses.
     Characterize,
+    /// Run a test plan and see its verdicts.
+    Test,
 }
 
 /// How serious a message is.
@@ -518,6 +520,7 @@ impl StationApp {
             layout: &mut self.layout,
             connection: &mut self.connection,
             messages: &mut self.messages,
+            plan: self.panels.test.estop_flags(),
             session: &mut self.session,
             requests: &mut self.requests,
         };
@@ -675,6 +678,7 @@ impl StationApp {
             View::Operate => operate_view(ui, panels, &mut ctx),
             View::Review => panels.review.ui(ui, &mut ctx),
             View::Characterize => panels.characterize.ui(ui, &mut ctx),
+            View::Test => panels.test.ui(ui, &mut ctx),
         }
         self.frame_stats.plot_points = self.panels.live_plots.view.last_points;
         for request in std::mem::take(&mut self.requests) {
@@ -710,7 +714,7 @@ impl StationApp {
                 FPS_HARDWARE
             })
             .clamp(1.0, 240.0);
-        if self.panels.characterize.running() || self.armed() {
+        if self.panels.characterize.running() || self.panels.test.running() || self.armed() {
             return Some(full);
         }
         self.session.as_ref()?;

@@ -130,6 +130,7 @@ impl Remembered {
                     View::Operate => "operate",
                     View::Review => "review",
                     View::Characterize => "characterize",
+                    View::Test => "test",
                 }
                 .to_string(),
             ),
@@ -157,6 +158,7 @@ impl Remembered {
             "operate" => Some(View::Operate),
             "review" => Some(View::Review),
             "characterize" => Some(View::Characterize),
+            "test" => Some(View::Test),
             _ => None,
         }
     }

@@ -16,6 +16,7 @@ pub mod plots;
 pub mod profile;
 pub mod review;
 pub mod status;
+pub mod test;
 pub mod xy;
 
 use std::path::PathBuf;
@@ -74,6 +75,8 @@ pub struct PanelContext<'a> {
     /// it too, and the window remembers it).
     pub connection: &'a mut connection::ConnectionState,
     pub(crate) messages: &'a mut Messages,
+    /// The running test plan's flags (its E-STOP), None when none runs.
+    pub(crate) plan: Option<std::sync::Arc<test::Flags>>,
     pub(crate) session: &'a mut Option<Session>,
     pub(crate) requests: &'a mut Vec<AppRequest>,
 }
@@ -96,6 +99,13 @@ impl PanelContext<'_> {
     /// Emergency stop: works in every state (also with no session: then
     /// there is no drive to stop, and it says so).
     pub fn estop(&mut self) {
+        if let Some(flags) = &self.plan {
+            // The plan's thread sends it to its session core at once.
+            flags.estop.store(true, std::sync::atomic::Ordering::SeqCst);
+            self.messages
+                .error("E-STOP pressed: sent to the test plan's session, the plan is aborted");
+            return;
+        }
         match &*self.session {
             Some(s) => {
                 let running = s.estop();
@@ -192,6 +202,8 @@ pub struct Panels {
     pub review: review::ReviewPanel,
     /// The characterize view: the identification sequence and its report.
     pub characterize: characterize::CharacterizePanel,
+    /// The test view: a test plan, its run and its verdicts.
+    pub test: test::TestPanel,
 }
 
 impl Panels {
@@ -215,12 +227,13 @@ impl Panels {
                 r
             },
             characterize: characterize::CharacterizePanel::new(&options.logs_dir),
+            test: test::TestPanel::new(&options.profiles_dir),
         }
     }
 
     /// Every panel's [`PanelView::poll`], in the order they are listed.
     pub fn poll(&mut self, ctx: &mut PanelContext<'_>) {
-        let all: [&mut dyn PanelView; 10] = [
+        let all: [&mut dyn PanelView; 11] = [
             &mut self.top_bar,
             &mut self.status_bar,
             &mut self.connection,
@@ -231,6 +244,7 @@ impl Panels {
             &mut self.live_plots,
             &mut self.review,
             &mut self.characterize,
+            &mut self.test,
         ];
         for panel in all {
             panel.poll(ctx);

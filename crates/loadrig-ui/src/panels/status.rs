@@ -38,6 +38,7 @@ impl PanelView for TopBar {
                 ui.selectable_value(ctx.view, View::Operate, "Operate");
                 ui.selectable_value(ctx.view, View::Review, "Review");
                 ui.selectable_value(ctx.view, View::Characterize, "Characterize");
+                ui.selectable_value(ctx.view, View::Test, "Test");
                 ui.separator();
                 let estop = egui::Button::new(
                     RichText::new("E-STOP")
