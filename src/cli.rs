@@ -16,6 +16,7 @@ mod report;
 mod reproduce;
 mod run;
 mod sim;
+mod test;
 mod tune;
 
 /// loadrig: control station for a position and torque loading test bench.
@@ -77,10 +78,6 @@ pub enum Command {
     /// absolute and RMS error; mean and relative error), step metrics, link
     /// figures and events from its MCAP file alone.
     Report(report::ReportArgs),
-    /// Compare two recorded runs: their constant-target levels aligned in
-    /// order, every figure of both with its difference (B − A); --plots
-    /// overlays each level on its start.
-    Compare(compare::CompareArgs),
     /// List the ports a run can use: the built-in simulated rig and this
     /// machine's serial ports.
     Ports(ports::PortsArgs),
@@ -105,6 +102,17 @@ pub enum Command {
     /// again in lockstep on the simulated rig with other gains; prints both
     /// error tables and records the replay for review's overlay.
     Replay(replay::ReplayArgs),
+    /// Run a test plan (steps with limits, configs/plans) through the
+    /// session on --sim or --port: a line per step, the run recorded with
+    /// its /test marks, optionally a report (--report DIR). Exit 0 when
+    /// every step passed, 3 when a limit failed or the plan was aborted, 1
+    /// on an error, 130 on Ctrl-C.
+    Test(test::TestArgs),
+    /// Compare two recordings, each figure of both with its difference
+    /// (B − A): two test plan runs step by step, any other two by their
+    /// constant-target levels aligned in order; --plots DIR draws the
+    /// overlays aligned on each step's or level's start.
+    Compare(compare::CompareArgs),
 }
 
 /// A run stopped by the operator (Ctrl-C) after it shut down cleanly: the
@@ -115,11 +123,13 @@ pub enum Command {
 pub struct Interrupted(pub String);
 
 /// The exit code for the outcome of [`main`]: 0, 130 for [`Interrupted`],
-/// 1 for any other error (clap exits with 2 on bad arguments by itself).
+/// 3 for a test plan that failed ([`test::PlanFailed`]), 1 for any other
+/// error (clap exits with 2 on bad arguments by itself).
 pub fn exit_code(result: &anyhow::Result<()>) -> u8 {
     match result {
         Ok(()) => 0,
         Err(e) if e.downcast_ref::<Interrupted>().is_some() => 130,
+        Err(e) if e.downcast_ref::<test::PlanFailed>().is_some() => 3,
         Err(_) => 1,
     }
 }
@@ -139,11 +149,12 @@ pub fn main() -> anyhow::Result<()> {
         Some(Command::Reproduce(args)) => reproduce::run(args),
         Some(Command::Tune(args)) => tune::run(args),
         Some(Command::Report(args)) => report::run(args),
-        Some(Command::Compare(args)) => compare::run(args),
         Some(Command::Ports(args)) => ports::run(args),
         Some(Command::Run(args)) => run::run(args),
         Some(Command::Relay(args)) => relay::run(args),
         Some(Command::Characterize(args)) => characterize::run(args),
         Some(Command::Replay(args)) => replay::run(args),
+        Some(Command::Test(args)) => test::run(args),
+        Some(Command::Compare(args)) => compare::run(args),
     }
 }

@@ -4,9 +4,10 @@
 //! built-in simulated rig unless told otherwise); the other subcommands are
 //! headless.
 //!
-//! Exit codes: 0 done, 1 failed, 2 bad arguments (clap), 130 stopped by
-//! Ctrl-C after a clean shutdown (`cli::Interrupted`), 141 when whatever
-//! read the output went away (`loadrig report F --json | head`), 101 a bug.
+//! Exit codes: 0 done, 1 failed, 2 bad arguments (clap), 3 a test plan
+//! failed (`loadrig test`), 130 stopped by Ctrl-C after a clean shutdown
+//! (`cli::Interrupted`), 141 when whatever read the output went away
+//! (`loadrig report F --json | head`), 101 a bug.
 
 use std::process::ExitCode;
 

@@ -1,6 +1,8 @@
-//! `loadrig compare A.mcap B.mcap`: two recorded runs side by side, their
-//! constant-target levels aligned in order, every figure of both with its
-//! difference; `--plots DIR` overlays the levels on their start.
+//! `loadrig compare A.mcap B.mcap`: two recorded runs side by side, every
+//! figure of both with its difference: two test plan runs step by step
+//! (`loadrig_plan::compare`), any other two by their constant-target levels
+//! aligned in order (`loadrig_analysis::compare`); `--plots DIR` overlays
+//! each step or level on its start.
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -22,7 +24,8 @@ pub struct CompareArgs {
     /// Print one JSON object instead of tables.
     #[arg(long)]
     pub json: bool,
-    /// Write one overlay plot per level both runs have into this folder.
+    /// Write one overlay plot per step or level both runs have into this
+    /// folder (SVG for plan runs, PNG for levels).
     #[arg(long, value_name = "DIR")]
     pub plots: Option<PathBuf>,
     /// How both runs are cut into levels (as `loadrig report`).
@@ -32,15 +35,18 @@ pub struct CompareArgs {
 
 pub fn run(args: CompareArgs) -> anyhow::Result<()> {
     let options = args.segments.options();
-    let read = |path: &PathBuf| -> anyhow::Result<_> {
-        let rec =
-            Report::read(path).with_context(|| format!("cannot compare {}", path.display()))?;
-        let report = Report::from_recording_with(&rec, &options)
-            .with_context(|| format!("cannot compare {}", path.display()))?;
-        Ok((rec, report))
+    let open = |path: &PathBuf| {
+        Report::read(path).with_context(|| format!("cannot compare {}", path.display()))
     };
-    let (rec_a, a) = read(&args.a)?;
-    let (rec_b, b) = read(&args.b)?;
+    let (rec_a, rec_b) = (open(&args.a)?, open(&args.b)?);
+    if let Some(c) = loadrig_plan::compare::by_plan_steps(&rec_a, &rec_b) {
+        return plan_steps(&args, &c);
+    }
+    let report = |rec: &loadrig_record::Recording, path: &PathBuf| {
+        Report::from_recording_with(rec, &options)
+            .with_context(|| format!("cannot compare {}", path.display()))
+    };
+    let (a, b) = (report(&rec_a, &args.a)?, report(&rec_b, &args.b)?);
     let cmp = Comparison::of(&a, &b)?;
     let plots = match &args.plots {
         Some(dir) => {
@@ -62,6 +68,7 @@ pub fn run(args: CompareArgs) -> anyhow::Result<()> {
     if args.json {
         let mut v = serde_json::to_value(&cmp)?;
         if let Some(o) = v.as_object_mut() {
+            o.insert("aligned_on".into(), "levels".into());
             o.insert("figures".into(), serde_json::to_value(FIGURES)?);
             o.insert("plots".into(), serde_json::to_value(&plots)?);
         }
@@ -71,6 +78,20 @@ pub fn run(args: CompareArgs) -> anyhow::Result<()> {
         for p in &plots {
             println!("plot: {}", p.display());
         }
+    }
+    Ok(())
+}
+
+/// Two plan runs, step by step.
+fn plan_steps(args: &CompareArgs, c: &loadrig_plan::compare::Comparison) -> anyhow::Result<()> {
+    if let Some(dir) = &args.plots {
+        let files = loadrig_plan::compare::write_plots(dir, c)?;
+        eprintln!("{} overlays in {}", files.len(), dir.display());
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(c)?);
+    } else {
+        print!("{}", loadrig_plan::compare::text(c));
     }
     Ok(())
 }

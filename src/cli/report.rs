@@ -21,6 +21,11 @@ pub struct ReportArgs {
     /// How the run is cut into segments.
     #[command(flatten)]
     pub segments: SegmentArgs,
+    /// A test plan's run (`loadrig test`): write its report (index.html,
+    /// summary.json, junit.xml) into this folder, rebuilt from the
+    /// recording alone, instead of the error table.
+    #[arg(long, value_name = "DIR")]
+    pub report: Option<PathBuf>,
 }
 
 /// How a recording is cut into constant-target segments (`report`,
@@ -71,6 +76,27 @@ impl ModeArg {
 }
 
 pub fn run(args: ReportArgs) -> anyhow::Result<()> {
+    if let Some(dir) = &args.report {
+        let run = loadrig_plan::report::read(&args.file)?;
+        let files = loadrig_plan::report::write(dir, &run, None)?;
+        if args.json {
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&loadrig_plan::report::summary_json(&run, None))?
+            );
+        }
+        eprintln!(
+            "plan {}: {}; report: {}",
+            run.result.plan,
+            run.result.verdict.name(),
+            files
+                .iter()
+                .map(|f| f.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        return Ok(());
+    }
     let options = args.segments.options();
     let report = Report::open(&args.file, &options)
         .with_context(|| format!("cannot report on {}", args.file.display()))?;
