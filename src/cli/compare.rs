@@ -35,8 +35,10 @@ pub struct CompareArgs {
 
 pub fn run(args: CompareArgs) -> anyhow::Result<()> {
     let options = args.segments.options();
+    // Every channel: a plan run's `/test` marks too.
     let open = |path: &PathBuf| {
-        Report::read(path).with_context(|| format!("cannot compare {}", path.display()))
+        loadrig_record::Recording::open(path)
+            .with_context(|| format!("cannot compare {}", path.display()))
     };
     let (rec_a, rec_b) = (open(&args.a)?, open(&args.b)?);
     if let Some(c) = loadrig_plan::compare::by_plan_steps(&rec_a, &rec_b) {
