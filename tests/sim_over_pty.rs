@@ -107,6 +107,7 @@ impl Host {
                 angle_rad,
                 velocity_rad_s: 0.0,
                 accel_rad_s2: 0.0,
+                torque_ff_nm: 0.0,
             }));
             self.pump(Duration::from_millis(2));
         }

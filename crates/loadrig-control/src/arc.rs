@@ -243,6 +243,14 @@ pub struct ArcController {
 }
 
 impl ArcController {
+    /// The load torque its model gives at the absolute reducer-output angle
+    /// `angle_rad`: `θ̂1·(angle − q_origin) + θ̂2`, N·m. At `q_ca` this is
+    /// the target; the chain sends it at the observer's angle as the torque
+    /// feed-forward of the device's position loop.
+    pub fn model_torque_nm(&self, angle_rad: f64) -> f64 {
+        self.theta_hat[0] * (angle_rad - self.origin_rad) + self.theta_hat[1]
+    }
+
     /// An ARC with these gains, θ̂ at its initial values, e1 = 0.
     pub fn new(config: ArcConfig) -> Result<Self, ConfigError> {
         config.validate()?;

@@ -404,6 +404,7 @@ impl Chain {
                     angle_rad,
                     velocity_rad_s: 0.0,
                     accel_rad_s2: 0.0,
+                    torque_ff_nm: 0.0,
                 }
             }
         }
@@ -429,6 +430,7 @@ impl Chain {
                     angle_rad: *angle_rad,
                     velocity_rad_s: *velocity_rad_s,
                     accel_rad_s2: *accel_rad_s2,
+                    torque_ff_nm: 0.0,
                 };
                 let feedback = self.angle_feedback(m);
                 self.lower.reset(&reference, &feedback);
@@ -437,8 +439,7 @@ impl Chain {
                 let feedback = Self::motor_feedback(m);
                 let reference = LoopReference {
                     angle_rad: feedback.angle_rad,
-                    velocity_rad_s: 0.0,
-                    accel_rad_s2: 0.0,
+                    ..LoopReference::default()
                 };
                 self.lower.reset(&reference, &feedback);
             }
@@ -506,6 +507,7 @@ impl Controller for Chain {
                     angle_rad,
                     velocity_rad_s,
                     accel_rad_s2,
+                    torque_ff_nm: 0.0,
                 };
                 let feedback = self.angle_feedback(m);
                 self.lower.update(&reference, &feedback, dt_s)
@@ -522,6 +524,9 @@ impl Controller for Chain {
                         angle_rad: s.angle_rad,
                         velocity_rad_s: s.velocity_rad_s,
                         accel_rad_s2: s.accel_rad_s2,
+                        // The load the ARC's model expects where the
+                        // observer puts the motor.
+                        torque_ff_nm: arc.model_torque_nm(s.angle_rad),
                     };
                     let feedback = Self::motor_feedback(m);
                     self.lower.update(&reference, &feedback, dt_s)

@@ -21,6 +21,12 @@ pub struct DeviceServoConfig {
     /// Forward the reference acceleration (default true).
     #[serde(default = "yes")]
     pub accel_feed_forward: bool,
+    /// Forward the reference's torque feed-forward (torque loading: the
+    /// ARC's model of the load at the reference angle), so that the
+    /// device's position loop carries the load without a steady position
+    /// error (default true).
+    #[serde(default = "yes")]
+    pub torque_feed_forward: bool,
     /// Clamp the commanded angle to at least this (none by default; the device
     /// enforces its own limits whatever the PC sends).
     #[serde(default)]
@@ -35,6 +41,7 @@ impl Default for DeviceServoConfig {
         DeviceServoConfig {
             velocity_feed_forward: true,
             accel_feed_forward: true,
+            torque_feed_forward: true,
             angle_min_rad: None,
             angle_max_rad: None,
         }
@@ -120,6 +127,12 @@ impl DeviceServo {
         } else {
             0.0
         };
+        // The load torque is not a push: it stays while the angle is clamped.
+        let torque_ff_nm = if c.torque_feed_forward {
+            reference.torque_ff_nm
+        } else {
+            0.0
+        };
         self.last = LowerInternals {
             reference_angle_rad: reference.angle_rad,
             reference_velocity_rad_s: reference.velocity_rad_s,
@@ -135,6 +148,7 @@ impl DeviceServo {
             angle_rad,
             velocity_rad_s,
             accel_rad_s2,
+            torque_ff_nm,
         }
     }
 

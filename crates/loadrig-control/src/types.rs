@@ -103,6 +103,9 @@ pub enum DriveCommand {
         velocity_rad_s: f64,
         /// Acceleration feed-forward.
         accel_rad_s2: f64,
+        /// Torque feed-forward at the reducer output, N·m (the load torque
+        /// expected at `angle_rad`; 0 when there is none).
+        torque_ff_nm: f64,
     },
 }
 
@@ -123,7 +126,13 @@ impl DriveCommand {
                 angle_rad,
                 velocity_rad_s,
                 accel_rad_s2,
-            } => angle_rad.is_finite() && velocity_rad_s.is_finite() && accel_rad_s2.is_finite(),
+                torque_ff_nm,
+            } => {
+                angle_rad.is_finite()
+                    && velocity_rad_s.is_finite()
+                    && accel_rad_s2.is_finite()
+                    && torque_ff_nm.is_finite()
+            }
         }
     }
 }
@@ -171,6 +180,10 @@ pub struct LoopReference {
     pub velocity_rad_s: f64,
     /// Reference acceleration (feed-forward).
     pub accel_rad_s2: f64,
+    /// Load torque expected at the reference angle, N·m (torque loading:
+    /// the ARC's model of the load; 0 for position loading). Only the
+    /// device pass-through forwards it.
+    pub torque_ff_nm: f64,
 }
 
 /// The measured angle and velocity a lower position loop closes on.

@@ -175,7 +175,8 @@ fn angle_targets_pass_through_the_device_servo_with_feed_forward() {
         DriveCommand::Position {
             angle_rad: 1.0,
             velocity_rad_s: 0.5,
-            accel_rad_s2: -0.2
+            accel_rad_s2: -0.2,
+            torque_ff_nm: 0.0,
         }
     );
     assert_eq!(chain.internals().mode, ChainMode::Angle);
@@ -245,7 +246,8 @@ fn invalid_inputs_give_a_safe_command_and_do_not_poison_the_state() {
         DriveCommand::Position {
             angle_rad: 0.7,
             velocity_rad_s: 0.0,
-            accel_rad_s2: 0.0
+            accel_rad_s2: 0.0,
+            torque_ff_nm: 0.0,
         }
     );
 }
@@ -316,4 +318,59 @@ fn retuning_keeps_the_integrator() {
     bad.max_dt_s = -1.0;
     assert!(chain.retune(&bad).is_err());
     assert_eq!(chain.config(), &cfg);
+}
+
+#[test]
+fn torque_loading_sends_the_arcs_model_of_the_load_as_torque_feed_forward() {
+    let run = |device: DeviceServoConfig| {
+        let mut chain = Chain::new(&config(Some(arc()), LowerConfig::Device(device))).unwrap();
+        let m = Measurement {
+            motor_angle_rad: 0.3,
+            shaft_angle_rad: 0.3,
+            torque_nm: 2.0,
+            ..Measurement::default()
+        };
+        chain.reset(&m);
+        // Position loading: no load is expected.
+        let DriveCommand::Position { torque_ff_nm, .. } = chain.step(&m, &Target::angle(0.3), DT)
+        else {
+            panic!("the device lower loop commands positions")
+        };
+        assert_eq!(torque_ff_nm, 0.0);
+        // Torque loading towards 6 N·m on a shaft that does not follow.
+        let mut sent = Vec::new();
+        for _ in 0..50 {
+            let DriveCommand::Position { torque_ff_nm, .. } =
+                chain.step(&m, &Target::torque(6.0), DT)
+            else {
+                panic!("the device lower loop commands positions")
+            };
+            let i = chain.internals();
+            let a = i.arc.expect("the ARC runs in torque mode");
+            let model_nm = a.theta1_hat_nm_per_rad * (i.observer.angle_rad - a.angle_origin_rad)
+                + a.theta2_hat_nm;
+            sent.push((torque_ff_nm, model_nm));
+        }
+        sent
+    };
+    let sent = run(DeviceServoConfig::default());
+    for &(ff, model) in &sent {
+        assert!(
+            (ff - model).abs() < 1e-9,
+            "sent {ff} N·m, model {model} N·m"
+        );
+    }
+    // It leaves the torque read at the reset (2 N·m) towards the target as
+    // the observer follows q_c.
+    assert!(
+        sent[0].0 > 2.0 && sent[0].0 < 6.0,
+        "first {} N·m",
+        sent[0].0
+    );
+    assert!(sent[49].0 > sent[0].0, "after 50 ms {} N·m", sent[49].0);
+    let off = run(DeviceServoConfig {
+        torque_feed_forward: false,
+        ..DeviceServoConfig::default()
+    });
+    assert!(off.iter().all(|&(ff, _)| ff == 0.0));
 }

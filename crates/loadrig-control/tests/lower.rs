@@ -221,6 +221,7 @@ fn velocity_feed_forward_reaches_the_velocity_reference() {
         angle_rad: 0.0,
         velocity_rad_s: 1.5,
         accel_rad_s2: 0.0,
+        torque_ff_nm: 0.0,
     };
     pid.reset(&r, &blocked());
     pid.update(&r, &blocked(), DT);

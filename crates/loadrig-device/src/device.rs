@@ -17,11 +17,13 @@ use crate::servo::{ServoLoops, TrackingObserver};
 pub enum LowerLoop {
     /// The motor's own PD on its rotor encoder at the driver's loop rate:
     /// the device sends `p_des, v_des, kp = Kv·Kp, kd = Kv` and
-    /// `t_ff = J_ff·a + ∫ Ki·(v_ref − ω)` plus the position command's
-    /// quantization residual `kp·(p_des − p_des_quantized)`.
+    /// `t_ff = J_ff·a + ∫ Ki·(v_ref − ω) + T_ff` (`T_ff` the set point's
+    /// torque feed-forward) plus the position command's quantization
+    /// residual `kp·(p_des − p_des_quantized)`.
     MotorPd,
     /// The cascade on the STM32 at the command rate on the motor's reported
-    /// angle and velocity, sending torque only (`kp = kd = 0`).
+    /// angle and velocity, sending torque only (`kp = kd = 0`), the set
+    /// point's torque feed-forward added.
     Cascade,
 }
 
@@ -46,7 +48,8 @@ pub struct DeviceConfig {
     pub watchdog_ms: u16,
     /// A set point older than this (while enabled) is stale: the device
     /// holds the motor at its angle of that moment with its own position
-    /// loop (torque and velocity modes) or drops the feed-forward (position
+    /// loop (torque and velocity modes) or drops the velocity and
+    /// acceleration feed-forward, keeping the torque feed-forward (position
     /// mode) until the next set point; `status::SETPOINT_STALE` says so.
     /// 0 turns it off (a stale command is then kept until the watchdog).
     pub setpoint_timeout_us: u32,
@@ -1045,11 +1048,18 @@ impl Device {
                     SetPoint::Position { .. } => {}
                 }
             }
-            let hold_rad = match self.setpoint {
-                SetPoint::Position { angle_rad, .. } => angle_rad,
-                _ => self.stale_hold_rad,
+            // A position set point's torque feed-forward is the load at its
+            // angle: it stays while the motor holds there (dropping it would
+            // drop the load); the velocity and acceleration feed-forward go.
+            let (hold_rad, torque_ff_nm) = match self.setpoint {
+                SetPoint::Position {
+                    angle_rad,
+                    torque_ff_nm,
+                    ..
+                } => (angle_rad, torque_ff_nm),
+                _ => (self.stale_hold_rad, 0.0),
             };
-            self.position_loop(hold_rad, 0.0, 0.0, motor_vel_rad_s, dt_s)
+            self.position_loop(hold_rad, 0.0, 0.0, torque_ff_nm, motor_vel_rad_s, dt_s)
         } else {
             if self.status & status::SETPOINT_STALE != 0 {
                 self.status &= !status::SETPOINT_STALE;
@@ -1085,10 +1095,12 @@ impl Device {
                     angle_rad,
                     velocity_rad_s,
                     accel_rad_s2,
+                    torque_ff_nm,
                 } => self.position_loop(
                     angle_rad,
                     velocity_rad_s,
                     accel_rad_s2,
+                    torque_ff_nm,
                     motor_vel_rad_s,
                     dt_s,
                 ),
@@ -1101,12 +1113,15 @@ impl Device {
         command
     }
 
-    /// Position loop towards `angle_ref_rad` with the configured strategy.
+    /// Position loop towards `angle_ref_rad` with the configured strategy;
+    /// `torque_ff_nm` (the load expected there) is added to the torque the
+    /// loops command, within the torque limit.
     fn position_loop(
         &mut self,
         angle_ref_rad: f32,
         velocity_ff_rad_s: f32,
         accel_ff_rad_s2: f32,
+        torque_ff_nm: f32,
         motor_vel_rad_s: f32,
         dt_s: f32,
     ) -> Command {
@@ -1122,7 +1137,7 @@ impl Device {
                     .servo
                     .velocity(v_ref, accel_ff_rad_s2, motor_vel_rad_s, limit, dt_s);
                 Command {
-                    t_ff_nm: t,
+                    t_ff_nm: (t + torque_ff_nm).clamp(-limit, limit),
                     ..Command::ZERO_TORQUE
                 }
             }
@@ -1154,7 +1169,9 @@ impl Device {
                     v_des_rad_s,
                     kp_nm_per_rad: g.vel_kp_nm_s_per_rad * g.pos_kp_per_s,
                     kd_nm_s_per_rad: g.vel_kp_nm_s_per_rad,
-                    t_ff_nm: (g.inertia_ff_kg_m2 * accel_ff_rad_s2 + self.servo.integral_nm())
+                    t_ff_nm: (g.inertia_ff_kg_m2 * accel_ff_rad_s2
+                        + self.servo.integral_nm()
+                        + torque_ff_nm)
                         .clamp(-limit, limit),
                 }
             }
@@ -1174,6 +1191,7 @@ impl Device {
                     .clamp(self.cfg.angle_min_rad, self.cfg.angle_max_rad),
                 velocity_rad_s: 0.0,
                 accel_rad_s2: 0.0,
+                torque_ff_nm: 0.0,
             },
         }
     }
@@ -1197,16 +1215,19 @@ impl Device {
                 angle_rad,
                 velocity_rad_s,
                 accel_rad_s2,
+                torque_ff_nm,
             } => {
                 let a = angle_rad.clamp(c.angle_min_rad, c.angle_max_rad);
                 let v = velocity_rad_s.clamp(-c.velocity_limit_rad_s, c.velocity_limit_rad_s);
+                let t = torque_ff_nm.clamp(-c.torque_limit_nm, c.torque_limit_nm);
                 (
                     SetPoint::Position {
                         angle_rad: a,
                         velocity_rad_s: v,
                         accel_rad_s2,
+                        torque_ff_nm: t,
                     },
-                    a != angle_rad || v != velocity_rad_s,
+                    a != angle_rad || v != velocity_rad_s || t != torque_ff_nm,
                 )
             }
         }

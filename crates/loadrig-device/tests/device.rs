@@ -381,6 +381,7 @@ fn position_mode_servo_pushes_towards_the_target() {
         angle_rad: 1.0,
         velocity_rad_s: 0.0,
         accel_rad_s2: 0.0,
+        torque_ff_nm: 0.0,
     }));
     b.run_ms(1);
     assert!(b.last_current_a > 0.0, "a target ahead drives forwards");
@@ -388,6 +389,7 @@ fn position_mode_servo_pushes_towards_the_target() {
         angle_rad: -1.0,
         velocity_rad_s: 0.0,
         accel_rad_s2: 0.0,
+        torque_ff_nm: 0.0,
     }));
     b.run_ms(1);
     assert!(b.last_current_a < 0.0, "a target behind drives backwards");
@@ -396,6 +398,7 @@ fn position_mode_servo_pushes_towards_the_target() {
         angle_rad: 100.0,
         velocity_rad_s: 0.0,
         accel_rad_s2: 0.0,
+        torque_ff_nm: 0.0,
     }));
     let t = b.latest_telemetry();
     assert_ne!(t.status & status::LIMIT_CLAMPED, 0);
@@ -618,6 +621,7 @@ fn motor_pd_strategy_sends_the_target_and_gains_and_carries_the_residual() {
         angle_rad: target_rad,
         velocity_rad_s: 0.0,
         accel_rad_s2: 0.0,
+        torque_ff_nm: 0.0,
     }));
     b.run_ms(1);
     let c = match *b.requests.last().expect("frames") {
@@ -662,6 +666,7 @@ fn motor_pd_strategy_approaches_a_far_target_at_the_velocity_limit() {
         angle_rad: 5.0,
         velocity_rad_s: 0.0,
         accel_rad_s2: 0.0,
+        torque_ff_nm: 0.0,
     }));
     b.requests.clear();
     b.run_ms(10);
@@ -960,4 +965,70 @@ fn the_handshake_reports_the_boards_reset_cause_and_counters() {
     };
     b.dev.set_board_health(health);
     assert_eq!(reply(&mut b), health, "the present figures at every Hello");
+}
+
+/// The torque the motor applies, fresh and after the set point went stale,
+/// for a position set point at the motor's angle with this torque
+/// feed-forward.
+fn applied_with_torque_feed_forward(lower_loop: LowerLoop, torque_ff_nm: f32) -> (f32, f32) {
+    let mut cfg = config();
+    cfg.lower_loop = lower_loop;
+    let mut b = Bench::with(cfg);
+    b.handshake();
+    b.motor.angle_rad = 0.2;
+    b.run_ms(1);
+    b.send(HostMsg::SetDriveMode(DriveMode::Position));
+    b.send(HostMsg::Enable);
+    b.run_ms(1);
+    b.send(HostMsg::SetPoint(SetPoint::Position {
+        angle_rad: 0.2,
+        velocity_rad_s: 0.0,
+        accel_rad_s2: 0.0,
+        torque_ff_nm,
+    }));
+    b.run_ms(2);
+    let fresh_nm = b.last_current_a * 0.6;
+    // The host goes quiet: the hold keeps the load.
+    b.send(HostMsg::Heartbeat { host_time_us: 0 });
+    b.run_ms(8);
+    let t = b.latest_telemetry();
+    assert_ne!(
+        t.status & status::SETPOINT_STALE,
+        0,
+        "the set point went stale"
+    );
+    (fresh_nm, b.last_current_a * 0.6)
+}
+
+#[test]
+fn a_position_set_points_torque_feed_forward_is_applied_and_kept_while_stale() {
+    let t_lsb_nm = motor_config().limits.t_nm.lsb(mit::TORQUE_BITS);
+    for lower_loop in [LowerLoop::MotorPd, LowerLoop::Cascade] {
+        let (fresh0, stale0) = applied_with_torque_feed_forward(lower_loop, 0.0);
+        let (fresh, stale) = applied_with_torque_feed_forward(lower_loop, 4.0);
+        assert!(
+            (fresh - fresh0 - 4.0).abs() <= 1.01 * t_lsb_nm,
+            "{lower_loop:?}: fresh {fresh} N·m with 4 N·m feed-forward, {fresh0} without"
+        );
+        assert!(
+            (stale - stale0 - 4.0).abs() <= 1.01 * t_lsb_nm,
+            "{lower_loop:?}: stale {stale} N·m with 4 N·m feed-forward, {stale0} without"
+        );
+    }
+    // Clamped into the torque limit, and said so.
+    let mut b = Bench::new();
+    b.handshake();
+    b.send(HostMsg::SetDriveMode(DriveMode::Position));
+    b.send(HostMsg::Enable);
+    b.run_ms(1);
+    b.send(HostMsg::SetPoint(SetPoint::Position {
+        angle_rad: 0.0,
+        velocity_rad_s: 0.0,
+        accel_rad_s2: 0.0,
+        torque_ff_nm: 1.0e3,
+    }));
+    b.run_ms(1);
+    let t = b.latest_telemetry();
+    assert_ne!(t.status & status::LIMIT_CLAMPED, 0, "the clamp is reported");
+    assert!(b.last_current_a * 0.6 <= config().torque_limit_nm + t_lsb_nm);
 }

@@ -40,6 +40,7 @@ fn set_point() -> HostFrame {
             angle_rad: 0.53,
             velocity_rad_s: 1.25,
             accel_rad_s2: 0.1,
+            torque_ff_nm: 0.0,
         }),
     }
 }

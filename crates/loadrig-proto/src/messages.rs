@@ -106,6 +106,12 @@ pub enum SetPoint {
         velocity_rad_s: f32,
         /// Acceleration feed-forward, rad/s².
         accel_rad_s2: f32,
+        /// Torque feed-forward at the reducer output, N·m: the load torque
+        /// the station expects at `angle_rad` (torque loading: the ARC's
+        /// model of the load), added to the motor's torque command so that
+        /// the position loop needs no steady error to carry the load. 0 for
+        /// position loading.
+        torque_ff_nm: f32,
     },
 }
 
@@ -128,7 +134,13 @@ impl SetPoint {
                 angle_rad,
                 velocity_rad_s,
                 accel_rad_s2,
-            } => angle_rad.is_finite() && velocity_rad_s.is_finite() && accel_rad_s2.is_finite(),
+                torque_ff_nm,
+            } => {
+                angle_rad.is_finite()
+                    && velocity_rad_s.is_finite()
+                    && accel_rad_s2.is_finite()
+                    && torque_ff_nm.is_finite()
+            }
         }
     }
 }

@@ -158,6 +158,7 @@ fn examples() -> String {
                 angle_rad: 1.745_329_3,
                 velocity_rad_s: 0.0,
                 accel_rad_s2: 0.0,
+                torque_ff_nm: 0.0,
             }),
         },
     );

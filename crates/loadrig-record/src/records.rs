@@ -103,7 +103,8 @@ pub struct SetPointSample {
     pub seq: u32,
     /// What the set point commands: "torque", "velocity" or "position".
     pub kind: String,
-    /// Torque command, N·m (torque set points).
+    /// Torque command (torque set points) or torque feed-forward (position
+    /// set points), N·m.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub torque_nm: Option<f64>,
     /// Angle command, rad (position set points).

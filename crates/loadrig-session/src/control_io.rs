@@ -27,10 +27,12 @@ pub fn setpoint(cmd: &DriveCommand) -> SetPoint {
             angle_rad,
             velocity_rad_s,
             accel_rad_s2,
+            torque_ff_nm,
         } => SetPoint::Position {
             angle_rad: angle_rad as f32,
             velocity_rad_s: velocity_rad_s as f32,
             accel_rad_s2: accel_rad_s2 as f32,
+            torque_ff_nm: torque_ff_nm as f32,
         },
     }
 }

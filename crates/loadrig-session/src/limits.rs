@@ -130,16 +130,19 @@ impl RigLimits {
                 angle_rad,
                 velocity_rad_s,
                 accel_rad_s2,
+                torque_ff_nm,
             } => {
                 let a = angle_rad.clamp(lo.min(hi), hi.max(lo));
                 let w = velocity_rad_s.clamp(-v, v);
+                let f = torque_ff_nm.clamp(-t, t);
                 (
                     SetPoint::Position {
                         angle_rad: a,
                         velocity_rad_s: w,
                         accel_rad_s2,
+                        torque_ff_nm: f,
                     },
-                    a != angle_rad || w != velocity_rad_s,
+                    a != angle_rad || w != velocity_rad_s || f != torque_ff_nm,
                 )
             }
         }
@@ -174,6 +177,7 @@ mod tests {
             angle_rad: 2.0,
             velocity_rad_s: -40.0,
             accel_rad_s2: 5.0,
+            torque_ff_nm: 20.0,
         });
         assert!(c);
         assert_eq!(
@@ -181,7 +185,8 @@ mod tests {
             SetPoint::Position {
                 angle_rad: 1.0,
                 velocity_rad_s: -25.0,
-                accel_rad_s2: 5.0
+                accel_rad_s2: 5.0,
+                torque_ff_nm: 18.0,
             }
         );
     }

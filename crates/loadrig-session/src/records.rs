@@ -56,11 +56,13 @@ pub fn bare_setpoint(t_s: f64, seq: u32, sp: &SetPoint) -> rec::SetPointSample {
             angle_rad,
             velocity_rad_s,
             accel_rad_s2,
+            torque_ff_nm,
         } => {
             s.kind = "position".into();
             s.angle_rad = Some(f64::from(angle_rad));
             s.velocity_rad_s = Some(f64::from(velocity_rad_s));
             s.accel_rad_s2 = Some(f64::from(accel_rad_s2));
+            s.torque_nm = Some(f64::from(torque_ff_nm));
         }
     }
     s

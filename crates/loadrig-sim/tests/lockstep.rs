@@ -67,6 +67,7 @@ impl Host {
                 angle_rad,
                 velocity_rad_s: 0.0,
                 accel_rad_s2: 0.0,
+                torque_ff_nm: 0.0,
             }));
             t = self.next_telemetry();
         }
@@ -114,6 +115,7 @@ fn same_seed_same_run_other_seed_other_noise() {
                 angle_rad: 0.5,
                 velocity_rad_s: 0.0,
                 accel_rad_s2: 0.0,
+                torque_ff_nm: 0.0,
             }));
             torques.push(h.next_telemetry().torque_nm);
         }

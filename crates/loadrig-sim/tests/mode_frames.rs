@@ -82,6 +82,7 @@ fn every_reply_is_read_on_the_tick_after_its_command_with_a_constant_age() {
             angle_rad: 0.2,
             velocity_rad_s: 0.0,
             accel_rad_s2: 0.0,
+            torque_ff_nm: 0.0,
         }));
         h.run_ms(1);
     }

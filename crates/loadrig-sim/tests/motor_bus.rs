@@ -41,6 +41,7 @@ fn hold(rig: &mut SimRig, angle_rad: f32, ms: u32) -> loadrig_proto::Telemetry {
                 angle_rad,
                 velocity_rad_s: 0.0,
                 accel_rad_s2: 0.0,
+                torque_ff_nm: 0.0,
             }),
         );
         assert!(rig.run_until_telemetry(5_000), "telemetry flows");

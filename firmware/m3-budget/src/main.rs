@@ -399,6 +399,9 @@ fn run(m: &mut Meter, lower: LowerLoop, tick_channels: [usize; 3]) -> RunSummary
                         angle_rad,
                         velocity_rad_s,
                         accel_rad_s2,
+                        // The torque loading's feed-forward: a load of the
+                        // rig's range, so the sum and clamp are exercised.
+                        torque_ff_nm: 10.0,
                     }))
                 }
                 _ => None,

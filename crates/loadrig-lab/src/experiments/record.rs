@@ -68,11 +68,13 @@ pub fn setpoint_sample(s: &Sample, seq: u32) -> SetPointSample {
             angle_rad,
             velocity_rad_s,
             accel_rad_s2,
+            torque_ff_nm,
         } => {
             out.kind = "position".into();
             out.angle_rad = Some(angle_rad);
             out.velocity_rad_s = Some(velocity_rad_s);
             out.accel_rad_s2 = Some(accel_rad_s2);
+            out.torque_nm = Some(torque_ff_nm);
         }
     }
     loadrig_session::records::with_target(&mut out, &s.target);

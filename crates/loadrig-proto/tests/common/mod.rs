@@ -177,6 +177,7 @@ pub fn worst_case_host() -> Vec<HostFrame> {
             angle_rad: f,
             velocity_rad_s: f,
             accel_rad_s2: f,
+            torque_ff_nm: f,
         }),
         HostMsg::SetServoGains(ServoGains {
             pos_kp_per_s: f,
@@ -300,6 +301,7 @@ pub fn representative_host() -> Vec<HostFrame> {
                 angle_rad: 1.745_329_3,
                 velocity_rad_s: 0.0,
                 accel_rad_s2: 0.0,
+                torque_ff_nm: 0.0,
             }),
         },
         HostFrame {
@@ -407,13 +409,14 @@ pub fn set_point(f: BoxedStrategy<f32>) -> impl Strategy<Value = SetPoint> {
             .prop_map(|torque_nm| SetPoint::Torque { torque_nm }),
         f.clone()
             .prop_map(|velocity_rad_s| SetPoint::Velocity { velocity_rad_s }),
-        (f.clone(), f.clone(), f).prop_map(|(angle_rad, velocity_rad_s, accel_rad_s2)| {
-            SetPoint::Position {
+        (f.clone(), f.clone(), f.clone(), f).prop_map(
+            |(angle_rad, velocity_rad_s, accel_rad_s2, torque_ff_nm)| SetPoint::Position {
                 angle_rad,
                 velocity_rad_s,
                 accel_rad_s2,
+                torque_ff_nm,
             }
-        }),
+        ),
     ]
 }
 

@@ -174,6 +174,7 @@ impl Gen {
                 angle_rad: self.f32(),
                 velocity_rad_s: self.f32(),
                 accel_rad_s2: self.f32(),
+                torque_ff_nm: self.f32(),
             },
         }
     }
