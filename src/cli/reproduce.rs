@@ -458,6 +458,38 @@ pub fn tables(r: &Reproduction) -> String {
                 .map_or(String::new(), |t| format!("; stopped: {t}"))
         );
     }
+    let p = &r.precision;
+    let _ = writeln!(
+        s,
+        "\nTables 3 and 4 at the ends of the ranges (ARC over the device servo; \
+         settling in ±2 % of the step and in ±{} N·m; the motor side's stick-slip \
+         step is {:.3} N·m; the paper's staircase settles in ±{} N·m within {} s)\n",
+        p.settling_band_abs_nm,
+        p.stick_slip_step_nm,
+        p.settling_band_abs_nm,
+        opt(p.staircase_max_settling_time_band_s, 2),
+    );
+    for row in &p.rows {
+        let _ = writeln!(
+            s,
+            "{:>26} ({:.0} N·m/rad, rotor {:.1e} kg·m²): constant mean error {} N·m (true {}, \
+             true RMS {}); staircase max error {} N·m (true {}), settling {} s (±{} N·m: {} s){}",
+            row.case,
+            row.stiffness_nm_per_rad,
+            row.clutch_rotor_inertia_kg_m2,
+            opt(row.constant_mean_error_nm, 4),
+            opt(row.constant_mean_error_true_nm, 4),
+            opt(row.constant_rms_error_true_nm, 4),
+            opt(row.staircase_max_abs_error_nm, 4),
+            opt(row.staircase_max_abs_error_true_nm, 4),
+            opt(row.staircase_max_settling_time_s, 2),
+            p.settling_band_abs_nm,
+            opt(row.staircase_max_settling_time_band_s, 2),
+            row.trip
+                .as_ref()
+                .map_or(String::new(), |t| format!("; stopped: {t}"))
+        );
+    }
     let _ = writeln!(
         s,
         "\n{:.0} s of rig time simulated in {:.2} s of wall time",

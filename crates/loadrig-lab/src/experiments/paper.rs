@@ -445,6 +445,8 @@ pub struct Reproduction {
     pub torque_lower_loop: TorqueLowerLoop,
     pub physics_step_check: PhysicsStepCheck,
     pub robustness: Robustness,
+    /// Tables 3 and 4 at the ends of the stiffness and clutch-rotor ranges.
+    pub precision: super::precision::Precision,
     pub wall_time_s: f64,
     pub simulated_time_s: f64,
 }
@@ -800,7 +802,7 @@ fn torque_hold_figures(
     Ok((hold, step))
 }
 
-fn constant_hold(trace: &Trace, seed: u64) -> Result<TorqueHold, RunError> {
+pub(crate) fn constant_hold(trace: &Trace, seed: u64) -> Result<TorqueHold, RunError> {
     torque_hold(
         trace,
         seed,
@@ -1109,7 +1111,7 @@ pub fn torque_job(
 }
 
 /// Table 4's figures from a staircase run (seed 1).
-fn staircase(trace: &Trace) -> Result<TorqueStaircase, RunError> {
+pub(crate) fn staircase(trace: &Trace) -> Result<TorqueStaircase, RunError> {
     let mut steps = Vec::new();
     let mut true_steps = Vec::new();
     for (i, &level) in STAIRCASE_NM.iter().enumerate() {
@@ -1397,6 +1399,13 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
         .chain(stair.clone())
         .map(|i| Ok(traces[i].clone()))
         .collect();
+    let precision_jobs = super::precision::jobs(sim, g);
+    let precision_time_s: f64 = precision_jobs
+        .iter()
+        .map(|j| j.setup.duration_s + j.setup.settle_s)
+        .sum();
+    let precision_results = run_jobs_telling(&precision_jobs, opts.threads, &tell("precision"));
+    let precision = super::precision::precision(sim, g, &precision_results, &traces[stair.start])?;
     let mut strategies = vec![
         strategy_result(sim.device.lower_loop, &main_runs),
         strategy_result(
@@ -1431,8 +1440,12 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
             torque_lower_loop,
             physics_step_check,
             robustness,
+            precision,
             wall_time_s: started.elapsed().as_secs_f64(),
-            simulated_time_s: simulated_time_s + robustness_time_s + extra_time_s,
+            simulated_time_s: simulated_time_s
+                + robustness_time_s
+                + extra_time_s
+                + precision_time_s,
         },
         figures,
     ))
