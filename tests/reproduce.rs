@@ -181,6 +181,47 @@ fn reproduce_json_has_every_experiment_and_plots_are_written() {
         );
     }
 
+    // Tables 3 and 4 at the ends of the ARC's stiffness box and of the
+    // clutch-rotor range: the rigs are the ones named, every run finished,
+    // and the stick-slip step is (stiction − Coulomb)·k/(k + Kv·Kp).
+    let arc = gains("arc.toml");
+    let device = gains("device.toml");
+    let theta1 = |key: &str| arc["upper"][key].as_float().expect("a number");
+    let servo = |key: &str| device["servo"][key].as_float().expect("a number");
+    let kp = servo("pos_kp_per_s") * servo("vel_kp_nm_s_per_rad");
+    let k_rig = 1500.0;
+    let ends = [
+        (theta1("theta1_min_nm_per_rad"), rig_inertia),
+        (theta1("theta1_max_nm_per_rad"), rig_inertia),
+        (k_rig, 1.0e-3),
+        (k_rig, 1.3e-2),
+    ];
+    let precision = &v["precision"];
+    assert_eq!(num(precision, &["settling_band_abs_nm"]), 0.05);
+    let rows = precision["rows"].as_array().expect("precision rows");
+    assert_eq!(rows.len(), ends.len());
+    let gap_nm = friction["motor"]["stiction_nm"].as_float().expect("number")
+        - friction["motor"]["coulomb_nm"].as_float().expect("number");
+    for (row, (k, inertia)) in rows.iter().zip(ends) {
+        assert!(
+            (num(row, &["stiffness_nm_per_rad"]) - k).abs() < 1e-6,
+            "{row}"
+        );
+        assert_eq!(num(row, &["clutch_rotor_inertia_kg_m2"]), inertia, "{row}");
+        assert!(row["trip"].is_null(), "a run stopped: {row}");
+        for f in [
+            "constant_mean_error_nm",
+            "constant_mean_error_true_nm",
+            "staircase_max_abs_error_nm",
+            "staircase_max_abs_error_true_nm",
+        ] {
+            let e = num(row, &[f]);
+            assert!((0.0..0.1).contains(&e), "{f} {e}: {row}");
+        }
+        let step = num(row, &["stick_slip_step_nm"]);
+        assert!((step - gap_nm * k / (k + kp)).abs() < 1e-6, "{row}");
+    }
+
     let pngs = std::fs::read_dir(&plots)
         .expect("the plot folder exists")
         .filter_map(Result::ok)

@@ -1021,7 +1021,10 @@ impl Sequencer<'_> {
         self.send(HostMsg::TareTorque)?;
         self.idle(0.05)?;
         let bias = 0.35 * self.options.max_torque_nm;
-        let ms = Multisine::log_spaced(2000, TELEMETRY_PERIOD_S, 0.5, 50.0, 25, 0.5 * bias);
+        // Up to 200 Hz: with the ARC's model of the load as the position
+        // set point's torque feed-forward (protocol 4) the loop tracks the
+        // whole of 0.5-50 Hz, so its −3 dB point lies above that.
+        let ms = Multisine::log_spaced(2000, TELEMETRY_PERIOD_S, 0.5, 200.0, 30, 0.5 * bias);
         // The loop broken at the ARC's angle command: a disturbance worth
         // half the bias in torque, through the nominal stiffness.
         let theta1 = config.upper.map_or(1500.0, |u| u.theta1_init_nm_per_rad);
@@ -1029,8 +1032,8 @@ impl Sequencer<'_> {
             2000,
             TELEMETRY_PERIOD_S,
             0.5,
-            50.0,
-            25,
+            200.0,
+            30,
             0.5 * bias / theta1.max(1.0),
         );
         self.out.torque_loop = self.measure_loop(
