@@ -96,6 +96,11 @@ fn opt(v: Option<f64>, prec: usize) -> String {
     v.map_or("never".to_string(), |v| format!("{v:.prec$}"))
 }
 
+/// A time in seconds, or "never".
+fn opt_s(v: Option<f64>) -> String {
+    v.map_or("never".to_string(), |v| format!("{v:.2} s"))
+}
+
 /// The tables, laid out like the paper's Tables 2-4.
 pub fn tables(r: &Reproduction) -> String {
     let mut s = String::new();
@@ -463,17 +468,17 @@ pub fn tables(r: &Reproduction) -> String {
         s,
         "\nTables 3 and 4 at the ends of the ranges (ARC over the device servo; \
          settling in ±2 % of the step and in ±{} N·m; the motor side's stick-slip \
-         step is {:.3} N·m; the paper's staircase settles in ±{} N·m within {} s)\n",
+         step is {:.3} N·m; the paper's staircase, slowest step into ±{} N·m: {})\n",
         p.settling_band_abs_nm,
         p.stick_slip_step_nm,
         p.settling_band_abs_nm,
-        opt(p.staircase_max_settling_time_band_s, 2),
+        opt_s(p.staircase_max_settling_time_band_s),
     );
     for row in &p.rows {
         let _ = writeln!(
             s,
             "{:>26} ({:.0} N·m/rad, rotor {:.1e} kg·m²): constant mean error {} N·m (true {}, \
-             true RMS {}); staircase max error {} N·m (true {}), settling {} s (±{} N·m: {} s){}",
+             true RMS {}); staircase max error {} N·m (true {}), settling {} (±{} N·m: {}){}",
             row.case,
             row.stiffness_nm_per_rad,
             row.clutch_rotor_inertia_kg_m2,
@@ -482,9 +487,9 @@ pub fn tables(r: &Reproduction) -> String {
             opt(row.constant_rms_error_true_nm, 4),
             opt(row.staircase_max_abs_error_nm, 4),
             opt(row.staircase_max_abs_error_true_nm, 4),
-            opt(row.staircase_max_settling_time_s, 2),
+            opt_s(row.staircase_max_settling_time_s),
             p.settling_band_abs_nm,
-            opt(row.staircase_max_settling_time_band_s, 2),
+            opt_s(row.staircase_max_settling_time_band_s),
             row.trip
                 .as_ref()
                 .map_or(String::new(), |t| format!("; stopped: {t}"))
