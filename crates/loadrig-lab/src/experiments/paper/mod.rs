@@ -20,7 +20,7 @@ pub mod robustness;
 pub mod scenario;
 
 pub use jobs::{Job, position_jobs, run_jobs, run_jobs_telling, torque_job};
-pub(crate) use measure::position_figures;
+pub(crate) use measure::{constant_hold, position_figures, staircase};
 pub use measure::{
     TraceLevelFigures, TraceSeries, floors, level_figures, position_controller,
     proportional_stiffness_nm_per_rad, torque_hold,

@@ -11,7 +11,7 @@ use loadrig_sim::SimConfig;
 use super::super::harness::{RunError, Trace};
 use super::jobs::{
     Batch, DeviceServoJobs, Group, HoldCase, Job, hold_cases, hold_ripple_cases,
-    hold_spread_clutches, position_jobs, torque_job,
+    hold_spread_clutches, position_jobs, run_jobs_telling, torque_job,
 };
 use super::measure::{
     constant_hold, deg, floors, hold_ripple, hold_spread, mean_true_over_hold, metric_err,
@@ -346,6 +346,18 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
             ));
         }
     };
+    let precision_jobs = crate::experiments::precision::jobs(sim, g);
+    let precision_time_s: f64 = precision_jobs
+        .iter()
+        .map(|j| j.setup.duration_s + j.setup.settle_s)
+        .sum();
+    let precision_results = run_jobs_telling(&precision_jobs, opts.threads, &tell("precision"));
+    let precision = crate::experiments::precision::precision(
+        sim,
+        g,
+        &precision_results,
+        traces.one(e.staircase)?,
+    )?;
     let mut strategies = vec![
         strategy_result(
             sim.device.lower_loop,
@@ -388,8 +400,12 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
             torque_lower_loop,
             physics_step_check,
             robustness,
+            precision,
             wall_time_s: started.elapsed().as_secs_f64(),
-            simulated_time_s: simulated_time_s + robustness_time_s + extra_time_s,
+            simulated_time_s: simulated_time_s
+                + robustness_time_s
+                + extra_time_s
+                + precision_time_s,
         },
         figures,
     ))

@@ -323,6 +323,8 @@ pub struct Reproduction {
     pub physics_step_check: PhysicsStepCheck,
     /// The robustness check over held-out seeds.
     pub robustness: Robustness,
+    /// Tables 3 and 4 at the ends of the stiffness and clutch-rotor ranges.
+    pub precision: crate::experiments::precision::Precision,
     /// Wall time of the whole reproduction, s.
     pub wall_time_s: f64,
     /// Rig time of every run, s; a run of the step-independence check
