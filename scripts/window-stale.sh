@@ -24,7 +24,7 @@ work=$(mktemp -d)
 export XDG_CONFIG_HOME=$work/config XDG_STATE_HOME=$work/state XDG_DATA_HOME=$work/data
 seconds=$((minutes * 60))
 echo "window open, armed, ${minutes} min per mode (software rendering under Xvfb)"
-for mode in position-vspid torque-arc; do
+for mode in ${MODES:-position-vspid torque-arc}; do
   logs=$work/$mode
   /usr/bin/time -f "%e %U %S" -o "$work/$mode.time" \
     xvfb-run -a -s "-screen 0 1600x1000x24" \

@@ -48,7 +48,25 @@ fn install_panic_hook() {
     }));
 }
 
+/// Mesa's software rasteriser (llvmpipe: a machine without a GPU, a VM,
+/// Xvfb) draws each frame on as many threads as there are cores. On a
+/// 2-core machine that takes both for every frame of the window, and the
+/// control thread then reads the device's telemetry milliseconds late: with
+/// the window open and armed on the built-in rig (`scripts/window-stale.sh`),
+/// 26 stale-set-point episodes in 3 min with two rasteriser threads, 1 in
+/// 2 min with one. So one thread, unless the user set `LP_NUM_THREADS`; it
+/// changes nothing on a GPU, and the headless subcommands draw nothing.
+#[allow(unsafe_code)]
+fn one_software_render_thread() {
+    if std::env::var_os("LP_NUM_THREADS").is_none() {
+        // SAFETY: called first in `main`, before any thread of this process
+        // exists, so no other thread reads the environment while it changes.
+        unsafe { std::env::set_var("LP_NUM_THREADS", "1") };
+    }
+}
+
 fn main() -> ExitCode {
+    one_software_render_thread();
     install_panic_hook();
     let result = match std::panic::catch_unwind(cli::main) {
         Ok(r) => r,

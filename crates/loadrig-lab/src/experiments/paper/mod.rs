@@ -20,11 +20,11 @@ pub mod robustness;
 pub mod scenario;
 
 pub use jobs::{Job, position_jobs, run_jobs, run_jobs_telling, torque_job};
-pub(crate) use measure::{constant_hold, position_figures, staircase};
 pub use measure::{
     TraceLevelFigures, TraceSeries, floors, level_figures, position_controller,
     proportional_stiffness_nm_per_rad, torque_hold,
 };
+pub(crate) use measure::{constant_hold, position_figures, staircase};
 pub use reproduce::{Options, Progress, ProgressFn, reproduce};
 pub use results::{
     Figures, Floors, FrictionRow, HoldRipple, HoldSpread, PhysicsStepCheck, PositionController,
