@@ -110,8 +110,29 @@ pub struct LoadedRecording {
     pub report: Result<Report, String>,
     /// Time of the first set point (the run's start), s.
     pub first_setpoint_s: Option<f64>,
+    /// A test plan's run: where each of its steps started (`/test`'s
+    /// `step_start` marks), in order; empty for any other run.
+    pub step_starts: Vec<StepStart>,
     /// Warnings about the file (cut short, undecodable messages).
     pub warnings: Vec<String>,
+}
+
+/// Where one step of a test plan's run started.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepStart {
+    /// The step's position in the run, from 0.
+    pub index: u32,
+    /// Its name in the plan.
+    pub name: String,
+    /// Session time of its start, s.
+    pub t_s: f64,
+}
+
+impl StepStart {
+    /// "3. to 30°": its place and name, as a menu shows it.
+    pub fn label(&self) -> String {
+        format!("{}. {}", self.index + 1, self.name)
+    }
 }
 
 /// A long recording opened by its index: the file, and every sample of one
@@ -193,6 +214,7 @@ impl LoadedRecording {
                 head.path.display()
             )),
             first_setpoint_s: None,
+            step_starts: Vec::new(),
             warnings,
             index: Some(Indexed {
                 bucket_s: overview.bucket_s,
@@ -217,6 +239,16 @@ impl LoadedRecording {
         }
         let history = layout(rec);
         let first_setpoint_s = rec.setpoints.first().map(|s| s.value.t_s);
+        let step_starts = rec
+            .test
+            .iter()
+            .filter(|m| m.value.kind == "step_start" && m.value.t_s.is_finite())
+            .map(|m| StepStart {
+                index: m.value.index,
+                name: m.value.name.clone(),
+                t_s: m.value.t_s,
+            })
+            .collect();
         let report = Report::from_recording(rec).map_err(|e| e.to_string());
         LoadedRecording {
             name: file_name(&rec.path),
@@ -227,6 +259,7 @@ impl LoadedRecording {
             metadata: metadata_lines(rec),
             report,
             first_setpoint_s,
+            step_starts,
             warnings,
         }
     }

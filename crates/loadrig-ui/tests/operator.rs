@@ -549,3 +549,87 @@ fn the_device_holding_on_its_own_shows_in_the_state_and_is_one_line_that_clears(
     assert!(lines[0].cleared.is_some(), "{}", lines[0].display());
     assert!(lines[0].display().contains("— cleared at "));
 }
+
+/// Two test plan runs in Review (issue 23): B is aligned on a step both
+/// runs have (their `/test` step starts) instead of the first set points,
+/// chosen in "Align B on step".
+#[test]
+fn two_plan_runs_align_on_a_chosen_step() {
+    use loadrig_record::TestMark;
+    use loadrig_ui::panels::review::Slot;
+    let dir = tempfile::tempdir().expect("temp dir");
+    let write = |name: &str, step_starts_s: &[f64]| {
+        let path = dir.path().join(name);
+        let r = Recorder::create(
+            &path,
+            RecorderOptions::default(),
+            SessionMetadata::new("position-vspid"),
+        )
+        .expect("create");
+        for ms in 0..6000u32 {
+            let t_s = f64::from(ms) * 1e-3;
+            r.record_blocking(TelemetrySample {
+                t_s,
+                seq: ms,
+                ..TelemetrySample::default()
+            })
+            .expect("telemetry");
+            if ms % 10 == 0 {
+                r.record_blocking(SetPointSample {
+                    t_s,
+                    seq: ms,
+                    kind: "position".into(),
+                    target_angle_rad: Some(0.5),
+                    ..SetPointSample::default()
+                })
+                .expect("set point");
+            }
+        }
+        for (i, &t_s) in step_starts_s.iter().enumerate() {
+            r.record_blocking(TestMark {
+                t_s,
+                kind: "step_start".into(),
+                index: i as u32,
+                name: format!("step {i}"),
+                verdict: String::new(),
+                detail: serde_json::json!({}),
+            })
+            .expect("mark");
+        }
+        r.finish().expect("finish");
+        path
+    };
+    let a = write("a.mcap", &[0.5, 2.0, 4.0]);
+    let b = write("b.mcap", &[0.7, 2.6, 4.1]);
+
+    let mut h = harness(StationApp::new(options(
+        dir.path(),
+        ControlMode::PositionPd,
+    )));
+    h.state_mut().view = View::Review;
+    h.run();
+    h.state_mut().panels.review.open(a, Slot::A);
+    h.state_mut().panels.review.open(b, Slot::B);
+    wait_until(&mut h, Duration::from_secs(30), "A and B to load", |a| {
+        a.panels.review.a.is_some() && a.panels.review.b.is_some()
+    });
+    h.run();
+    let r = &h.state().panels.review;
+    assert_eq!(r.a.as_ref().map(|a| a.step_starts.len()), Some(3));
+    // Both runs' first set points are at 0 s: no shift.
+    assert!(r.b_offset().abs() < 1e-9, "{}", r.b_offset());
+    // Chosen in the menu, as an operator would.
+    h.get_by_label("Align B on step").click();
+    h.run();
+    h.get_by_label("2. step 1").click();
+    h.run();
+    assert_eq!(
+        h.state().panels.review.align_step,
+        Some((1, "step 1".to_string()))
+    );
+    let off = h.state().panels.review.b_offset();
+    assert!((off - (2.0 - 2.6)).abs() < 1e-9, "{off}");
+    // A step only one run has leaves the first set points' alignment.
+    h.state_mut().panels.review.align_step = Some((7, "step 7".into()));
+    assert!(h.state().panels.review.b_offset().abs() < 1e-9);
+}

@@ -38,6 +38,9 @@ pub struct ReviewPanel {
     pub pending: Vec<(Slot, PendingLoad)>,
     /// Shift B so that its first set point meets A's.
     pub align_starts: bool,
+    /// Two test plan runs: shift B so that this step (its place and name in
+    /// the plan) starts where A's does, instead of the first set points.
+    pub align_step: Option<(u32, String)>,
     /// What the review plots show (range, cursor, plots shown, XY).
     pub view: PlotView,
     /// The panel's latest status line: `Ok` for news, `Err` for a failure; `None`
@@ -72,6 +75,7 @@ impl ReviewPanel {
             b: None,
             pending: Vec::new(),
             align_starts: true,
+            align_step: None,
             view: PlotView::review(),
             message: None,
             pick: None,
@@ -167,7 +171,20 @@ impl ReviewPanel {
         !self.pending.is_empty() || self.whatif.is_some()
     }
 
-    fn b_offset(&self) -> f64 {
+    /// How far B is shifted to meet A: the chosen step's starts, else the
+    /// first set points (when asked), else not at all.
+    pub fn b_offset(&self) -> f64 {
+        if let (Some(a), Some(b), Some((index, name))) = (&self.a, &self.b, &self.align_step) {
+            let start = |r: &LoadedRecording| {
+                r.step_starts
+                    .iter()
+                    .find(|s| s.index == *index && s.name == *name)
+                    .map(|s| s.t_s)
+            };
+            if let (Some(x), Some(y)) = (start(a), start(b)) {
+                return x - y;
+            }
+        }
         match (&self.a, &self.b) {
             (Some(a), Some(b)) if self.align_starts => {
                 match (a.first_setpoint_s, b.first_setpoint_s) {
@@ -438,6 +455,43 @@ fn files(ui: &mut Ui, r: &mut ReviewPanel, current: Option<&Path>) {
     }
     if r.b.is_some() {
         ui.checkbox(&mut r.align_starts, "Align B's first set point with A's");
+        // Two plan runs: the steps both have, to align on instead.
+        let shared: Vec<(u32, String, String)> = match (&r.a, &r.b) {
+            (Some(a), Some(b)) => a
+                .step_starts
+                .iter()
+                .filter(|s| {
+                    b.step_starts
+                        .iter()
+                        .any(|t| t.index == s.index && t.name == s.name)
+                })
+                .map(|s| (s.index, s.name.clone(), s.label()))
+                .collect(),
+            _ => Vec::new(),
+        };
+        if !shared.is_empty() {
+            let shown = r
+                .align_step
+                .as_ref()
+                .and_then(|(i, n)| {
+                    shared
+                        .iter()
+                        .find(|(j, m, _)| j == i && m == n)
+                        .map(|(_, _, l)| l.clone())
+                })
+                .unwrap_or_else(|| "first set points".into());
+            let l = ui.label("Align B on step");
+            egui::ComboBox::from_id_salt("review_align_step")
+                .selected_text(shown)
+                .show_ui(ui, |ui| {
+                    ui.selectable_value(&mut r.align_step, None, "first set points");
+                    for (i, n, label) in &shared {
+                        ui.selectable_value(&mut r.align_step, Some((*i, n.clone())), label);
+                    }
+                })
+                .response
+                .labelled_by(l.id);
+        }
         if ui.button("Remove B").clicked() {
             r.b = None;
         }
