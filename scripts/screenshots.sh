@@ -21,6 +21,10 @@ demo=target/release/examples/ui_demo
 out=docs/images
 mkdir -p "$out"
 export LOADRIG_RENDERER=glow
+# One software-rasteriser thread, as the `loadrig` binary sets for itself
+# (src/main.rs): the demo is another program, and two threads on a 2-core
+# machine make the control thread late (scripts/window-stale.sh).
+export LP_NUM_THREADS=${LP_NUM_THREADS:-1}
 # Software rendering competes with the simulated rig for the CPU: draw less often.
 export LOADRIG_MAX_FPS=${LOADRIG_MAX_FPS:-12}
 
