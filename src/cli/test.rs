@@ -17,7 +17,7 @@ use loadrig_plan::model::{self, Action, Plan, RigContext};
 use loadrig_plan::report::{self, PlanRun};
 use loadrig_plan::run::{RunResult, StepResult, Verdict};
 use loadrig_session::gains::GainSets;
-use loadrig_session::{Command, ControlMode, Port, RigLimits, Session, SessionConfig};
+use loadrig_session::{Command, ControlMode, Port, Session, SessionConfig};
 use loadrig_sim::{RigParams, SimConfig};
 
 #[derive(Debug, clap::Args)]
@@ -81,20 +81,6 @@ static INTERRUPTS: AtomicUsize = AtomicUsize::new(0);
 
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(10);
 
-/// The rig's limits as its file states them (what the simulated device
-/// puts in its handshake).
-fn limits_of(config: &SimConfig) -> RigLimits {
-    let d = &config.device;
-    RigLimits {
-        torque_limit_nm: f64::from(d.torque_limit_nm).abs(),
-        torque_trip_nm: f64::from(d.torque_trip_nm).abs(),
-        angle_min_rad: f64::from(d.angle_min_rad),
-        angle_max_rad: f64::from(d.angle_max_rad),
-        velocity_limit_rad_s: f64::from(d.velocity_limit_rad_s).abs(),
-        clutch_max_nm: f64::from(d.clutch_max_nm).abs(),
-    }
-}
-
 /// The first mode a plan arms in (the session starts in it).
 fn first_mode(steps: &[model::Step]) -> Option<ControlMode> {
     steps.iter().find_map(|s| match &s.action {
@@ -123,10 +109,7 @@ pub fn run(args: TestArgs) -> anyhow::Result<()> {
     let plan = if simulated {
         Some(model::load(
             &args.plan,
-            &RigContext {
-                limits: limits_of(&sim_config),
-                has_truth: true,
-            },
+            &RigContext::simulated(&sim_config),
         )?)
     } else {
         None

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use loadrig_control::Target;
 use loadrig_record::{FileAttachment, Record, TestMark};
 use loadrig_session::{
-    Command, CommandError, ControlMode, CoreCommand, EventKind, LiveSample, Session, SessionEvent,
+    Command, CommandError, ControlMode, CoreCommand, LiveSample, Session, SessionEvent,
 };
 
 use crate::judge::{Sample, TruthSample};
@@ -97,17 +97,7 @@ impl<'a> LiveBench<'a> {
 
     fn take_events(&mut self) {
         while let Ok(e) = self.events.try_recv() {
-            if matches!(
-                e.kind,
-                EventKind::Fault | EventKind::EStop | EventKind::LinkLoss
-            ) {
-                self.problems.push(format!(
-                    "{} at t = {:.3} s: {}",
-                    e.kind.as_str(),
-                    e.t_s,
-                    e.detail
-                ));
-            }
+            self.problems.extend(crate::run::problem(&e));
             (self.on_event)(&e);
         }
     }

@@ -20,7 +20,7 @@ use loadrig_session::core::{
 };
 use loadrig_session::gains::GainSets;
 use loadrig_session::{
-    CommandError, ControlMode, CoreCommand, EventKind, LiveSample, SessionConfig, SessionEvent,
+    CommandError, ControlMode, CoreCommand, LiveSample, SessionConfig, SessionEvent,
 };
 use loadrig_sim::SimConfig;
 
@@ -233,17 +233,7 @@ impl LockstepBench {
         };
         self.core.handle(self.now, input, &mut sinks);
         for e in self.events.drain(..) {
-            if matches!(
-                e.kind,
-                EventKind::Fault | EventKind::EStop | EventKind::LinkLoss
-            ) {
-                self.problems.push(format!(
-                    "{} at t = {:.3} s: {}",
-                    e.kind.as_str(),
-                    e.t_s,
-                    e.detail
-                ));
-            }
+            self.problems.extend(crate::run::problem(&e));
         }
     }
 

@@ -478,6 +478,25 @@ pub struct RigContext {
     pub has_truth: bool,
 }
 
+impl RigContext {
+    /// A simulated rig: its limits as its file states them (what the
+    /// simulated device puts in its handshake), true figures available.
+    pub fn simulated(config: &loadrig_sim::SimConfig) -> RigContext {
+        let d = &config.device;
+        RigContext {
+            limits: RigLimits {
+                torque_limit_nm: f64::from(d.torque_limit_nm).abs(),
+                torque_trip_nm: f64::from(d.torque_trip_nm).abs(),
+                angle_min_rad: f64::from(d.angle_min_rad),
+                angle_max_rad: f64::from(d.angle_max_rad),
+                velocity_limit_rad_s: f64::from(d.velocity_limit_rad_s).abs(),
+                clutch_max_nm: f64::from(d.clutch_max_nm).abs(),
+            },
+            has_truth: true,
+        }
+    }
+}
+
 /// Read and check a plan file. `rig`: the rig's limits and whether it is
 /// simulated. Profile files are looked up beside the plan.
 pub fn load(path: &Path, rig: &RigContext) -> Result<Plan, PlanError> {

@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 
 use loadrig_record::TestMark;
-use loadrig_session::{CommandError, ControlMode, CoreCommand};
+use loadrig_session::{CommandError, ControlMode, CoreCommand, EventKind, SessionEvent};
 use serde::{Deserialize, Serialize};
 
 use crate::judge::{self, LimitResult, Measure, Sample, StepData, TruthSample};
@@ -744,4 +744,14 @@ pub fn new_recording_path(log_dir: &std::path::Path) -> std::path::PathBuf {
         })
         .find(|p| !p.exists())
         .unwrap_or(first)
+}
+
+/// An event that ends a plan (a fault, an e-stop, the link lost), as the
+/// line the run reports; `None` for any other event.
+pub(crate) fn problem(e: &SessionEvent) -> Option<String> {
+    matches!(
+        e.kind,
+        EventKind::Fault | EventKind::EStop | EventKind::LinkLoss
+    )
+    .then(|| format!("{} at t = {:.3} s: {}", e.kind.as_str(), e.t_s, e.detail))
 }

@@ -20,9 +20,7 @@ use loadrig_plan::report::{self, PlanRun};
 use loadrig_plan::run::{Bench, StepResult, Verdict};
 use loadrig_record::TestMark;
 use loadrig_session::gains::GainSets;
-use loadrig_session::{
-    Command, CommandError, ControlMode, CoreCommand, RigLimits, Session, SessionConfig,
-};
+use loadrig_session::{Command, CommandError, ControlMode, CoreCommand, Session, SessionConfig};
 
 use crate::panels::connection::PortChoice;
 use crate::panels::{PanelContext, PanelView};
@@ -109,10 +107,7 @@ impl TestPanel {
     /// Read and check the plan file against the selected port's limits.
     pub fn load(&mut self, ctx: &PanelContext<'_>) {
         let rig = match ctx.selected_port() {
-            Ok(PortChoice::Simulated { config, .. }) => RigContext {
-                limits: limits_of(&config),
-                has_truth: true,
-            },
+            Ok(PortChoice::Simulated { config, .. }) => RigContext::simulated(&config),
             Ok(PortChoice::Serial { .. }) => match ctx.snapshot.and_then(|s| s.limits) {
                 Some(limits) => RigContext {
                     limits,
@@ -192,18 +187,6 @@ impl TestPanel {
             }
             Err(e) => self.message = Some(Err(format!("the plan's thread could not start: {e}"))),
         }
-    }
-}
-
-fn limits_of(config: &loadrig_sim::SimConfig) -> RigLimits {
-    let d = &config.device;
-    RigLimits {
-        torque_limit_nm: f64::from(d.torque_limit_nm).abs(),
-        torque_trip_nm: f64::from(d.torque_trip_nm).abs(),
-        angle_min_rad: f64::from(d.angle_min_rad),
-        angle_max_rad: f64::from(d.angle_max_rad),
-        velocity_limit_rad_s: f64::from(d.velocity_limit_rad_s).abs(),
-        clutch_max_nm: f64::from(d.clutch_max_nm).abs(),
     }
 }
 
