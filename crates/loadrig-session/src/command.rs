@@ -60,6 +60,19 @@ pub enum CoreCommand {
     /// latched fault or e-stop, and for torque modes the clutch engaged and
     /// the transducer tared.
     Arm,
+    /// Arm an identification run (characterization): the drive enabled
+    /// in the arming's drive mode, its set points given frame by frame
+    /// ([`Input::IdentSetPoint`](crate::core::Input)) and checked against
+    /// the arming's maxima, which are checked against the handshake first.
+    /// Unlike `Arm` it needs neither the clutch engaged nor the transducer
+    /// tared; it needs the clutch released in velocity mode, and an engaged
+    /// clutch to hold more than 1.2 × the maximum torque. Answered once the
+    /// device acknowledges the Enable; armed once its telemetry shows the
+    /// drive enabled and the motor in motor mode. `Disarm` ends it.
+    ArmIdentification(crate::ident::IdentArm),
+    /// A note in the session's recording (an event of kind `note`), e.g.
+    /// the characterization's phase as it starts.
+    Note(String),
     /// Disable the drive; the target holds.
     Disarm,
     /// Emergency stop: sent at once, latched in the session (also while the
@@ -146,6 +159,8 @@ impl CoreCommand {
     pub fn name(&self) -> &'static str {
         match self {
             CoreCommand::Arm => "arm",
+            CoreCommand::ArmIdentification(_) => "arm_identification",
+            CoreCommand::Note(_) => "note",
             CoreCommand::Disarm => "disarm",
             CoreCommand::EStop => "estop",
             CoreCommand::ClearFault => "clear_fault",
@@ -182,6 +197,12 @@ impl CoreCommand {
             CoreCommand::SetClutch { engaged, torque_nm } => {
                 json!({ "engaged": engaged, "torque_nm": torque_nm })
             }
+            CoreCommand::ArmIdentification(a) => json!({
+                "drive_mode": format!("{:?}", a.drive_mode),
+                "max_torque_nm": a.max_torque_nm,
+                "max_velocity_rad_s": a.max_velocity_rad_s,
+            }),
+            CoreCommand::Note(text) => json!({ "text": text }),
             _ => json!({}),
         }
     }

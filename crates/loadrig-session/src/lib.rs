@@ -43,6 +43,7 @@ pub mod control_io;
 pub mod core;
 pub mod dirs;
 pub mod gains;
+pub mod ident;
 mod limits;
 pub mod records;
 mod reference;

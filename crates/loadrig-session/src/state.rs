@@ -255,6 +255,8 @@ pub enum EventKind {
     /// An error or a refusal, for people (also the device holding the drive
     /// on its own).
     Error,
+    /// A note from whoever drives the session (a characterization's phase).
+    Note,
 }
 
 impl EventKind {
@@ -279,6 +281,7 @@ impl EventKind {
             EventKind::Clutch => "clutch",
             EventKind::Recording => "recording",
             EventKind::Error => "error",
+            EventKind::Note => "note",
         }
     }
 }

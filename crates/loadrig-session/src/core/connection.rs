@@ -307,6 +307,9 @@ impl SessionCore {
         how: &str,
         io: &mut dyn Io,
     ) {
+        if matches!(drive, Some(Drive::Identifying(_))) {
+            self.ident_ended(now, io);
+        }
         if let Some(Drive::Armed(mut target)) = drive
             && let Some(name) = target.stop_profile()
         {

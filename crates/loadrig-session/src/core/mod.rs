@@ -23,6 +23,7 @@
 //! tare) and `step.rs` (the device's messages and the control step).
 
 mod connection;
+mod ident;
 mod safety;
 mod step;
 mod targets;
@@ -135,6 +136,11 @@ pub trait PublishSink {
     fn event(&mut self, event: SessionEvent) -> bool;
     /// One control step for live plots; false when dropped.
     fn live(&mut self, sample: LiveSample) -> bool;
+    /// Every telemetry frame handed to the core (the stale ones of a stall
+    /// included, oldest first), for a client that must see all of them (a
+    /// characterization's fits), unlike the live samples, which may be
+    /// dropped. The default keeps none.
+    fn frame(&mut self, _telemetry: &Telemetry) {}
 }
 
 /// What the core does to the world, through three sinks: the link, the
@@ -189,6 +195,12 @@ pub enum Input<'a> {
         /// (the lockstep harness's experiments); None otherwise.
         external: Option<ExternalTarget<'a>>,
     },
+    /// The set point of an identification run for the latest telemetry
+    /// frame (see [`CoreCommand::ArmIdentification`]): checked against the
+    /// arming's maxima (a set point beyond them disarms, with the reason)
+    /// and clamped into the handshake's limits, then sent. Nothing is sent
+    /// while no identification is armed or arming.
+    IdentSetPoint(crate::ident::IdentStep),
     /// The recording stopped (disk full, folder gone): the message.
     RecordingFailed(String),
     /// Nothing new: check timeouts, refresh the link's figures.
@@ -233,6 +245,8 @@ pub(crate) enum Drive {
     Arming,
     /// Under control, tracking the target.
     Armed(Box<TargetGen>),
+    /// An identification run: the set points come from its client.
+    Identifying(ident::IdentRun),
 }
 
 /// What the core is built with.
@@ -279,6 +293,10 @@ pub(crate) enum PendingKind {
     ZeroMotor,
     Arm,
     ClearFault,
+    /// The Enable of an identification run.
+    IdentArm,
+    /// The drive mode of an identification run.
+    IdentDriveMode,
 }
 
 /// A command sent to the device and not yet acknowledged.
@@ -447,6 +465,7 @@ impl SessionCore {
                 stale,
                 external,
             } => self.on_telemetry(now, newest, stale, external, io),
+            Input::IdentSetPoint(step) => self.ident_setpoint(now, step, io),
             Input::RecordingFailed(message) => self.recording_failed(now, message, io),
             Input::Tick => self.tick(now, io),
         }
@@ -473,9 +492,13 @@ impl SessionCore {
         matches!(self.phase, Phase::Linked(Drive::Arming))
     }
 
-    /// Armed or arming: the drive is, or is about to be, enabled.
+    /// Armed or arming (an identification run included): the drive is, or
+    /// is about to be, enabled.
     pub(crate) fn drive_wanted(&self) -> bool {
-        self.is_armed() || self.is_arming()
+        matches!(
+            self.phase,
+            Phase::Linked(Drive::Armed(_) | Drive::Arming | Drive::Identifying(_))
+        )
     }
 
     /// The reconnect attempt is due.
@@ -689,7 +712,8 @@ impl SessionCore {
                     SessionState::Faulted
                 } else {
                     SessionState::Connected {
-                        armed: matches!(drive, Drive::Armed(_)),
+                        armed: matches!(drive, Drive::Armed(_))
+                            || matches!(drive, Drive::Identifying(r) if r.confirmed),
                     }
                 }
             }
@@ -800,6 +824,11 @@ impl SessionCore {
     ) -> Result<(), CommandError> {
         match command {
             CoreCommand::Arm => self.arm(now, reply, io),
+            CoreCommand::ArmIdentification(arm) => self.arm_identification(now, arm, reply, io),
+            CoreCommand::Note(text) => {
+                self.event(now, EventKind::Note, text, io);
+                Ok(())
+            }
             CoreCommand::Disarm => {
                 self.disarm(now, "by the operator", io);
                 Ok(())
@@ -863,6 +892,9 @@ impl SessionCore {
             for p in late {
                 if p.kind == PendingKind::Arm && self.is_arming() {
                     self.phase = Phase::Linked(Drive::Disarmed);
+                }
+                if p.kind == PendingKind::IdentArm {
+                    self.ident_failed(now, "the device did not acknowledge the Enable", io);
                 }
                 let e = CommandError::NoAnswer {
                     command: p.command,

@@ -31,6 +31,53 @@ impl SessionCore {
                 "already arming: wait for the device's answer".into(),
             ));
         }
+        if self.drive_wanted() {
+            return Err(CommandError::MustDisarm {
+                command: "arm while an identification runs",
+            });
+        }
+        let t = self.ready_to_arm(now, io)?;
+        if !self.device.drive_mode_ok {
+            return Err(CommandError::NotReady {
+                reason: "the device has not acknowledged the drive mode yet: wait a moment, or set the mode again".into(),
+            });
+        }
+        if self.control.mode.is_torque() {
+            if !(self.rig.clutch.engaged && t.status & status::CLUTCH_ENGAGED != 0) {
+                return Err(CommandError::NotReady {
+                    reason: "torque loading needs the clutch engaged (SetClutch), and about 1.5 s for it to excite".into(),
+                });
+            }
+            if !self.rig.tared {
+                return Err(CommandError::NotReady {
+                    reason:
+                        "torque loading needs the transducer tared at rest (Tare) after connecting"
+                            .into(),
+                });
+            }
+        }
+        self.send_pending(
+            now,
+            HostMsg::Enable,
+            PendingKind::Arm,
+            "arm",
+            reply.take(),
+            io,
+        )?;
+        if let Phase::Linked(drive) = &mut self.phase {
+            *drive = Drive::Arming;
+        }
+        Ok(())
+    }
+
+    /// What every arming needs (an identification run's too): no e-stop, a
+    /// working recording where one is required, a link with fresh telemetry
+    /// that spoils few frames, no latched fault. The latest telemetry.
+    pub(super) fn ready_to_arm(
+        &mut self,
+        now: Instant,
+        io: &mut dyn Io,
+    ) -> Result<Telemetry, CommandError> {
         if self.rig.estop.is_some() {
             return Err(CommandError::EStopLatched);
         }
@@ -82,37 +129,7 @@ impl SessionCore {
             }
             DriveState::Enabled | DriveState::Disabled => {}
         }
-        if !self.device.drive_mode_ok {
-            return Err(CommandError::NotReady {
-                reason: "the device has not acknowledged the drive mode yet: wait a moment, or set the mode again".into(),
-            });
-        }
-        if self.control.mode.is_torque() {
-            if !(self.rig.clutch.engaged && t.status & status::CLUTCH_ENGAGED != 0) {
-                return Err(CommandError::NotReady {
-                    reason: "torque loading needs the clutch engaged (SetClutch), and about 1.5 s for it to excite".into(),
-                });
-            }
-            if !self.rig.tared {
-                return Err(CommandError::NotReady {
-                    reason:
-                        "torque loading needs the transducer tared at rest (Tare) after connecting"
-                            .into(),
-                });
-            }
-        }
-        self.send_pending(
-            now,
-            HostMsg::Enable,
-            PendingKind::Arm,
-            "arm",
-            reply.take(),
-            io,
-        )?;
-        if let Phase::Linked(drive) = &mut self.phase {
-            *drive = Drive::Arming;
-        }
-        Ok(())
+        Ok(t)
     }
 
     /// Refuse to arm on a link that spoilt more than
@@ -186,7 +203,7 @@ impl SessionCore {
 
     pub(crate) fn disarm(&mut self, now: Instant, why: &str, io: &mut dyn Io) {
         let was = self.drive_wanted();
-        for p in self.take_pending(|p| p.kind == PendingKind::Arm) {
+        for p in self.take_pending(|p| matches!(p.kind, PendingKind::Arm | PendingKind::IdentArm)) {
             if let Some(r) = p.reply {
                 io.answer(
                     r,
@@ -215,8 +232,12 @@ impl SessionCore {
         });
         // An Enable or a ClearFault still unanswered is void: a late ack
         // of either must not arm the drive or undo this latch.
-        for p in self.take_pending(|p| matches!(p.kind, PendingKind::Arm | PendingKind::ClearFault))
-        {
+        for p in self.take_pending(|p| {
+            matches!(
+                p.kind,
+                PendingKind::Arm | PendingKind::IdentArm | PendingKind::ClearFault
+            )
+        }) {
             if let Some(r) = p.reply {
                 io.answer(r, Err(CommandError::EStopLatched));
             }
@@ -272,7 +293,7 @@ impl SessionCore {
     /// (`SETPOINT_STALE`) or clamping them (`LIMIT_CLAMPED`). Shown in the
     /// snapshot, and an event when either starts.
     pub(super) fn watch_device_status(&mut self, now: Instant, t: &Telemetry, io: &mut dyn Io) {
-        let armed = self.is_armed();
+        let armed = self.is_armed() || self.is_identifying();
         let holding = armed && t.status & status::SETPOINT_STALE != 0;
         if holding && !self.device.device_holding {
             self.health.counters.device_holds += 1;

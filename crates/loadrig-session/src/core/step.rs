@@ -74,6 +74,8 @@ impl SessionCore {
         let p = self.requests.pending.remove(index);
         match (&result, p.kind) {
             (Ok(()), PendingKind::Arm) => self.armed_now(now, io),
+            (Ok(()), PendingKind::IdentArm) => self.ident_acked(),
+            (Ok(()), PendingKind::IdentDriveMode) => {}
             (Ok(()), PendingKind::DriveMode) => self.device.drive_mode_ok = true,
             (Ok(()), PendingKind::ServoGains(g)) => {
                 if g != self.control.servo_gains {
@@ -130,6 +132,16 @@ impl SessionCore {
             }
             (Ok(()), PendingKind::ClearFault) => {
                 self.rig.estop = None;
+                if !self.device.drive_mode_ok
+                    && !self
+                        .requests
+                        .pending
+                        .iter()
+                        .any(|p| p.kind == PendingKind::DriveMode)
+                {
+                    // An identification run left its own mode on the device.
+                    let _ = self.send_drive_mode(now, "clear_fault", None, io);
+                }
                 self.event(
                     now,
                     EventKind::FaultCleared,
@@ -142,6 +154,9 @@ impl SessionCore {
                     self.phase = Phase::Linked(Drive::Disarmed);
                 }
                 let message = e.to_string();
+                if matches!(kind, PendingKind::IdentArm | PendingKind::IdentDriveMode) {
+                    self.ident_failed(now, &message, io);
+                }
                 self.error(now, message, io);
             }
         }
@@ -164,9 +179,14 @@ impl SessionCore {
         let n_stale = stale.len() as u64;
         self.health.counters.telemetry_frames += 1 + n_stale;
         self.health.counters.stale_frames_skipped += n_stale;
+        for s in stale {
+            io.frame(s);
+        }
+        io.frame(&t);
         if std::mem::take(&mut self.link.check_faults) {
             self.after_connect_faults(now, &t, io);
         }
+        self.ident_telemetry(now, &t, io);
         if self.is_armed() && t.state != DriveState::Enabled {
             self.drive_lost(now, &t, io);
         }

@@ -10,7 +10,7 @@ use loadrig_control::Chain;
 use loadrig_link::{Backoff, LinkError, LinkStats};
 use loadrig_proto::{
     Capabilities, DeviceMsg, DriveMode, DriveState, FirmwareVersion, HandshakeReply, HostMsg,
-    PROTOCOL_VERSION, RejectReason, Telemetry, capability, fault, status,
+    PROTOCOL_VERSION, RejectReason, SetPoint, Telemetry, capability, fault, status,
 };
 use loadrig_record::{FileAttachment, Record};
 
@@ -21,6 +21,7 @@ use super::{
     Connected, CoreConfig, Drive, Input, LinkSink, Phase, PublishSink, RecordSink, SessionCore,
 };
 use crate::gains::GainSets;
+use crate::ident::{IdentArm, IdentStep};
 
 /// What the core did.
 #[derive(Default)]
@@ -33,6 +34,8 @@ struct TestIo {
     /// The next send fails (the link broke).
     fail_sends: bool,
     stats: Option<LinkStats>,
+    /// Telemetry frames handed to the frame sink.
+    frames: Vec<u32>,
 }
 
 impl TestIo {
@@ -93,6 +96,10 @@ impl PublishSink for TestIo {
 
     fn live(&mut self, _sample: LiveSample) -> bool {
         true
+    }
+
+    fn frame(&mut self, telemetry: &Telemetry) {
+        self.frames.push(telemetry.seq);
     }
 }
 
@@ -513,4 +520,288 @@ fn a_watchdog_trip_found_at_connect_is_shown_not_cleared() {
     assert!(b.io.has_event(EventKind::Fault, "watchdog"));
     assert_eq!(b.io.count(|m| matches!(m, HostMsg::ClearFault)), 0);
     assert_eq!(b.core.state(), SessionState::Faulted);
+}
+
+// ------------------------------------------------------------ identification
+
+fn ident(drive_mode: DriveMode, max_torque_nm: f64) -> IdentArm {
+    IdentArm {
+        drive_mode,
+        max_torque_nm,
+        max_velocity_rad_s: 6.0,
+    }
+}
+
+impl Bench {
+    /// Ask for an identification run; the answer (None: not yet).
+    fn arm_ident(&mut self, arm: IdentArm) -> Receiver<Result<(), CommandError>> {
+        self.command(CoreCommand::ArmIdentification(arm))
+    }
+
+    /// An identification run armed: acknowledged, and a frame showing the
+    /// drive enabled in motor mode.
+    fn identify(&mut self, arm: IdentArm) {
+        let n = self.io.sent.len();
+        let rx = self.arm_ident(arm);
+        self.ack_all(n);
+        assert_eq!(rx.try_recv().expect("answered"), Ok(()));
+        self.frame.state = DriveState::Enabled;
+        self.frame.mode = arm.drive_mode;
+        self.frame.status |= status::MOTOR_MODE;
+        self.frame();
+        assert!(self.core.is_identifying());
+    }
+
+    fn ident_setpoint(&mut self, setpoint: SetPoint, offset: f64) {
+        self.input(Input::IdentSetPoint(IdentStep::with_offset(
+            setpoint, offset,
+        )));
+    }
+}
+
+#[test]
+fn identification_arms_untared_with_the_clutch_released_once_motor_mode_shows_and_gives_the_mode_back()
+ {
+    let mut b = Bench::new(ControlMode::PositionPd);
+    b.connect();
+    let n = b.io.sent.len();
+    let rx = b.arm_ident(ident(DriveMode::Velocity, 10.0));
+    assert!(matches!(
+        &b.io.sent[n..],
+        [
+            (_, HostMsg::SetDriveMode(DriveMode::Velocity)),
+            (_, HostMsg::Enable)
+        ]
+    ));
+    // Until the device acknowledges and shows motor mode, not armed.
+    b.frame();
+    assert!(!b.core.is_identifying());
+    b.ack_all(n);
+    assert_eq!(rx.try_recv().expect("answered"), Ok(()));
+    b.frame.state = DriveState::Enabled;
+    b.frame();
+    assert!(
+        !b.core.is_identifying(),
+        "enabled, motor mode not shown yet"
+    );
+    b.frame.status |= status::MOTOR_MODE;
+    b.frame();
+    assert!(b.core.is_identifying());
+    assert!(b.io.has_event(EventKind::Arm, "identification in Velocity mode"));
+    // A normal arm is refused meanwhile, and torque loading's rule still
+    // holds for it (no clutch, no tare).
+    let rx = b.command(CoreCommand::Arm);
+    assert!(matches!(
+        rx.try_recv(),
+        Ok(Err(CommandError::MustDisarm { .. }))
+    ));
+    // The client's set point goes out as given.
+    b.ident_setpoint(
+        SetPoint::Velocity {
+            velocity_rad_s: 2.5,
+        },
+        0.0,
+    );
+    assert!(matches!(
+        b.io.sent.last(),
+        Some((_, HostMsg::SetPoint(SetPoint::Velocity { velocity_rad_s }))) if *velocity_rad_s == 2.5
+    ));
+    // Disarm ends it and gives the session's drive mode back (the PD's
+    // output is a torque).
+    let n = b.io.sent.len();
+    b.input(Input::Command(CoreCommand::Disarm, None));
+    assert!(
+        matches!(
+            &b.io.sent[n..],
+            [
+                (_, HostMsg::Disable),
+                (_, HostMsg::SetDriveMode(DriveMode::Torque))
+            ]
+        ),
+        "{:?}",
+        &b.io.sent[n..]
+    );
+    assert!(!b.core.drive_wanted());
+    // Nothing is sent for a set point after the run ended.
+    let n = b.io.sent.len();
+    b.ident_setpoint(
+        SetPoint::Velocity {
+            velocity_rad_s: 1.0,
+        },
+        0.0,
+    );
+    assert_eq!(b.io.sent.len(), n);
+}
+
+#[test]
+fn identification_arming_is_refused_in_velocity_mode_while_the_clutch_is_engaged_or_when_it_holds_too_little()
+ {
+    let mut b = Bench::new(ControlMode::PositionPd);
+    b.connect();
+    let n = b.io.sent.len();
+    let _ = b.command(CoreCommand::SetClutch {
+        engaged: true,
+        torque_nm: 5.0,
+    });
+    b.ack_all(n);
+    b.frame.status |= status::CLUTCH_ENGAGED;
+    b.frame();
+    let rx = b.arm_ident(ident(DriveMode::Velocity, 4.0));
+    assert!(
+        matches!(rx.try_recv(), Ok(Err(CommandError::NotReady { reason })) if reason.contains("clutch released"))
+    );
+    // 5 N·m holds less than 1.2 × 10 N·m.
+    let rx = b.arm_ident(ident(DriveMode::Torque, 10.0));
+    assert!(
+        matches!(rx.try_recv(), Ok(Err(CommandError::NotReady { reason })) if reason.contains("would slip"))
+    );
+    assert!(!b.core.drive_wanted());
+    assert_eq!(b.io.count(|m| matches!(m, HostMsg::Enable)), 0);
+    // It holds 4 N·m: torque identification arms (untared).
+    b.identify(ident(DriveMode::Torque, 4.0));
+}
+
+#[test]
+fn identification_maxima_beyond_the_handshake_are_refused_before_anything_moves() {
+    let mut b = Bench::new(ControlMode::PositionPd);
+    b.connect();
+    // The handshake: torque limit 12 N·m, trip 20 N·m, velocity 20 rad/s.
+    for (arm, what) in [
+        (ident(DriveMode::Torque, 12.5), "torque limit"),
+        (ident(DriveMode::Torque, f64::NAN), "positive"),
+        (
+            IdentArm {
+                max_velocity_rad_s: 16.5,
+                ..ident(DriveMode::Velocity, 5.0)
+            },
+            "80 %",
+        ),
+    ] {
+        let rx = b.arm_ident(arm);
+        assert!(
+            matches!(rx.try_recv(), Ok(Err(CommandError::OutOfLimits(m))) if m.contains(what)),
+            "{what}"
+        );
+    }
+    assert_eq!(b.io.count(|m| matches!(m, HostMsg::Enable)), 0);
+}
+
+#[test]
+fn identification_set_points_beyond_the_maxima_disarm_with_the_offset_counted() {
+    let mut b = Bench::new(ControlMode::PositionPd);
+    b.connect();
+    b.identify(ident(DriveMode::Torque, 5.0));
+    // 4 N·m and an offset of 0.5: 4.5 N·m goes out.
+    b.ident_setpoint(SetPoint::Torque { torque_nm: 4.0 }, 0.5);
+    assert!(matches!(
+        b.io.sent.last(),
+        Some((_, HostMsg::SetPoint(SetPoint::Torque { torque_nm }))) if *torque_nm == 4.5
+    ));
+    // 4 N·m and an offset of 1.5: beyond 5 N·m, nothing sent, disarmed.
+    let n = b.io.sent.len();
+    b.ident_setpoint(SetPoint::Torque { torque_nm: 4.0 }, 1.5);
+    assert!(
+        !b.io.sent[n..]
+            .iter()
+            .any(|(_, m)| matches!(m, HostMsg::SetPoint(_)))
+    );
+    assert!(matches!(b.io.sent[n], (_, HostMsg::Disable)));
+    assert!(!b.core.drive_wanted());
+    assert!(b.io.has_event(EventKind::Disarm, "exceeds the identification's maximum"));
+
+    // A set point of another kind than the run's drive mode: refused too.
+    b.frame.state = DriveState::Disabled;
+    b.frame();
+    b.identify(ident(DriveMode::Velocity, 5.0));
+    let n = b.io.sent.len();
+    b.ident_setpoint(SetPoint::Torque { torque_nm: 0.1 }, 0.0);
+    assert!(matches!(b.io.sent[n], (_, HostMsg::Disable)));
+    assert!(b.io.has_event(EventKind::Disarm, "does not fit"));
+    // And a velocity beyond its maximum (6 rad/s).
+    b.frame.state = DriveState::Disabled;
+    b.frame();
+    b.identify(ident(DriveMode::Velocity, 5.0));
+    b.ident_setpoint(
+        SetPoint::Velocity {
+            velocity_rad_s: 6.5,
+        },
+        0.0,
+    );
+    assert!(!b.core.drive_wanted());
+}
+
+#[test]
+fn the_estop_and_the_devices_watchdog_end_an_identification_run() {
+    let mut b = Bench::new(ControlMode::PositionPd);
+    b.connect();
+    b.identify(ident(DriveMode::Torque, 5.0));
+    b.input(Input::Command(CoreCommand::EStop, None));
+    assert!(!b.core.drive_wanted());
+    assert_eq!(b.io.count(|m| matches!(m, HostMsg::EStop)), 1);
+    let n = b.io.sent.len();
+    b.ident_setpoint(SetPoint::Torque { torque_nm: 1.0 }, 0.0);
+    assert_eq!(b.io.sent.len(), n, "no set point after the e-stop");
+    let rx = b.arm_ident(ident(DriveMode::Torque, 5.0));
+    assert_eq!(
+        rx.try_recv().expect("answered"),
+        Err(CommandError::EStopLatched)
+    );
+
+    // The device's watchdog trips during a run (its frames stopped coming
+    // in time): the run ends, the session says so.
+    let mut b = Bench::new(ControlMode::PositionPd);
+    b.connect();
+    b.identify(ident(DriveMode::Velocity, 5.0));
+    b.frame.state = DriveState::Fault;
+    b.frame.faults = fault::WATCHDOG;
+    b.frame();
+    assert!(!b.core.is_identifying());
+    assert!(!b.core.drive_wanted());
+    assert!(b.io.has_event(EventKind::Fault, "watchdog"));
+}
+
+#[test]
+fn an_identification_enable_that_is_not_acknowledged_ends_the_arming() {
+    let mut b = Bench::new(ControlMode::PositionPd);
+    b.connect();
+    let rx = b.arm_ident(ident(DriveMode::Torque, 5.0));
+    assert!(b.core.drive_wanted());
+    b.frames(500);
+    assert!(matches!(
+        rx.try_recv(),
+        Ok(Err(CommandError::NoAnswer { .. }))
+    ));
+    assert!(!b.core.drive_wanted());
+}
+
+#[test]
+fn every_telemetry_frame_reaches_the_frame_sink_and_notes_are_recorded_events() {
+    let mut b = Bench::new(ControlMode::PositionPd);
+    b.connect();
+    let before = b.io.frames.len();
+    b.frames(3);
+    let mut stale = b.frame;
+    stale.seq += 1;
+    b.frame.seq += 1;
+    let newest = b.frame;
+    b.input(Input::Telemetry {
+        newest,
+        stale: &[stale],
+        external: None,
+    });
+    let got = &b.io.frames[before..];
+    assert_eq!(
+        got.len(),
+        5,
+        "three frames, then a stale one and the newest"
+    );
+    assert_eq!(got[3], stale.seq);
+    assert_eq!(got[4], newest.seq);
+    let records = b.io.records;
+    b.input(Input::Command(
+        CoreCommand::Note("characterize: friction".into()),
+        None,
+    ));
+    assert!(b.io.has_event(EventKind::Note, "characterize: friction"));
+    assert!(b.io.records > records, "recorded");
 }
