@@ -135,7 +135,9 @@ pub fn run(args: CharacterizeArgs) -> anyhow::Result<()> {
         }
     };
     let (source, known) = (job_rig.describe(), job_rig.known());
-    let c = job_rig.run(&options, &abort, &mut progress);
+    let log_dir = loadrig_session::dirs::recordings_dir(args.log_dir.as_deref());
+    // Live, the session records the run as it goes (one file).
+    let (c, recorded) = job_rig.run(&options, &abort, &mut progress, &log_dir, &rig_toml);
     eprintln!(
         "{:.1} s of rig time in {:.1} s",
         c.rig_time_s,
@@ -153,12 +155,7 @@ pub fn run(args: CharacterizeArgs) -> anyhow::Result<()> {
     }
     let json_text = serde_json::to_string_pretty(&json)?;
 
-    match job::record(
-        &c,
-        &loadrig_session::dirs::recordings_dir(args.log_dir.as_deref()),
-        &rig_toml,
-        &json_text,
-    ) {
+    match recorded.unwrap_or_else(|| job::record(&c, &log_dir, &rig_toml, &json_text)) {
         Ok(path) => eprintln!("recorded to {}", path.display()),
         Err(e) => eprintln!("error: {e}"),
     }

@@ -40,6 +40,10 @@ pub enum Command {
     /// Attach a file (a test plan as run) to the present recording; refused
     /// when nothing is being recorded.
     Attach(loadrig_record::FileAttachment),
+    /// Hand every telemetry frame to a frame client and take its turns
+    /// (see [`crate::client`]; [`Session::attach_client`](crate::Session::attach_client)
+    /// sends it). One client at a time.
+    AttachClient(crate::client::ClientEnds),
     /// Fault injection, for tests of the device's watchdog: drop the link
     /// at once without a word to the device (no Disable), as a crashed
     /// station would. The device keeps running; nothing reconnects until
@@ -137,6 +141,7 @@ impl Command {
             Command::Shutdown => "shutdown",
             Command::Record(_) => "record",
             Command::Attach(_) => "attach",
+            Command::AttachClient(_) => "attach_client",
             #[cfg(feature = "fault-injection")]
             Command::AbandonLink => "abandon_link",
             #[cfg(feature = "fault-injection")]

@@ -37,6 +37,7 @@
 //! [`Link`]: loadrig_link::Link
 //! [`Chain`]: loadrig_control::Chain
 
+pub mod client;
 mod command;
 mod config;
 pub mod control_io;
@@ -244,6 +245,15 @@ impl Session {
             }),
             Err(RecvTimeoutError::Disconnected) => Err(CommandError::Stopped),
         }
+    }
+
+    /// Attach a frame client (a characterization): from now on it is handed
+    /// every telemetry frame and answers each with the core's commands and
+    /// a set point (see [`client`]). Refused while another is attached.
+    pub fn attach_client(&self) -> Result<client::FrameClient, CommandError> {
+        let (client, ends) = client::pair();
+        self.request(Command::AttachClient(ends), Duration::from_secs(2))?;
+        Ok(client)
     }
 
     /// Emergency stop from any thread: the control thread acts on it at its

@@ -81,6 +81,9 @@ pub struct Counters {
     pub reconnects: u64,
     /// Live samples dropped because the buffer was full.
     pub live_dropped: u64,
+    /// Frames whose frame client's turn came too late (or not at all): no
+    /// set point was sent for them.
+    pub client_turns_late: u64,
     /// Events dropped because the event buffer was full.
     pub events_dropped: u64,
     /// Ground-truth samples of the simulated rig recorded.

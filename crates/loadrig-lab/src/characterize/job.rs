@@ -1,6 +1,7 @@
-//! The sequence on a thread of its own, for the window: progress and the
-//! result come back over a channel, an abort is one flag. The run is
-//! recorded when it ends (finished, aborted or failed).
+//! The sequence on a thread of its own: progress and the result come back
+//! over a channel, an abort is one flag. In lockstep the run is recorded
+//! from its frames when it ends (finished, aborted or failed); live it is
+//! the session's own recording (one file with the phase markers).
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -8,11 +9,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, Sender, channel};
 use std::thread::JoinHandle;
 
-use loadrig_link::SerialTransport;
+use loadrig_session::Port;
 use loadrig_sim::SimConfig;
-use loadrig_sim::start_simulated_pty;
 
-use super::io::{LinkIo, LockstepIo, RigIo};
+use super::io::LockstepIo;
+use super::live::run_on_session;
 use super::report::KnownRig;
 use super::{Characterization, Options, Progress, characterize, record};
 
@@ -116,6 +117,53 @@ impl Job {
         }
     }
 
+    /// Run the sequence as the frame client `client` of a connected live
+    /// session (the window's: see [`live::characterize_on`]), the device's
+    /// `capabilities` from its handshake. Nothing is recorded here: the
+    /// session records the run in its present file (the update's
+    /// recording is an error saying so, for the caller to replace).
+    ///
+    /// [`live::characterize_on`]: super::live::characterize_on
+    pub fn on_session(
+        client: loadrig_session::client::FrameClient,
+        capabilities: loadrig_proto::Capabilities,
+        options: Options,
+        source: String,
+        known: Option<KnownRig>,
+    ) -> Job {
+        let abort = Arc::new(AtomicBool::new(false));
+        let (tx, rx) = channel();
+        let flag = abort.clone();
+        let thread = std::thread::Builder::new()
+            .name("characterize".into())
+            .spawn(move || {
+                // The client is gone before the result: the session takes
+                // no more of its turns once the window hears of the end.
+                let c = super::live::characterize_with(
+                    client,
+                    capabilities,
+                    &options,
+                    &flag,
+                    &mut |p: Progress| {
+                        let _ = tx.send(JobUpdate::Progress(p));
+                    },
+                );
+                let _ = tx.send(JobUpdate::Done {
+                    result: Box::new(c),
+                    recording: Err("recorded by the live session".into()),
+                });
+            })
+            .ok();
+        Job {
+            abort,
+            rx,
+            spawn_failed: thread.is_none(),
+            thread,
+            source,
+            known,
+        }
+    }
+
     /// Ask the sequence to stop (drive off, clutch released, results kept).
     pub fn abort(&self) {
         self.abort.store(true, Ordering::SeqCst);
@@ -155,12 +203,20 @@ fn run(
     log_dir: &std::path::Path,
     rig_toml: &str,
 ) {
-    let c = rig.run(options, abort, &mut |p: Progress| {
-        let _ = tx.send(JobUpdate::Progress(p));
+    let (c, recorded) = rig.run(
+        options,
+        abort,
+        &mut |p: Progress| {
+            let _ = tx.send(JobUpdate::Progress(p));
+        },
+        log_dir,
+        rig_toml,
+    );
+    let recording = recorded.unwrap_or_else(|| {
+        serde_json::to_string_pretty(&c)
+            .map_err(|e| e.to_string())
+            .and_then(|json| record(&c, log_dir, rig_toml, &json))
     });
-    let recording = serde_json::to_string_pretty(&c)
-        .map_err(|e| e.to_string())
-        .and_then(|json| record(&c, log_dir, rig_toml, &json));
     let _ = tx.send(JobUpdate::Done {
         result: Box::new(c),
         recording,
@@ -170,44 +226,41 @@ fn run(
 impl JobRig {
     /// Run the sequence here on this thread; `abort` stops it safely. A rig
     /// that cannot be opened is a result stopped before its first phase.
+    /// Live (the simulated rig on a pty, a serial port) it runs on a session
+    /// of its own, which records it to `log_dir` with `rig_toml`: then the
+    /// second value is that recording (or why there is none); in lockstep
+    /// it is None, and the caller records the run ([`record`]).
     pub fn run(
         self,
         options: &Options,
         abort: &Arc<AtomicBool>,
         progress: &mut dyn FnMut(Progress),
-    ) -> Characterization {
-        let failed = |why: String| Characterization {
-            stopped: Some(why),
-            ..Characterization::default()
-        };
-        let on_link = |t: SerialTransport, progress: &mut dyn FnMut(Progress)| {
-            let mut io = LinkIo::new(t, abort.clone());
-            characterize(&mut io as &mut dyn RigIo, options, progress)
+        log_dir: &std::path::Path,
+        rig_toml: &str,
+    ) -> (Characterization, Option<Result<PathBuf, String>>) {
+        let live = |port: Port, progress: &mut dyn FnMut(Progress)| {
+            let (c, recording) = run_on_session(port, options, abort, progress, log_dir, rig_toml);
+            (c, Some(recording))
         };
         match self {
             JobRig::Lockstep { sim, seed } => match LockstepIo::new(&sim, seed) {
                 Ok(io) => {
                     let flag = abort.clone();
                     let mut io = io.with_abort(move || flag.load(Ordering::SeqCst));
-                    characterize(&mut io, options, progress)
+                    (characterize(&mut io, options, progress), None)
                 }
-                Err(e) => failed(format!("the simulated rig cannot be built: {e}")),
+                Err(e) => (
+                    Characterization {
+                        stopped: Some(format!("the simulated rig cannot be built: {e}")),
+                        ..Characterization::default()
+                    },
+                    None,
+                ),
             },
-            JobRig::SimulatedPty { sim, seed } => match start_simulated_pty(*sim, seed) {
-                Ok(pty) => {
-                    match SerialTransport::open(&pty.path_str(), loadrig_session::DEFAULT_BAUD) {
-                        Ok(t) => on_link(t, progress),
-                        Err(e) => failed(format!("cannot open the simulated rig's pty: {e}")),
-                    }
-                }
-                Err(e) => failed(format!("cannot start the simulated rig: {e}")),
-            },
-            JobRig::Serial { path, baud } => match SerialTransport::open(&path, baud) {
-                Ok(t) => on_link(t, progress),
-                Err(e) => failed(format!(
-                    "cannot open {path}: {e}; `loadrig ports` lists the ports"
-                )),
-            },
+            JobRig::SimulatedPty { sim, seed } => {
+                live(crate::builtin::simulated_port(*sim, seed), progress)
+            }
+            JobRig::Serial { path, baud } => live(Port::Serial { path, baud }, progress),
         }
     }
 }

@@ -9,6 +9,7 @@
 pub mod fragment;
 pub mod io;
 pub mod job;
+pub mod live;
 mod phase;
 pub mod record;
 pub mod report;
@@ -357,5 +358,9 @@ pub fn characterize(
     if let Err(e) = result {
         out.stopped = Some(e.to_string());
     }
+    let _ = io.command(loadrig_session::CoreCommand::Note(match &out.stopped {
+        None => "characterize: finished".into(),
+        Some(why) => format!("characterize: stopped: {why}"),
+    }));
     out
 }

@@ -5,7 +5,8 @@ use loadrig_ident::{
     FrictionPoint, Multisine, Push, RampSample, frequency_response, friction_fit, inertia_fit,
     noise_fit, resonance, spring_fit, stats::mean_with_error,
 };
-use loadrig_proto::{Capabilities, DriveMode, HostMsg, SetPoint};
+use loadrig_proto::{Capabilities, DriveMode, SetPoint};
+use loadrig_session::{CoreCommand, GainUpdate};
 
 use super::sequencer::{Sequencer, Step, TELEMETRY_PERIOD_S, frames};
 use super::{MotorFriction, Transducer};
@@ -402,11 +403,13 @@ impl Sequencer<'_> {
 
     fn torque_loop(&mut self) -> Step<()> {
         let config = self.options.gains.arc;
-        let servo = self.options.gains.device.to_wire();
-        self.send(HostMsg::SetServoGains(servo))?;
+        self.command(CoreCommand::SetGains(Box::new(GainUpdate {
+            chain: None,
+            device_servo: Some(self.options.gains.device),
+        })))?;
         // The ARC's reset takes the present torque as θ2: tare first, at
         // rest with the clutch holding, as an operator does.
-        self.send(HostMsg::TareTorque)?;
+        self.command(CoreCommand::Tare)?;
         self.idle(0.05)?;
         let bias = 0.35 * self.options.max_torque_nm;
         // Up to 200 Hz: with the ARC's model of the load as the position

@@ -1,13 +1,17 @@
-//! The sequence's mechanics: one frame at a time on a [`RigIo`] (set point
-//! or heartbeat out, telemetry in, every frame logged), enabling and
-//! disabling the drive, the clutch, closed-loop runs with a multisine, the
-//! shut-down, and the figures derived from several phases.
+//! The sequence's mechanics: one frame at a time through the session core
+//! ([`RigIo`]: a set point or none out, telemetry in, every frame logged),
+//! the identification's arming and its end, the clutch, closed-loop runs
+//! with a multisine (on the target, or as the core's additive offset on
+//! the controller's output), the shut-down, and the figures derived from
+//! several phases.
 
 use loadrig_control::{Chain, ChainConfig, Controller, DriveCommand, Target};
 use loadrig_ident::{
     Estimate, FitError, LoopFigures, Multisine, frequency_response, loop_figures, margins,
 };
-use loadrig_proto::{DriveMode, DriveState, HostMsg, SetPoint, Telemetry, status};
+use loadrig_proto::{DriveMode, DriveState, SetPoint, Telemetry, status};
+use loadrig_session::CoreCommand;
+use loadrig_session::ident::{IdentArm, IdentStep};
 
 use super::io::{IoError, RigIo};
 use super::{
@@ -50,13 +54,15 @@ impl Sequencer<'_> {
         self.options.check(&caps)?;
         // A clean start: off, clutch released, untared (the zero is one of
         // the things measured).
-        self.send(HostMsg::Disable)?;
-        self.send(HostMsg::SetClutch {
+        self.command(CoreCommand::Disarm)?;
+        self.command(CoreCommand::SetClutch {
             engaged: false,
             torque_nm: 0.0,
         })?;
         for phase in Phase::ALL {
             self.phase = phase;
+            // The phase marker in the session's recording.
+            self.command(CoreCommand::Note(format!("characterize: {}", phase.name())))?;
             (self.progress)(Progress {
                 phase: phase.name(),
                 index: phase.index(),
@@ -76,20 +82,17 @@ impl Sequencer<'_> {
         Ok(())
     }
 
-    /// Disable and release, whatever happened (best effort: a lost link
+    /// Disarm and release, whatever happened (best effort: a lost link
     /// leaves it to the device's watchdog).
     pub(super) fn shut_down(&mut self) {
-        let _ = self
-            .io
-            .send(HostMsg::SetPoint(SetPoint::Torque { torque_nm: 0.0 }));
-        let _ = self.io.send(HostMsg::Disable);
-        let _ = self.io.send(HostMsg::SetClutch {
+        let _ = self.io.command(CoreCommand::Disarm);
+        let _ = self.io.command(CoreCommand::SetClutch {
             engaged: false,
             torque_nm: 0.0,
         });
         // Until the device shows both done (a few frames; at most 0.2 s).
         for _ in 0..200 {
-            let Ok(t) = self.io.next() else { break };
+            let Ok(t) = self.io.frame(None) else { break };
             self.log(t, None, None);
             if t.state != DriveState::Enabled && t.status & status::CLUTCH_ENGAGED == 0 {
                 break;
@@ -102,8 +105,9 @@ impl Sequencer<'_> {
         self.out.fit_failures.push(format!("{what}: {e}"));
     }
 
-    pub(super) fn send(&mut self, msg: HostMsg) -> Step<()> {
-        Ok(self.io.send(msg)?)
+    /// One of the session core's commands.
+    pub(super) fn command(&mut self, command: CoreCommand) -> Step<()> {
+        Ok(self.io.command(command)?)
     }
 
     pub(super) fn log(&mut self, t: Telemetry, setpoint: Option<SetPoint>, target: Option<Target>) {
@@ -123,35 +127,45 @@ impl Sequencer<'_> {
         });
     }
 
-    /// One frame: send `setpoint` (or a heartbeat every 10 frames when
-    /// there is none), then wait for the next telemetry.
+    /// One frame: hand `setpoint` (if any) to the core, then take the
+    /// next telemetry.
     pub(super) fn frame(
         &mut self,
         setpoint: Option<SetPoint>,
         target: Option<Target>,
     ) -> Step<Telemetry> {
-        match setpoint {
-            Some(sp) => self.send(HostMsg::SetPoint(sp))?,
-            None if self.out.frames.len().is_multiple_of(10) => self.send(HostMsg::Heartbeat {
-                host_time_us: self.out.frames.last().map_or(0, |f| f.telemetry.time_us),
-            })?,
-            None => {}
-        }
+        self.frame_step(setpoint.map(IdentStep::new), target)
+    }
+
+    fn frame_step(&mut self, step: Option<IdentStep>, target: Option<Target>) -> Step<Telemetry> {
         if self.io.aborted() {
             return Err(IoError::Aborted.into());
         }
-        let t = self.io.next()?;
-        self.log(t, setpoint, target);
+        let t = self.io.frame(step)?;
+        self.log(t, step.map(|s| s.applied()), target);
         Ok(t)
     }
 
-    /// `frame` that also insists the drive is enabled.
+    /// `frame` that also insists the drive is enabled under the core's
+    /// identification run.
     pub(super) fn driven(&mut self, setpoint: SetPoint, target: Option<Target>) -> Step<Telemetry> {
-        let t = self.frame(Some(setpoint), target)?;
+        self.driven_step(IdentStep::new(setpoint), target)
+    }
+
+    fn driven_step(&mut self, step: IdentStep, target: Option<Target>) -> Step<Telemetry> {
+        let t = self.frame_step(Some(step), target)?;
         if t.state != DriveState::Enabled {
             return Err(CharacterizeError::DriveLost {
                 phase: self.phase.name(),
                 reason: stop_reason(t.state, t.faults),
+            });
+        }
+        if !self.io.identifying() {
+            return Err(CharacterizeError::DriveLost {
+                phase: self.phase.name(),
+                reason: self.io.last_error().unwrap_or_else(|| {
+                    "the session ended the identification run without saying why".into()
+                }),
             });
         }
         Ok(t)
@@ -165,19 +179,23 @@ impl Sequencer<'_> {
         Ok(t)
     }
 
-    /// Disabled → `mode` → enabled, holding zero torque / velocity.
+    /// Disarmed → an identification run in `mode` within the operator's
+    /// maxima, holding zero torque / velocity.
     ///
     /// Telemetry already on its way when the Enable went out still shows
     /// the drive disabled: on a live link that is a frame or more,
-    /// depending on the link's latency. So it waits until a frame shows
-    /// the drive enabled and the motor in motor mode (`status::MOTOR_MODE`:
-    /// the motor's driver answered the enter frame), at most
-    /// [`ENABLE_WAIT_S`]; a frame that shows a fault or the e-stop ends the
-    /// wait at once.
+    /// depending on the link's latency. So it waits until the core has the
+    /// run armed (the device acknowledged the Enable and a frame shows the
+    /// drive enabled and the motor in motor mode, `status::MOTOR_MODE`: the
+    /// motor's driver answered the enter frame), at most [`ENABLE_WAIT_S`];
+    /// a frame that shows a fault or the e-stop ends the wait at once.
     pub(super) fn enable(&mut self, mode: DriveMode) -> Step<Telemetry> {
-        self.send(HostMsg::Disable)?;
-        self.send(HostMsg::SetDriveMode(mode))?;
-        self.send(HostMsg::Enable)?;
+        self.command(CoreCommand::Disarm)?;
+        self.command(CoreCommand::ArmIdentification(IdentArm {
+            drive_mode: mode,
+            max_torque_nm: self.options.max_torque_nm,
+            max_velocity_rad_s: self.options.max_velocity_rad_s,
+        }))?;
         let hold = match mode {
             DriveMode::Velocity => Some(SetPoint::Velocity {
                 velocity_rad_s: 0.0,
@@ -190,8 +208,9 @@ impl Sequencer<'_> {
         for _ in 0..frames(ENABLE_WAIT_S) {
             let t = self.frame(hold, None)?;
             // The motor takes commands once its driver is in motor mode:
-            // the device says so a few ticks after the Enable.
-            if t.state == DriveState::Enabled && t.status & status::MOTOR_MODE != 0 {
+            // the device says so a few ticks after the Enable, and the core
+            // arms the run on that frame.
+            if self.io.identifying() {
                 return Ok(t);
             }
             last = Some(t);
@@ -208,15 +227,15 @@ impl Sequencer<'_> {
     }
 
     pub(super) fn disable(&mut self) -> Step<Telemetry> {
-        self.send(HostMsg::Disable)?;
+        self.command(CoreCommand::Disarm)?;
         self.frame(None, None)
     }
 
     pub(super) fn clutch(&mut self, engaged: bool) -> Step<()> {
-        self.send(HostMsg::SetClutch {
+        self.command(CoreCommand::SetClutch {
             engaged,
             torque_nm: if engaged {
-                self.options.clutch_hold_nm as f32
+                self.options.clutch_hold_nm
             } else {
                 0.0
             },
@@ -285,20 +304,18 @@ impl Sequencer<'_> {
                 0.0
             };
             let tgt = target(&first, if excite == Excite::Reference { x } else { 0.0 });
-            let mut cmd = chain.step(&m, &tgt, (m.time_s - prev_s).max(1e-6));
+            let cmd = chain.step(&m, &tgt, (m.time_s - prev_s).max(1e-6));
             prev_s = m.time_s;
-            if excite == Excite::Output {
-                match &mut cmd {
-                    DriveCommand::Torque { torque_nm } => *torque_nm += x,
-                    DriveCommand::Position { angle_rad, .. } => *angle_rad += x,
-                }
-            }
-            let t = self.driven(control_io::setpoint(&cmd), Some(tgt))?;
+            // At the controller's output the multisine is the core's
+            // additive offset (0 on the reference's runs).
+            let offset = if excite == Excite::Output { x } else { 0.0 };
+            let step = IdentStep::with_offset(control_io::setpoint(&cmd), offset);
+            let t = self.driven_step(step, Some(tgt))?;
             m = control_io::measurement(&t);
             if excited.contains(&n) {
                 let (u, y) = match excite {
                     Excite::Reference => (target_value(&tgt), measured(&t)),
-                    Excite::Output => (x, command_value(&cmd)),
+                    Excite::Output => (x, command_value(&cmd) + x),
                 };
                 input.push(u);
                 output.push(y);

@@ -41,6 +41,11 @@ impl SessionCore {
         )
     }
 
+    /// An identification run is armed or arming.
+    pub(crate) fn in_ident_run(&self) -> bool {
+        matches!(&self.phase, Phase::Linked(Drive::Identifying(_)))
+    }
+
     fn ident_run_mut(&mut self) -> Option<&mut IdentRun> {
         match &mut self.phase {
             Phase::Linked(Drive::Identifying(run)) => Some(run),

@@ -542,7 +542,8 @@ impl SessionCore {
         &mut self.health.counters
     }
 
-    pub(crate) fn last_error(&self) -> Option<Arc<str>> {
+    /// The last error the session reported (a refusal, why it disarmed).
+    pub fn last_error(&self) -> Option<Arc<str>> {
         self.health.last_error.clone()
     }
 

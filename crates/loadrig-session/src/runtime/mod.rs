@@ -28,6 +28,7 @@ use super::core::{
     Connected, CoreConfig, Input, Io, LinkSink, PublishSink, RecordSink, Reply, SessionCore,
 };
 use super::state::{Counters, LiveSample, RecordingStatus, SessionEvent, Shared};
+use crate::client::{CLIENT_TURN_WAIT, ClientEnds, ClientFrame};
 use crate::gains::ServoGainsToml;
 
 /// The longest the idle loop waits for a command.
@@ -114,6 +115,8 @@ struct LiveIo<'a> {
     telemetry_at: Option<Instant>,
     /// Answers held until the state is published.
     answers: &'a mut Vec<Answer>,
+    /// Frames for the attached frame client (None: none attached).
+    client_frames: Option<&'a mut Vec<Telemetry>>,
 }
 
 /// An operator's command's answer, held until the state it leads to is
@@ -202,6 +205,12 @@ impl PublishSink for LiveIo<'_> {
             None => true,
         }
     }
+
+    fn frame(&mut self, telemetry: &Telemetry) {
+        if let Some(frames) = self.client_frames.as_mut() {
+            frames.push(*telemetry);
+        }
+    }
 }
 
 /// Everything the control thread owns.
@@ -227,6 +236,10 @@ pub(crate) struct Runtime {
     /// The control thread's scheduling (recorded at each connect).
     priority: loadrig_link::priority::Priority,
     stop: bool,
+    /// The attached frame client (a characterization), if any.
+    client: Option<ClientEnds>,
+    /// Frames for it, gathered while the core handles them.
+    client_frames: Vec<Telemetry>,
 }
 
 /// What [`Runtime::new`] is given by `Session::start`.
@@ -288,6 +301,8 @@ impl Runtime {
             last_size_check: Instant::now(),
             priority: loadrig_link::priority::Priority::Unchanged,
             stop: false,
+            client: None,
+            client_frames: Vec::with_capacity(64),
         }
     }
 
@@ -325,6 +340,7 @@ impl Runtime {
             live_tx: self.live_tx.as_ref(),
             telemetry_at,
             answers: &mut self.answers,
+            client_frames: self.client.is_some().then_some(&mut self.client_frames),
         };
         let out = f(&mut self.core, now, &mut io);
         if !self.core.is_linked() && self.link.is_some() {
@@ -466,7 +482,7 @@ impl Runtime {
         let name = command.name();
         if !matches!(
             command,
-            Command::Core(_) | Command::Record(_) | Command::Attach(_)
+            Command::Core(_) | Command::Record(_) | Command::Attach(_) | Command::AttachClient(_)
         ) {
             let args = command.args();
             self.with_core(None, |core, now, io| {
@@ -510,6 +526,17 @@ impl Runtime {
                     "nothing is being recorded: connect first".into(),
                 )),
             },
+            Command::AttachClient(ends) => {
+                if self.client.is_some() {
+                    Err(CommandError::Invalid(
+                        "a frame client (a characterization) is attached already: one at a time"
+                            .into(),
+                    ))
+                } else {
+                    self.client = Some(ends);
+                    Ok(())
+                }
+            }
             #[cfg(feature = "fault-injection")]
             Command::InjectPanic => panic!("fault injection: InjectPanic"),
         };
@@ -734,6 +761,7 @@ impl Runtime {
                         )
                     });
                     self.record_truth(&newest);
+                    self.client_turn(at, newest.seq);
                 }
                 self.stale = stale;
             }
@@ -748,6 +776,62 @@ impl Runtime {
             && let Err(e) = link.heartbeat_if_due(Instant::now())
         {
             self.feed(Input::LinkFailed(e));
+        }
+    }
+
+    /// Hand the frames to the frame client, if one is attached, and take
+    /// its turn for the newest (`seq`), waiting at most
+    /// [`CLIENT_TURN_WAIT`]: its commands, then its set point.
+    fn client_turn(&mut self, at: Instant, seq: u32) {
+        let Some(client) = &self.client else {
+            return;
+        };
+        let identifying = self.core.is_identifying();
+        let last_error = self.core.last_error();
+        let mut gone = false;
+        for t in self.client_frames.drain(..) {
+            gone |= client
+                .frames
+                .send(ClientFrame {
+                    telemetry: t,
+                    identifying,
+                    last_error: last_error.clone(),
+                })
+                .is_err();
+        }
+        let deadline = at + CLIENT_TURN_WAIT;
+        while !gone {
+            let Some(client) = &self.client else {
+                return;
+            };
+            let wait = deadline.saturating_duration_since(Instant::now());
+            match client.turns.recv_timeout(wait) {
+                Ok(turn) => {
+                    for (command, reply) in turn.commands {
+                        self.feed(Input::Command(command, Some(reply)));
+                    }
+                    if turn.answers_seq == seq {
+                        if let Some(step) = turn.step {
+                            self.with_core(Some(at), |core, now, io| {
+                                core.handle(now, Input::IdentSetPoint(step), io)
+                            });
+                        }
+                        return;
+                    }
+                    // A late turn (an older frame's): its set point is stale.
+                }
+                Err(RecvTimeoutError::Timeout) => {
+                    self.core.counters_mut().client_turns_late += 1;
+                    return;
+                }
+                Err(RecvTimeoutError::Disconnected) => gone = true,
+            }
+        }
+        self.client = None;
+        if self.core.in_ident_run() {
+            self.with_core(None, |core, now, io| {
+                core.disarm(now, "the characterization's client went away", io)
+            });
         }
     }
 

@@ -4,9 +4,11 @@
 //! uncertainties beside the rig file's, torque against twist and the Bode
 //! gains; save the report (page, plots, JSON, rig fragment).
 //!
-//! The sequence needs the drive to itself: starting it ends the live
-//! session (its recording finished) and the station reconnects when the
-//! sequence is over.
+//! Connected, the sequence runs within the live session, as its frame
+//! client: the session arms it, checks its set points, records it in its
+//! present file (phase markers, the results attached) and stays connected;
+//! the e-stop works as ever. Not connected, it runs on the selected port
+//! on its own (in lockstep, or on a session of its own), recorded once.
 
 use std::path::PathBuf;
 
@@ -48,8 +50,8 @@ pub struct CharacterizePanel {
     /// The panel's latest status line: `Ok` for news, `Err` for a failure; `None`
     /// before any.
     pub message: Option<Result<String, String>>,
-    /// Reconnect when the sequence ends (the session was connected).
-    reconnect: bool,
+    /// The running sequence is the live session's frame client.
+    on_session: bool,
 }
 
 impl CharacterizePanel {
@@ -68,7 +70,7 @@ impl CharacterizePanel {
             recording: None,
             report_dir: logs_dir.join("characterization").display().to_string(),
             message: None,
-            reconnect: false,
+            on_session: false,
         }
     }
 
@@ -113,14 +115,17 @@ impl PanelView for CharacterizePanel {
                 Ok(t) => ctx.info(t.clone()),
                 Err(t) => ctx.error(t.clone()),
             }
+            let recording = if std::mem::take(&mut self.on_session) {
+                self.attach_results(ctx, &result)
+            } else {
+                recording
+            };
             if let Err(e) = &recording {
                 ctx.error(e.clone());
             }
             self.message = Some(text);
             self.result = Some(result);
             self.recording = Some(recording);
-            // Back to live operation (on the same port, if it was connected).
-            ctx.restart_session(self.reconnect);
         }
     }
 
@@ -177,31 +182,82 @@ impl CharacterizePanel {
             clutch_hold_nm,
             ..Options::for_rig(&sim, *ctx.gain_sets)
         };
-        // The drive is the sequence's now: end the live session first.
-        let was_connected = ctx
-            .snapshot
-            .is_some_and(|s| !matches!(s.state, loadrig_session::SessionState::Disconnected));
-        match ctx.end_session() {
-            Some(path) => ctx.info(format!(
-                "live session ended for characterization (recorded to {})",
-                path.display()
-            )),
-            None if was_connected => ctx.info("live session ended for characterization"),
-            None => {}
-        }
-        let rig_toml = sim.to_toml_string();
-        let job = Job::start(rig, options, ctx.options.logs_dir.clone(), rig_toml);
+        let connected = ctx.snapshot.and_then(|s| match s.state {
+            loadrig_session::SessionState::Connected { armed } => {
+                Some((armed, s.handshake, s.port.clone()))
+            }
+            _ => None,
+        });
+        let job = if let Some((armed, handshake, port)) = connected {
+            // Within the live session: it stays connected and records the run.
+            if armed {
+                self.message = Some(Err(
+                    "disarm first: the characterization arms the drive itself".into(),
+                ));
+                return;
+            }
+            let (Some(handshake), Some(session)) = (handshake, ctx.session.as_ref()) else {
+                self.message = Some(Err("the live session has no handshake yet".into()));
+                return;
+            };
+            let client = match session.attach_client() {
+                Ok(c) => c,
+                Err(e) => {
+                    self.message = Some(Err(format!(
+                        "the live session refused the characterization: {e}"
+                    )));
+                    return;
+                }
+            };
+            let known = rig.known();
+            let source = format!(
+                "the live session on {}",
+                port.as_deref().unwrap_or("the device")
+            );
+            self.on_session = true;
+            Job::on_session(client, handshake.capabilities, options, source, known)
+        } else {
+            self.on_session = false;
+            let rig_toml = sim.to_toml_string();
+            Job::start(rig, options, ctx.options.logs_dir.clone(), rig_toml)
+        };
         self.source = job.source.clone();
         self.known = job.known;
         self.progress = None;
         self.result = None;
         self.recording = None;
         self.message = Some(Ok(format!("characterizing {}", job.source)));
-        self.reconnect = was_connected;
         if job.failed_to_start() {
+            self.on_session = false;
             self.message = Some(Err("the characterization thread could not start".into()));
         } else {
             self.job = Some(job);
+        }
+    }
+
+    /// The results of a run within the live session, attached to its
+    /// recording (`characterization.json`); the recording's path.
+    fn attach_results(
+        &self,
+        ctx: &mut PanelContext<'_>,
+        result: &Characterization,
+    ) -> Result<PathBuf, String> {
+        let Some(session) = ctx.session.as_ref() else {
+            return Err("the live session ended before the results could be attached".into());
+        };
+        let json = serde_json::to_string_pretty(result).map_err(|e| e.to_string())?;
+        let t_s = session.snapshot().t_s;
+        ctx.send(loadrig_session::Command::Attach(
+            loadrig_record::FileAttachment {
+                name: "characterization.json".into(),
+                media_type: "application/json".into(),
+                t_s,
+                data: json.into_bytes(),
+            },
+        ));
+        match ctx.session.as_ref().map(|s| s.recording_path()) {
+            Some(p) if !p.as_os_str().is_empty() => Ok(p),
+            _ => Err("the live session records nothing".into()),
         }
     }
 
@@ -229,7 +285,9 @@ impl CharacterizePanel {
             "A fixed sequence within the device's limits and the maxima below: transducer zero \
              and noise, friction (clutch released), stiction, the inertia, the position loop's \
              response, stiffness and backlash (clutch holding), the torsional mode, the torque \
-             loop's response. About 95 s of rig time. The live session ends while it runs.",
+             loop's response. About 95 s of rig time. Connected, it runs within the live session \
+             (recorded in its file); otherwise on the selected port (the simulated rig in \
+             virtual time unless real time is ticked).",
         );
         let running = self.running();
         ui.add_enabled_ui(!running, |ui| {
