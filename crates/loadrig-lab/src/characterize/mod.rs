@@ -362,5 +362,8 @@ pub fn characterize(
         None => "characterize: finished".into(),
         Some(why) => format!("characterize: stopped: {why}"),
     }));
+    // One more frame takes the note to the core (a live client's commands
+    // go with its answer to a frame).
+    let _ = io.frame(None);
     out
 }
