@@ -229,7 +229,7 @@ impl JobRig {
     /// Live (the simulated rig on a pty, a serial port) it runs on a session
     /// of its own, which records it to `log_dir` with `rig_toml`: then the
     /// second value is that recording (or why there is none); in lockstep
-    /// it is None, and the caller records the run ([`record`]).
+    /// it is None, and the caller records the run ([`record()`]).
     pub fn run(
         self,
         options: &Options,
