@@ -789,3 +789,93 @@ fn a_new_recording_on_a_slow_disk_does_not_stall_the_control_thread() {
     s.request(CoreCommand::Arm, WAIT)
         .expect("arms once the file is open");
 }
+
+/// A characterization's frame client on a thread of its own: it arms an
+/// identification run in torque mode with its first turn and then answers
+/// every frame with zero torque, until `stop`; the frames it saw.
+fn ident_client(
+    client: loadrig_session::client::FrameClient,
+    stop: Arc<AtomicBool>,
+) -> JoinHandle<u64> {
+    use loadrig_session::client::ClientTurn;
+    use loadrig_session::ident::{IdentArm, IdentStep};
+    std::thread::spawn(move || {
+        let mut frames = 0u64;
+        while !stop.load(Ordering::SeqCst) {
+            let Ok(f) = client.next_frame(Duration::from_secs(1)) else {
+                break;
+            };
+            let mut commands = Vec::new();
+            if frames == 0 {
+                let (tx, _answer) = std::sync::mpsc::sync_channel(1);
+                let arm = IdentArm {
+                    drive_mode: loadrig_proto::DriveMode::Torque,
+                    max_torque_nm: 5.0,
+                    max_velocity_rad_s: 6.0,
+                };
+                commands.push((CoreCommand::ArmIdentification(arm), tx));
+            }
+            frames += 1;
+            let turn = ClientTurn {
+                answers_seq: f.telemetry.seq,
+                commands,
+                step: Some(IdentStep::new(SetPoint::Torque { torque_nm: 0.0 })),
+            };
+            if client.answer(turn).is_err() {
+                break;
+            }
+        }
+        frames
+    })
+}
+
+#[test]
+fn a_characterization_whose_client_goes_away_or_is_e_stopped_leaves_the_drive_off() {
+    let _rt = realtime();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (rig, open) = FakeRig::start(|_, _| {});
+    let s = session(ControlMode::PositionPd, dir.path());
+    connect(&s, open);
+    let client = s.attach_client().expect("a client attaches");
+    assert!(s.attach_client().is_err(), "one client at a time");
+    let stop = Arc::new(AtomicBool::new(false));
+    let worker = ident_client(client, stop.clone());
+    assert!(
+        eventually(Duration::from_secs(2), || rig.device().0
+            == DriveState::Enabled),
+        "the identification run did not enable the drive: {:?}",
+        rig.device()
+    );
+    // While the client answers, the run goes on.
+    std::thread::sleep(Duration::from_millis(100));
+    assert_eq!(rig.device().0, DriveState::Enabled);
+    // The client stops answering and goes: the session disables the drive.
+    stop.store(true, Ordering::SeqCst);
+    let frames = worker.join().expect("the client ran");
+    assert!(frames > 50, "{frames} frames");
+    assert!(
+        eventually(Duration::from_secs(1), || rig.device().0
+            == DriveState::Disabled),
+        "{:?}",
+        rig.device()
+    );
+    assert_eq!(s.snapshot().state, SessionState::Connected { armed: false });
+
+    // Again, and the operator's e-stop ends it.
+    let client = s.attach_client().expect("a new client attaches");
+    let stop = Arc::new(AtomicBool::new(false));
+    let worker = ident_client(client, stop.clone());
+    assert!(eventually(Duration::from_secs(2), || rig.device().0
+        == DriveState::Enabled));
+    s.estop();
+    assert!(
+        eventually(Duration::from_secs(1), || rig.device().0
+            == DriveState::EStop),
+        "{:?}",
+        rig.device()
+    );
+    stop.store(true, Ordering::SeqCst);
+    let _ = worker.join();
+    assert_eq!(s.snapshot().state, SessionState::Faulted);
+    s.shutdown().expect("shutdown");
+}
