@@ -40,6 +40,10 @@ pub enum Command {
     /// Attach a file (a test plan as run) to the present recording; refused
     /// when nothing is being recorded.
     Attach(loadrig_record::FileAttachment),
+    /// Hand every telemetry frame to a frame client and take its turns
+    /// (see [`crate::client`]; [`Session::attach_client`](crate::Session::attach_client)
+    /// sends it). One client at a time.
+    AttachClient(crate::client::ClientEnds),
     /// Fault injection, for tests of the device's watchdog: drop the link
     /// at once without a word to the device (no Disable), as a crashed
     /// station would. The device keeps running; nothing reconnects until
@@ -60,6 +64,19 @@ pub enum CoreCommand {
     /// latched fault or e-stop, and for torque modes the clutch engaged and
     /// the transducer tared.
     Arm,
+    /// Arm an identification run (characterization): the drive enabled
+    /// in the arming's drive mode, its set points given frame by frame
+    /// ([`Input::IdentSetPoint`](crate::core::Input)) and checked against
+    /// the arming's maxima, which are checked against the handshake first.
+    /// Unlike `Arm` it needs neither the clutch engaged nor the transducer
+    /// tared; it needs the clutch released in velocity mode, and an engaged
+    /// clutch to hold more than 1.2 × the maximum torque. Answered once the
+    /// device acknowledges the Enable; armed once its telemetry shows the
+    /// drive enabled and the motor in motor mode. `Disarm` ends it.
+    ArmIdentification(crate::ident::IdentArm),
+    /// A note in the session's recording (an event of kind `note`), e.g.
+    /// the characterization's phase as it starts.
+    Note(String),
     /// Disable the drive; the target holds.
     Disarm,
     /// Emergency stop: sent at once, latched in the session (also while the
@@ -124,6 +141,7 @@ impl Command {
             Command::Shutdown => "shutdown",
             Command::Record(_) => "record",
             Command::Attach(_) => "attach",
+            Command::AttachClient(_) => "attach_client",
             #[cfg(feature = "fault-injection")]
             Command::AbandonLink => "abandon_link",
             #[cfg(feature = "fault-injection")]
@@ -146,6 +164,8 @@ impl CoreCommand {
     pub fn name(&self) -> &'static str {
         match self {
             CoreCommand::Arm => "arm",
+            CoreCommand::ArmIdentification(_) => "arm_identification",
+            CoreCommand::Note(_) => "note",
             CoreCommand::Disarm => "disarm",
             CoreCommand::EStop => "estop",
             CoreCommand::ClearFault => "clear_fault",
@@ -182,6 +202,12 @@ impl CoreCommand {
             CoreCommand::SetClutch { engaged, torque_nm } => {
                 json!({ "engaged": engaged, "torque_nm": torque_nm })
             }
+            CoreCommand::ArmIdentification(a) => json!({
+                "drive_mode": format!("{:?}", a.drive_mode),
+                "max_torque_nm": a.max_torque_nm,
+                "max_velocity_rad_s": a.max_velocity_rad_s,
+            }),
+            CoreCommand::Note(text) => json!({ "text": text }),
             _ => json!({}),
         }
     }

@@ -37,12 +37,14 @@
 //! [`Link`]: loadrig_link::Link
 //! [`Chain`]: loadrig_control::Chain
 
+pub mod client;
 mod command;
 mod config;
 pub mod control_io;
 pub mod core;
 pub mod dirs;
 pub mod gains;
+pub mod ident;
 mod limits;
 pub mod records;
 mod reference;
@@ -243,6 +245,15 @@ impl Session {
             }),
             Err(RecvTimeoutError::Disconnected) => Err(CommandError::Stopped),
         }
+    }
+
+    /// Attach a frame client (a characterization): from now on it is handed
+    /// every telemetry frame and answers each with the core's commands and
+    /// a set point (see [`client`]). Refused while another is attached.
+    pub fn attach_client(&self) -> Result<client::FrameClient, CommandError> {
+        let (client, ends) = client::pair();
+        self.request(Command::AttachClient(ends), Duration::from_secs(2))?;
+        Ok(client)
     }
 
     /// Emergency stop from any thread: the control thread acts on it at its
