@@ -59,8 +59,22 @@ fn reproduce_json_has_every_experiment_and_plots_are_written() {
     for r in runs {
         assert_eq!(num(r, &["target_nm"]), 10.0);
         assert!((num(r, &["real_nm"]) - 10.0).abs() < 0.1);
-        assert!(num(r, &["rms_error_true_nm"]) >= 0.0);
+        // The device's dither keeps the motor side off its stiction: no
+        // hunting between stick-slip steps (0.075 N·m apart; true RMS
+        // 0.040-0.042 N·m without the dither, shipped device.toml).
+        let rms = num(r, &["rms_error_true_nm"]);
+        assert!((0.0..0.02).contains(&rms), "true RMS {rms} N·m: {r}");
     }
+    assert!(
+        v["torque_staircase"]["max_settling_time_s"].is_f64(),
+        "every staircase step settles into ±2 % (with the dither): {}",
+        v["torque_staircase"]
+    );
+    assert!(
+        v["precision"]["staircase_max_settling_time_band_s"].is_f64(),
+        "every staircase step settles into ±0.05 N·m: {}",
+        v["precision"]
+    );
     let steps = v["torque_staircase"]["steps"].as_array().expect("steps");
     let levels: Vec<f64> = steps.iter().map(|s| num(s, &["target_nm"])).collect();
     assert_eq!(levels, [0.0, 2.5, 5.0, 7.5, 10.0, 7.5, 5.0, 2.5, 0.0]);

@@ -19,11 +19,12 @@ pub enum LowerLoop {
     /// the device sends `p_des, v_des, kp = Kv·Kp, kd = Kv` and
     /// `t_ff = J_ff·a + ∫ Ki·(v_ref − ω) + T_ff` (`T_ff` the set point's
     /// torque feed-forward) plus the position command's quantization
-    /// residual `kp·(p_des − p_des_quantized)`.
+    /// residual `kp·(p_des − p_des_quantized)` and the dither
+    /// (`ServoGains::dither_nm`, its sign flipped every tick).
     MotorPd,
     /// The cascade on the STM32 at the command rate on the motor's reported
     /// angle and velocity, sending torque only (`kp = kd = 0`), the set
-    /// point's torque feed-forward added.
+    /// point's torque feed-forward and the dither added.
     Cascade,
 }
 
@@ -197,11 +198,17 @@ impl DeviceConfig {
                 g.vel_kp_nm_s_per_rad,
                 g.vel_ki_nm_per_rad,
                 g.inertia_ff_kg_m2,
+                g.dither_nm,
             ]
             .into_iter()
             .all(non_negative),
             "default_gains",
             "finite and not negative",
+        )?;
+        need(
+            g.dither_nm <= self.torque_limit_nm,
+            "default_gains.dither_nm",
+            "at most torque_limit_nm",
         )?;
         Ok(())
     }
@@ -1186,7 +1193,7 @@ impl Device {
                     .servo
                     .velocity(v_ref, accel_ff_rad_s2, motor_vel_rad_s, limit, dt_s);
                 Command {
-                    t_ff_nm: (t + torque_ff_nm).clamp(-limit, limit),
+                    t_ff_nm: (t + torque_ff_nm + self.dither_nm()).clamp(-limit, limit),
                     ..Command::ZERO_TORQUE
                 }
             }
@@ -1220,10 +1227,22 @@ impl Device {
                     kd_nm_s_per_rad: g.vel_kp_nm_s_per_rad,
                     t_ff_nm: (g.inertia_ff_kg_m2 * accel_ff_rad_s2
                         + self.servo.integral_nm()
-                        + torque_ff_nm)
-                        .clamp(-limit, limit),
+                        + torque_ff_nm
+                        + self.dither_nm())
+                    .clamp(-limit, limit),
                 }
             }
+        }
+    }
+
+    /// This tick's dither torque (`ServoGains::dither_nm`): + on even servo
+    /// ticks, − on odd ones, so it averages to nothing over two ticks.
+    fn dither_nm(&self) -> f32 {
+        let tick = self.now_us / self.servo_period_us.max(1);
+        if tick.is_multiple_of(2) {
+            self.servo.gains.dither_nm
+        } else {
+            -self.servo.gains.dither_nm
         }
     }
 
@@ -1420,12 +1439,13 @@ impl Device {
                     g.vel_kp_nm_s_per_rad,
                     g.vel_ki_nm_per_rad,
                     g.inertia_ff_kg_m2,
+                    g.dither_nm,
                 ];
                 if !self.has(capability::SERVO_LOOPS) {
                     self.reject(seq, RejectReason::Unsupported);
                 } else if vals.iter().any(|v| !v.is_finite()) {
                     self.reject(seq, RejectReason::NotFinite);
-                } else if vals.iter().any(|v| *v < 0.0) {
+                } else if vals.iter().any(|v| *v < 0.0) || g.dither_nm > self.cfg.torque_limit_nm {
                     self.reject(seq, RejectReason::OutOfRange);
                 } else {
                     self.servo.gains = g;

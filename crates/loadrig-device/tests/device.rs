@@ -26,6 +26,8 @@ struct Bench {
     /// The torque the last motor frame makes the motor apply, as a current
     /// (torque / 0.6 N·m/A): zero out of motor mode.
     last_current_a: f32,
+    /// `last_current_a` after every tick, in order.
+    currents_a: Vec<f32>,
     in_motor_mode: bool,
     requests: Vec<MotorRequest>,
 }
@@ -45,6 +47,7 @@ impl Bench {
             motor: MotorFeedback::default(),
             motor_silent: false,
             last_current_a: 0.0,
+            currents_a: Vec::new(),
             in_motor_mode: false,
             requests: Vec::new(),
         }
@@ -82,6 +85,7 @@ impl Bench {
             if !matches!(o.motor, MotorRequest::Command(_)) {
                 self.last_current_a = 0.0;
             }
+            self.currents_a.push(self.last_current_a);
             self.requests.push(o.motor);
             let mut buf = [0u8; MAX_FRAME_LEN];
             while let Some(frame) = self.dev.poll_transmit(&mut buf) {
@@ -970,9 +974,9 @@ fn the_handshake_reports_the_boards_reset_cause_and_counters() {
 /// The torque the motor applies, fresh and after the set point went stale,
 /// for a position set point at the motor's angle with this torque
 /// feed-forward.
-fn applied_with_torque_feed_forward(lower_loop: LowerLoop, torque_ff_nm: f32) -> (f32, f32) {
-    let mut cfg = config();
-    cfg.lower_loop = lower_loop;
+/// A bench enabled in position mode, holding the motor's angle (0.2 rad)
+/// with `torque_ff_nm` of torque feed-forward.
+fn holding_in_position(cfg: DeviceConfig, torque_ff_nm: f32) -> Bench {
     let mut b = Bench::with(cfg);
     b.handshake();
     b.motor.angle_rad = 0.2;
@@ -986,6 +990,13 @@ fn applied_with_torque_feed_forward(lower_loop: LowerLoop, torque_ff_nm: f32) ->
         accel_rad_s2: 0.0,
         torque_ff_nm,
     }));
+    b
+}
+
+fn applied_with_torque_feed_forward(lower_loop: LowerLoop, torque_ff_nm: f32) -> (f32, f32) {
+    let mut cfg = config();
+    cfg.lower_loop = lower_loop;
+    let mut b = holding_in_position(cfg, torque_ff_nm);
     b.run_ms(2);
     let fresh_nm = b.last_current_a * 0.6;
     // The host goes quiet: the hold keeps the load.
@@ -1031,4 +1042,73 @@ fn a_position_set_points_torque_feed_forward_is_applied_and_kept_while_stale() {
     let t = b.latest_telemetry();
     assert_ne!(t.status & status::LIMIT_CLAMPED, 0, "the clamp is reported");
     assert!(b.last_current_a * 0.6 <= config().torque_limit_nm + t_lsb_nm);
+}
+
+/// The motor torques of the last `n` ticks of a hold at the motor's angle
+/// in position mode, with the position loops' dither at `dither_nm`.
+fn held_torques_nm(lower_loop: LowerLoop, dither_nm: f32, n: usize) -> Vec<f32> {
+    let mut cfg = config();
+    cfg.lower_loop = lower_loop;
+    cfg.default_gains.dither_nm = dither_nm;
+    let mut b = holding_in_position(cfg, 1.0);
+    b.run_ms(4);
+    let all = &b.currents_a;
+    all[all.len() - n..].iter().map(|a| a * 0.6).collect()
+}
+
+#[test]
+fn the_position_loops_dither_flips_its_sign_every_tick_around_the_undithered_torque() {
+    let t_lsb_nm = motor_config().limits.t_nm.lsb(mit::TORQUE_BITS);
+    for lower_loop in [LowerLoop::MotorPd, LowerLoop::Cascade] {
+        let plain = held_torques_nm(lower_loop, 0.0, 6);
+        let dithered = held_torques_nm(lower_loop, 0.25, 6);
+        for (i, (d, p)) in dithered.iter().zip(&plain).enumerate() {
+            assert!(
+                ((d - p).abs() - 0.25).abs() <= 2.0 * t_lsb_nm,
+                "{lower_loop:?} tick {i}: {d} N·m dithered, {p} N·m without"
+            );
+        }
+        for (i, w) in dithered.windows(2).zip(plain.windows(2)).enumerate() {
+            let (d, p) = w;
+            let step = (d[1] - p[1]) - (d[0] - p[0]);
+            assert!(
+                (step.abs() - 0.5).abs() <= 4.0 * t_lsb_nm,
+                "{lower_loop:?}: the dither flips between ticks {i} and {}: {d:?} against {p:?}",
+                i + 1
+            );
+        }
+    }
+}
+
+#[test]
+fn a_dither_that_is_negative_not_finite_or_above_the_torque_limit_is_refused() {
+    let limit = config().torque_limit_nm;
+    let mut cfg = config();
+    cfg.default_gains.dither_nm = limit + 1.0;
+    assert!(
+        Device::new(cfg, motor_config()).is_err(),
+        "a default dither above the torque limit is a configuration error"
+    );
+    let mut b = Bench::new();
+    b.handshake();
+    for (dither_nm, want) in [
+        (limit + 0.5, RejectReason::OutOfRange),
+        (-0.1, RejectReason::OutOfRange),
+        (f32::NAN, RejectReason::NotFinite),
+    ] {
+        let mut g = config().default_gains;
+        g.dither_nm = dither_nm;
+        let seq = b.send(HostMsg::SetServoGains(g));
+        match b.reply_to(seq) {
+            DeviceMsg::Reject { reason, .. } => assert_eq!(reason, want, "dither {dither_nm}"),
+            other => panic!("dither {dither_nm} N·m was not refused: {other:?}"),
+        }
+    }
+    let mut g = config().default_gains;
+    g.dither_nm = limit;
+    let seq = b.send(HostMsg::SetServoGains(g));
+    assert!(
+        matches!(b.reply_to(seq), DeviceMsg::Ack { .. }),
+        "a dither at the limit is taken"
+    );
 }

@@ -28,7 +28,7 @@ pub use messages::*;
 
 /// Version of this protocol. Bumped on every incompatible change to a
 /// message or to the framing; host and device must agree exactly.
-pub const PROTOCOL_VERSION: u16 = 4;
+pub const PROTOCOL_VERSION: u16 = 5;
 
 /// Default period after which the device disables its drive when no valid
 /// host frame has arrived.

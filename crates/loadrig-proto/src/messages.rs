@@ -149,6 +149,7 @@ impl SetPoint {
 ///
 /// velocity_ref = velocity_ff + pos_kp_per_s * (angle_ref - angle)
 /// torque_cmd   = inertia_ff_kg_m2 * accel_ff + vel_kp_nm_s_per_rad * e_v + vel_ki_nm_per_rad * ∫e_v dt
+///                + dither_nm * (+1, −1, +1, … one sign per servo tick)
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ServoGains {
     /// Position loop gain, velocity reference per angle error, 1/s.
@@ -159,6 +160,13 @@ pub struct ServoGains {
     pub vel_ki_nm_per_rad: f32,
     /// Inertia the acceleration feed-forward is scaled by, kg·m².
     pub inertia_ff_kg_m2: f32,
+    /// Amplitude of a square dither added to the motor torque by the
+    /// position loops, N·m: its sign flips every servo tick (half the
+    /// servo rate). It keeps the motor side sliding through its dry
+    /// friction, so that the loop's integrator does not hunt between
+    /// stick-slip steps around a held angle or torque. 0 turns it off; at
+    /// most the device's torque limit.
+    pub dither_nm: f32,
 }
 
 /// Device to host.

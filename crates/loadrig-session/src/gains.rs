@@ -55,6 +55,11 @@ pub struct ServoGainsToml {
     pub vel_ki_nm_per_rad: f64,
     /// Inertia of the acceleration feed-forward, kg·m².
     pub inertia_ff_kg_m2: f64,
+    /// Amplitude of the position loops' dither, N·m: its sign flips every
+    /// servo tick, keeping the motor sliding through its dry friction (0,
+    /// the default: off). See `configs/gains/device.toml`.
+    #[serde(default)]
+    pub dither_nm: f64,
 }
 
 impl ServoGainsToml {
@@ -65,6 +70,7 @@ impl ServoGainsToml {
             vel_kp_nm_s_per_rad: f64::from(g.vel_kp_nm_s_per_rad),
             vel_ki_nm_per_rad: f64::from(g.vel_ki_nm_per_rad),
             inertia_ff_kg_m2: f64::from(g.inertia_ff_kg_m2),
+            dither_nm: f64::from(g.dither_nm),
         }
     }
 
@@ -75,6 +81,7 @@ impl ServoGainsToml {
             vel_kp_nm_s_per_rad: self.vel_kp_nm_s_per_rad as f32,
             vel_ki_nm_per_rad: self.vel_ki_nm_per_rad as f32,
             inertia_ff_kg_m2: self.inertia_ff_kg_m2 as f32,
+            dither_nm: self.dither_nm as f32,
         }
     }
 }

@@ -120,6 +120,9 @@ pub struct ServoGainsToml {
     pub vel_ki_nm_per_rad: f32,
     /// Inertia for the acceleration feed-forward, kg·m².
     pub inertia_ff_kg_m2: f32,
+    /// Dither amplitude of the position loops, N·m (0, the default: off).
+    #[serde(default)]
+    pub dither_nm: f32,
 }
 
 impl From<ServoGainsToml> for ServoGains {
@@ -129,6 +132,7 @@ impl From<ServoGainsToml> for ServoGains {
             vel_kp_nm_s_per_rad: g.vel_kp_nm_s_per_rad,
             vel_ki_nm_per_rad: g.vel_ki_nm_per_rad,
             inertia_ff_kg_m2: g.inertia_ff_kg_m2,
+            dither_nm: g.dither_nm,
         }
     }
 }

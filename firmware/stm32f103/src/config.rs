@@ -106,6 +106,8 @@ pub fn device_config() -> DeviceConfig {
             vel_kp_nm_s_per_rad: 1.0,
             vel_ki_nm_per_rad: 40.0,
             inertia_ff_kg_m2: 0.0046,
+            // Off until the station sends its gains (configs/gains/device.toml).
+            dither_nm: 0.0,
         },
         flags: capability::TORQUE_SENSOR | capability::CLUTCH | capability::SERVO_LOOPS,
     }

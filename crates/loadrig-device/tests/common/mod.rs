@@ -34,6 +34,7 @@ pub fn config() -> DeviceConfig {
             vel_kp_nm_s_per_rad: 0.5,
             vel_ki_nm_per_rad: 5.0,
             inertia_ff_kg_m2: 0.0,
+            dither_nm: 0.0,
         },
         flags: capability::SIMULATED
             | capability::CLUTCH

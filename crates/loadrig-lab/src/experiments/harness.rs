@@ -590,4 +590,5 @@ const DEFAULT_SERVO: loadrig_proto::ServoGains = loadrig_proto::ServoGains {
     vel_kp_nm_s_per_rad: 0.0,
     vel_ki_nm_per_rad: 0.0,
     inertia_ff_kg_m2: 0.0,
+    dither_nm: 0.0,
 };

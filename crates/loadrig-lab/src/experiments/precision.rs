@@ -10,8 +10,10 @@
 //! torque is also checked against an absolute band of
 //! [`SETTLING_BAND_ABS_NM`]: 2 % of a 2.5 N·m step is 0.05 N·m, less than
 //! the torque step a stick-slip of the motor side makes
-//! ([`stick_slip_step_nm`]), so a staircase step may never enter the
-//! relative band for a reason that is the rig's, not the controller's.
+//! ([`stick_slip_step_nm`]). Without the device's dither
+//! (`ServoGains::dither_nm`) the loop hunts between such steps and a
+//! staircase step may never enter either band; with it the motor keeps
+//! sliding and the step is no longer a floor (docs/reproduction.md).
 
 use loadrig_analysis::metrics::Span;
 use loadrig_control::metrics::{self as signal, Band, StepSpec};
@@ -37,7 +39,8 @@ pub const SETTLING_BAND_ABS_NM: f64 = 0.05;
 /// With the rig file's friction (0.3, 0.2 N·m), 1.5 kN·m/rad and the
 /// shipped `kp = Kv·Kp` = 500 N·m/rad: 0.075 N·m. Overshoot of the slide
 /// makes it up to twice that; a loop with integral action that holds a
-/// stuck motor hunts between such steps.
+/// stuck motor hunts between such steps, unless a dither keeps the motor
+/// from sticking.
 pub fn stick_slip_step_nm(sim: &SimConfig, kp_nm_per_rad: f64) -> f64 {
     let f = sim.rig.effective_motor_friction();
     let k = sim.rig.stiffness_nm_per_rad();

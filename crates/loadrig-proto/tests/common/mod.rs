@@ -184,6 +184,7 @@ pub fn worst_case_host() -> Vec<HostFrame> {
             vel_kp_nm_s_per_rad: f,
             vel_ki_nm_per_rad: f,
             inertia_ff_kg_m2: f,
+            dither_nm: f,
         }),
         HostMsg::SetTelemetryRate { rate_hz: u16::MAX },
         HostMsg::TareTorque,
@@ -421,11 +422,12 @@ pub fn set_point(f: BoxedStrategy<f32>) -> impl Strategy<Value = SetPoint> {
 }
 
 pub fn servo_gains(f: BoxedStrategy<f32>) -> impl Strategy<Value = ServoGains> {
-    (f.clone(), f.clone(), f.clone(), f).prop_map(|(a, b, c, d)| ServoGains {
+    (f.clone(), f.clone(), f.clone(), f.clone(), f).prop_map(|(a, b, c, d, e)| ServoGains {
         pos_kp_per_s: a,
         vel_kp_nm_s_per_rad: b,
         vel_ki_nm_per_rad: c,
         inertia_ff_kg_m2: d,
+        dither_nm: e,
     })
 }
 

@@ -202,6 +202,7 @@ impl Gen {
                 vel_kp_nm_s_per_rad: self.f32(),
                 vel_ki_nm_per_rad: self.f32(),
                 inertia_ff_kg_m2: self.f32(),
+                dither_nm: self.f32(),
             }),
             8 => HostMsg::SetTelemetryRate {
                 rate_hz: self.u16v(),

@@ -47,6 +47,7 @@ pub enum GainKey {
     ServoVelKp,
     ServoVelKi,
     ServoInertiaFf,
+    ServoDither,
 }
 
 impl GainKey {
@@ -86,6 +87,7 @@ impl GainKey {
             (K::ServoVelKp, _, _) if device_lower => Some(&mut g.servo.vel_kp_nm_s_per_rad),
             (K::ServoVelKi, _, _) if device_lower => Some(&mut g.servo.vel_ki_nm_per_rad),
             (K::ServoInertiaFf, _, _) if device_lower => Some(&mut g.servo.inertia_ff_kg_m2),
+            (K::ServoDither, _, _) if device_lower => Some(&mut g.servo.dither_nm),
             _ => None,
         }
     }
@@ -175,6 +177,7 @@ pub const FIELDS: &[GainField] = &[
     row("Device servo", "velocity Kp", "N·m·s/rad", (0.0, 20.0), Log, K::ServoVelKp),
     row("Device servo", "velocity Ki", "N·m/rad", (0.0, 200.0), Log, K::ServoVelKi),
     row("Device servo", "inertia feed-forward", "kg·m²", (0.0, 0.05), Log, K::ServoInertiaFf),
+    row("Device servo", "dither", "N·m", (0.0, 2.0), Linear, K::ServoDither),
 ];
 
 /// A drag of one point changes a gain of decades by this fraction of its
