@@ -32,6 +32,15 @@ pub struct ReproduceArgs {
     /// Physics step divisor of the step-independence check.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(2..=100))]
     pub fine_factor: u32,
+    /// Instead of the paper's experiments: the hold spread of the position
+    /// controllers at every clutch-rotor inertia of
+    /// `INERTIA_SWEEP_KG_M2` (0.2e-3 to 1.3e-2 kg·m²) and with the clutch
+    /// not mounted (about a minute on two cores).
+    #[arg(long)]
+    pub inertia_sweep: bool,
+    /// With --inertia-sweep: only these controllers (PD, VS-PID, FC).
+    #[arg(long, value_delimiter = ',', requires = "inertia_sweep")]
+    pub controllers: Vec<String>,
 }
 
 pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
@@ -70,6 +79,24 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
             },
         ))
     });
+    if args.inertia_sweep {
+        let names: Vec<&str> = args.controllers.iter().map(String::as_str).collect();
+        let rows = paper::reproduce::inertia_sweep(
+            &sim,
+            &gains,
+            &names,
+            &paper::reproduce::INERTIA_SWEEP_KG_M2,
+            threads,
+            progress.as_ref(),
+        )
+        .context("the inertia sweep failed")?;
+        if args.json {
+            println!("{}", serde_json::to_string_pretty(&rows)?);
+        } else {
+            print!("{}", spread_table(&rows));
+        }
+        return Ok(());
+    }
     let (results, figures) = paper::reproduce(&Options {
         sim,
         gains,
@@ -414,35 +441,7 @@ pub fn tables(r: &Reproduction) -> String {
             .unwrap_or(f64::NAN),
         paper::HOLD_SPREAD_STEP_DEG,
     );
-    for h in &r.hold_spread {
-        let trips = if h.trips > 0 {
-            format!(
-                ", {} runs stopped: {}",
-                h.trips,
-                h.first_trip.as_deref().unwrap_or("")
-            )
-        } else {
-            String::new()
-        };
-        let _ = writeln!(
-            s,
-            "{:>7}, clutch {:<27} {:>2} of {} beyond one count, {:.2} / {:.2} counts (at {:.0}°), \
-             ripple ≤ {:.4} N·m (true {:.4}), dead zone {:.2} counts{trips}",
-            h.controller,
-            match h.clutch_rotor_inertia_kg_m2 {
-                Some(j) => format!("mounted, rotor {j:.1e} kg·m²"),
-                None => "not mounted".to_string(),
-            },
-            h.targets_over_one_count,
-            h.targets,
-            h.shaft_median_dev_counts,
-            h.shaft_max_dev_counts,
-            h.worst_target_deg,
-            h.torque_rms_max_nm,
-            h.torque_rms_true_max_nm,
-            h.dead_zone_counts,
-        );
-    }
+    s.push_str(&spread_table(&r.hold_spread));
     let _ = writeln!(
         s,
         "\nARC over the device servo per lower-loop strategy (results above: {})\n",
@@ -500,5 +499,41 @@ pub fn tables(r: &Reproduction) -> String {
         "\n{:.0} s of rig time simulated in {:.2} s of wall time",
         r.simulated_time_s, r.wall_time_s
     );
+    s
+}
+
+/// One line per hold spread: targets beyond one count, deviations, ripple,
+/// dead zone, stopped runs.
+fn spread_table(rows: &[paper::HoldSpread]) -> String {
+    let mut s = String::new();
+    for h in rows {
+        let trips = if h.trips > 0 {
+            format!(
+                ", {} runs stopped: {}",
+                h.trips,
+                h.first_trip.as_deref().unwrap_or("")
+            )
+        } else {
+            String::new()
+        };
+        let _ = writeln!(
+            s,
+            "{:>7}, clutch {:<27} {:>2} of {} beyond one count, {:.2} / {:.2} counts (at {:.0}°), \
+             ripple ≤ {:.4} N·m (true {:.4}), dead zone {:.2} counts{trips}",
+            h.controller,
+            match h.clutch_rotor_inertia_kg_m2 {
+                Some(j) => format!("mounted, rotor {j:.1e} kg·m²"),
+                None => "not mounted".to_string(),
+            },
+            h.targets_over_one_count,
+            h.targets,
+            h.shaft_median_dev_counts,
+            h.shaft_max_dev_counts,
+            h.worst_target_deg,
+            h.torque_rms_max_nm,
+            h.torque_rms_true_max_nm,
+            h.dead_zone_counts,
+        );
+    }
     s
 }

@@ -7,7 +7,8 @@
 //!   `q_c`, the observer smooths it into `(q̂c, q̂̇c, q̂̈c)`, and the lower loop
 //!   tracks that on the reducer-output (motor-side) angle.
 //!
-//! The lower loop is a [`Pd`] or a [`VsPid`] (→ [`DriveCommand::Torque`]) or
+//! The lower loop is a [`Pd`], a [`VsPid`] or a [`FrictionComp`]
+//! (→ [`DriveCommand::Torque`]) or
 //! the device's own servo ([`DeviceServo`] → [`DriveCommand::Position`] with
 //! velocity and acceleration feed-forward).
 //!
@@ -19,6 +20,7 @@ use serde::{Deserialize, Serialize};
 use crate::arc::{ArcConfig, ArcController, ArcInternals};
 use crate::device::{DeviceServo, DeviceServoConfig};
 use crate::error::{self, ConfigError};
+use crate::fc::{FrictionComp, FrictionCompConfig};
 use crate::observer::{DifferentialObserver, ObserverConfig, ObserverState};
 use crate::pd::{Pd, PdConfig};
 use crate::types::{
@@ -39,7 +41,7 @@ pub enum PositionFeedback {
 }
 
 /// The lower loop's settings: exactly one of the tables `[lower.pd]`,
-/// `[lower.vs_pid]`, `[lower.device]`.
+/// `[lower.vs_pid]`, `[lower.friction_comp]`, `[lower.device]`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum LowerConfig {
@@ -47,6 +49,8 @@ pub enum LowerConfig {
     Pd(PdConfig),
     /// Velocity-sensitive PID (eq. 16).
     VsPid(VsPidConfig),
+    /// Friction-compensated PD (beyond the paper).
+    FrictionComp(FrictionCompConfig),
     /// The device's own servo loop.
     Device(DeviceServoConfig),
 }
@@ -57,6 +61,7 @@ impl LowerConfig {
         match self {
             LowerConfig::Pd(c) => c.validate(),
             LowerConfig::VsPid(c) => c.validate(),
+            LowerConfig::FrictionComp(c) => c.validate(),
             LowerConfig::Device(c) => c.validate(),
         }
     }
@@ -64,7 +69,9 @@ impl LowerConfig {
     /// The drive mode this lower loop's commands need.
     pub fn drive_kind(&self) -> DriveKind {
         match self {
-            LowerConfig::Pd(_) | LowerConfig::VsPid(_) => DriveKind::Torque,
+            LowerConfig::Pd(_) | LowerConfig::VsPid(_) | LowerConfig::FrictionComp(_) => {
+                DriveKind::Torque
+            }
             LowerConfig::Device(_) => DriveKind::Position,
         }
     }
@@ -209,6 +216,8 @@ pub enum Lower {
     Pd(Pd),
     /// Velocity-sensitive PID.
     VsPid(VsPid),
+    /// Friction-compensated PD.
+    FrictionComp(FrictionComp),
     /// Device pass-through.
     Device(DeviceServo),
 }
@@ -219,6 +228,7 @@ impl Lower {
         Ok(match config {
             LowerConfig::Pd(c) => Lower::Pd(Pd::new(*c)?),
             LowerConfig::VsPid(c) => Lower::VsPid(VsPid::new(*c)?),
+            LowerConfig::FrictionComp(c) => Lower::FrictionComp(FrictionComp::new(*c)?),
             LowerConfig::Device(c) => Lower::Device(DeviceServo::new(*c)?),
         })
     }
@@ -226,7 +236,7 @@ impl Lower {
     /// The drive mode of its commands.
     pub fn drive_kind(&self) -> DriveKind {
         match self {
-            Lower::Pd(_) | Lower::VsPid(_) => DriveKind::Torque,
+            Lower::Pd(_) | Lower::VsPid(_) | Lower::FrictionComp(_) => DriveKind::Torque,
             Lower::Device(_) => DriveKind::Position,
         }
     }
@@ -236,6 +246,7 @@ impl Lower {
         match self {
             Lower::Pd(c) => c.reset(reference, feedback),
             Lower::VsPid(c) => c.reset(reference, feedback),
+            Lower::FrictionComp(c) => c.reset(reference, feedback),
             Lower::Device(c) => c.reset(),
         }
     }
@@ -254,6 +265,9 @@ impl Lower {
             Lower::VsPid(c) => DriveCommand::Torque {
                 torque_nm: c.update(reference, feedback, dt_s),
             },
+            Lower::FrictionComp(c) => DriveCommand::Torque {
+                torque_nm: c.update(reference, feedback, dt_s),
+            },
             Lower::Device(c) => c.update(reference, feedback),
         }
     }
@@ -263,6 +277,7 @@ impl Lower {
         match self {
             Lower::Pd(c) => c.internals(),
             Lower::VsPid(c) => c.internals(),
+            Lower::FrictionComp(c) => c.internals(),
             Lower::Device(c) => c.internals(),
         }
     }
@@ -271,6 +286,9 @@ impl Lower {
         match (self, config) {
             (Lower::Pd(c), LowerConfig::Pd(n)) => c.set_config(*n).map(|_| false),
             (Lower::VsPid(c), LowerConfig::VsPid(n)) => c.set_config(*n).map(|_| false),
+            (Lower::FrictionComp(c), LowerConfig::FrictionComp(n)) => {
+                c.set_config(*n).map(|_| false)
+            }
             (Lower::Device(c), LowerConfig::Device(n)) => c.set_config(*n).map(|_| false),
             (this, n) => {
                 *this = Lower::new(n)?;
@@ -510,6 +528,9 @@ impl Controller for Chain {
                     torque_ff_nm: 0.0,
                 };
                 let feedback = self.angle_feedback(m);
+                if let Lower::FrictionComp(c) = &mut self.lower {
+                    c.set_drive_velocity(m.motor_velocity_rad_s);
+                }
                 self.lower.update(&reference, &feedback, dt_s)
             }
             Target::Torque { torque_nm } => match &mut self.upper {

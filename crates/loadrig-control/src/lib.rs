@@ -8,7 +8,7 @@
 //! Target::Torque ─► ArcController (eq. 26) ─q_c─► DifferentialObserver (eqs. 30-31) ─(q̂c, q̂̇c, q̂̈c)─┐
 //! Target::Angle  ───────────────────────────────────────────────────────────────────(x_d, ẋ_d, ẍ_d)─┤
 //!                                                                                                   ▼
-//!                              Lower: Pd (eq. 15) | VsPid (eq. 16) | DeviceServo (pass-through) ─► DriveCommand
+//!                              Lower: Pd (eq. 15) | VsPid (eq. 16) | FrictionComp | DeviceServo ─► DriveCommand
 //! ```
 //!
 //! Everything implements or feeds the one [`Controller`] trait. Beside it:
@@ -33,6 +33,7 @@ pub mod arc;
 pub mod chain;
 pub mod device;
 pub mod error;
+pub mod fc;
 pub mod filters;
 pub mod metrics;
 pub mod observer;
@@ -50,6 +51,7 @@ pub use device::{DeviceServo, DeviceServoConfig};
 pub use error::ConfigError;
 #[cfg(feature = "std")]
 pub use error::ConfigFileError;
+pub use fc::{FrictionComp, FrictionCompConfig};
 pub use observer::{DifferentialObserver, ObserverConfig, ObserverHold, ObserverState};
 pub use pd::{DerivativeInput, Pd, PdConfig};
 pub use profile::{Profile, ProfileError, ProfileLimits, Quantity, Segment};

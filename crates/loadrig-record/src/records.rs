@@ -39,9 +39,9 @@ pub mod codes {
         position(&["Torque", "Velocity", "Position"], name)
     }
 
-    /// Lower loop: 0 pd, 1 vs_pid, 2 device.
+    /// Lower loop: 0 pd, 1 vs_pid, 2 device, 3 friction_comp.
     pub fn lower_loop(name: &str) -> i8 {
-        position(&["pd", "vs_pid", "device"], name)
+        position(&["pd", "vs_pid", "device", "friction_comp"], name)
     }
 }
 

@@ -41,6 +41,9 @@ pub enum ControlMode {
     PositionPd,
     /// Position loading with the velocity-sensitive PID (eq. 16) on the PC.
     PositionVsPid,
+    /// Position loading with the friction-compensated PD on the PC (beyond
+    /// the paper: `loadrig_control::fc`).
+    PositionFc,
     /// Torque loading: ARC + differential observer over `lower`.
     TorqueArc {
         /// The loop under the ARC.
@@ -49,11 +52,13 @@ pub enum ControlMode {
 }
 
 impl ControlMode {
-    /// `position-pd`, `position-vspid` or `torque-arc` (the recording's mode).
+    /// `position-pd`, `position-vspid`, `position-fc` or `torque-arc` (the
+    /// recording's mode).
     pub fn name(self) -> &'static str {
         match self {
             ControlMode::PositionPd => "position-pd",
             ControlMode::PositionVsPid => "position-vspid",
+            ControlMode::PositionFc => "position-fc",
             ControlMode::TorqueArc { .. } => "torque-arc",
         }
     }
@@ -66,7 +71,7 @@ impl ControlMode {
         }
     }
 
-    /// Parse `position-pd | position-vspid | torque-arc` and the optional
+    /// Parse `position-pd | position-vspid | position-fc | torque-arc` and the optional
     /// lower loop (`device | pd | vspid`, torque-arc only; default device).
     pub fn parse(mode: &str, lower: Option<&str>) -> Result<ControlMode, String> {
         let lower = match lower {
@@ -83,14 +88,17 @@ impl ControlMode {
         match (mode, lower) {
             ("position-pd", None) => Ok(ControlMode::PositionPd),
             ("position-vspid" | "position-vs-pid", None) => Ok(ControlMode::PositionVsPid),
-            ("position-pd" | "position-vspid" | "position-vs-pid", Some(_)) => Err(format!(
-                "--lower applies to torque-arc only: {mode} closes its own position loop on the PC"
-            )),
+            ("position-fc", None) => Ok(ControlMode::PositionFc),
+            ("position-pd" | "position-vspid" | "position-vs-pid" | "position-fc", Some(_)) => {
+                Err(format!(
+                    "--lower applies to torque-arc only: {mode} closes its own position loop on the PC"
+                ))
+            }
             ("torque-arc", lower) => Ok(ControlMode::TorqueArc {
                 lower: lower.unwrap_or(ArcLower::Device),
             }),
             (other, _) => Err(format!(
-                "unknown mode `{other}`: use position-pd, position-vspid or torque-arc"
+                "unknown mode `{other}`: use position-pd, position-vspid, position-fc or torque-arc"
             )),
         }
     }
@@ -124,7 +132,11 @@ impl ControlMode {
             (true, LowerConfig::VsPid(_)) => ControlMode::TorqueArc {
                 lower: ArcLower::VsPid,
             },
+            (true, LowerConfig::FrictionComp(_)) => ControlMode::TorqueArc {
+                lower: ArcLower::Pd,
+            },
             (false, LowerConfig::VsPid(_)) => ControlMode::PositionVsPid,
+            (false, LowerConfig::FrictionComp(_)) => ControlMode::PositionFc,
             (false, LowerConfig::Pd(_) | LowerConfig::Device(_)) => ControlMode::PositionPd,
         }
     }
@@ -134,6 +146,7 @@ impl ControlMode {
         match self {
             ControlMode::PositionPd => gains.pd,
             ControlMode::PositionVsPid => gains.vs_pid,
+            ControlMode::PositionFc => gains.fc,
             ControlMode::TorqueArc {
                 lower: ArcLower::Device,
             } => gains.arc,
@@ -163,6 +176,7 @@ impl ControlMode {
         match self {
             ControlMode::PositionPd => gains.pd = config,
             ControlMode::PositionVsPid => gains.vs_pid = config,
+            ControlMode::PositionFc => gains.fc = config,
             ControlMode::TorqueArc {
                 lower: ArcLower::Device,
             } => gains.arc = config,

@@ -11,6 +11,8 @@ use loadrig_proto::ServoGains;
 pub const PD_TOML: &str = include_str!("../../../configs/gains/pd.toml");
 /// `vs_pid.toml`: the velocity-sensitive PID (position loading).
 pub const VS_PID_TOML: &str = include_str!("../../../configs/gains/vs_pid.toml");
+/// `fc.toml`: the friction-compensated position loop (beyond the paper).
+pub const FC_TOML: &str = include_str!("../../../configs/gains/fc.toml");
 /// `arc.toml`: the ARC and observer over the device's servo (torque loading).
 pub const ARC_TOML: &str = include_str!("../../../configs/gains/arc.toml");
 /// `device.toml`: the device's own servo loops ([`DeviceGainsFile`]).
@@ -86,6 +88,8 @@ pub struct GainSets {
     pub pd: ChainConfig,
     /// Velocity-sensitive PID (position loading).
     pub vs_pid: ChainConfig,
+    /// Friction-compensated position loop (position loading, beyond the paper).
+    pub fc: ChainConfig,
     /// ARC + observer over the device's own servo loop (torque loading).
     pub arc: ChainConfig,
     /// The device's own servo loops with the motor's PD as lower loop.
@@ -133,6 +137,7 @@ impl GainSets {
         GainSets {
             pd: chain,
             vs_pid: chain,
+            fc: chain,
             arc: chain,
             device: servo,
             device_cascade: servo,
@@ -146,6 +151,7 @@ impl GainSets {
         Self::from_texts(
             ("configs/gains/pd.toml", PD_TOML),
             ("configs/gains/vs_pid.toml", VS_PID_TOML),
+            ("configs/gains/fc.toml", FC_TOML),
             ("configs/gains/arc.toml", ARC_TOML),
             ("configs/gains/device.toml", DEVICE_TOML),
             ("configs/gains/arc_pd.toml", ARC_PD_TOML),
@@ -153,8 +159,8 @@ impl GainSets {
         )
     }
 
-    /// Gain sets from a folder holding pd.toml, vs_pid.toml, arc.toml,
-    /// device.toml, arc_pd.toml and arc_vs_pid.toml.
+    /// Gain sets from a folder holding pd.toml, vs_pid.toml, fc.toml,
+    /// arc.toml, device.toml, arc_pd.toml and arc_vs_pid.toml.
     pub fn load_dir(dir: &Path) -> Result<Self, GainsError> {
         let read = |name: &str| {
             let path = dir.join(name);
@@ -167,11 +173,13 @@ impl GainSets {
             })
         };
         let (pd, vs, arc) = (read("pd.toml")?, read("vs_pid.toml")?, read("arc.toml")?);
+        let fc = read("fc.toml")?;
         let dev = read("device.toml")?;
         let (apd, avs) = (read("arc_pd.toml")?, read("arc_vs_pid.toml")?);
         Self::from_texts(
             ("pd.toml", &pd),
             ("vs_pid.toml", &vs),
+            ("fc.toml", &fc),
             ("arc.toml", &arc),
             ("device.toml", &dev),
             ("arc_pd.toml", &apd),
@@ -182,6 +190,7 @@ impl GainSets {
     fn from_texts(
         pd: (&str, &str),
         vs: (&str, &str),
+        fc: (&str, &str),
         arc: (&str, &str),
         dev: (&str, &str),
         arc_pd: (&str, &str),
@@ -200,6 +209,7 @@ impl GainSets {
         let sets = Self {
             pd: parse(pd)?,
             vs_pid: parse(vs)?,
+            fc: parse(fc)?,
             arc: parse(arc)?,
             device: device.servo,
             device_cascade: device.servo_cascade.unwrap_or(device.servo),
@@ -214,7 +224,7 @@ impl GainSets {
         Ok(sets)
     }
 
-    /// Write the six gain files into `dir` (created if missing), in the
+    /// Write the seven gain files into `dir` (created if missing), in the
     /// form [`GainSets::load_dir`] reads; `header` goes on top of each as
     /// comment lines (where the gains came from).
     pub fn write_dir(&self, dir: &Path, header: &str) -> Result<(), GainsError> {
@@ -231,9 +241,10 @@ impl GainSets {
             servo: self.device,
             servo_cascade: Some(self.device_cascade),
         };
-        let files: [(&str, Result<String, toml::ser::Error>); 6] = [
+        let files: [(&str, Result<String, toml::ser::Error>); 7] = [
             ("pd.toml", toml::to_string(&self.pd)),
             ("vs_pid.toml", toml::to_string(&self.vs_pid)),
+            ("fc.toml", toml::to_string(&self.fc)),
             ("arc.toml", toml::to_string(&self.arc)),
             ("device.toml", toml::to_string(&device)),
             ("arc_pd.toml", toml::to_string(&self.arc_pd)),

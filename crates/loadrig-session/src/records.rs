@@ -117,6 +117,7 @@ pub(crate) fn lower_loop(t_s: f64, lower: &LowerConfig, i: &Internals) -> rec::L
     let (controller, command_nm, command_angle_rad) = match (lower, i.command) {
         (LowerConfig::Pd(_), _) => ("pd", Some(l.output_nm), None),
         (LowerConfig::VsPid(_), _) => ("vs_pid", Some(l.output_nm), None),
+        (LowerConfig::FrictionComp(_), _) => ("friction_comp", Some(l.output_nm), None),
         (LowerConfig::Device(_), loadrig_control::DriveCommand::Position { angle_rad, .. }) => {
             ("device", None, Some(angle_rad))
         }

@@ -909,12 +909,13 @@ pub fn live_row(s: &LiveSample) -> Row {
 }
 
 /// Every mode the selector offers, with its label.
-pub const MODES: [(ControlMode, &str); 5] = [
+pub const MODES: [(ControlMode, &str); 6] = [
     (ControlMode::PositionPd, "Position: PD"),
     (
         ControlMode::PositionVsPid,
         "Position: velocity-sensitive PID",
     ),
+    (ControlMode::PositionFc, "Position: friction-compensated PD"),
     (
         ControlMode::TorqueArc {
             lower: ArcLower::Device,

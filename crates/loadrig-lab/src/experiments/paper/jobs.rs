@@ -33,6 +33,7 @@ impl Job {
         let lower = match self.controller.lower {
             loadrig_control::LowerConfig::Pd(_) => "PD",
             loadrig_control::LowerConfig::VsPid(_) => "VS-PID",
+            loadrig_control::LowerConfig::FrictionComp(_) => "FC",
             loadrig_control::LowerConfig::Device(_) => "device servo",
         };
         let upper = if self.controller.upper.is_some() {
@@ -323,7 +324,7 @@ pub(crate) fn hold_cases(
     clutches: &[(bool, f64)],
 ) -> Vec<HoldCase> {
     let mut out = Vec::new();
-    for (name, c) in [("PD", &g.pd), ("VS-PID", &g.vs_pid)] {
+    for (name, c) in [("PD", &g.pd), ("VS-PID", &g.vs_pid), ("FC", &g.fc)] {
         let template = position_jobs(sim, c).swap_remove(0);
         for &(mounted, inertia_kg_m2) in clutches {
             let jobs = targets_deg

@@ -329,6 +329,7 @@ pub fn proportional_stiffness_nm_per_rad(c: &ChainConfig) -> Option<f64> {
     match &c.lower {
         loadrig_control::LowerConfig::Pd(p) => Some(p.kp_nm_per_rad),
         loadrig_control::LowerConfig::VsPid(v) => Some(v.outer_kp_per_s * v.inner_kp_nm_s_per_rad),
+        loadrig_control::LowerConfig::FrictionComp(f) => Some(f.kp_per_s * f.kv_nm_s_per_rad),
         loadrig_control::LowerConfig::Device(_) => None,
     }
 }
@@ -385,6 +386,14 @@ pub(crate) fn hold_spread(
     let friction = sim.rig.effective_motor_friction();
     let hold_nm = friction.stiction_nm + sim.rig.friction.shaft.stiction_nm;
     let count_rad = 2.0 * PI / f64::from(sim.rig.shaft.encoder_counts_per_rev);
+    // What the loop leaves of the breakaway torque: all of it, or for the
+    // friction-compensated loop what its feed-forward does not cover.
+    let hold_nm = match &first.controller.lower {
+        loadrig_control::LowerConfig::FrictionComp(f) => {
+            (hold_nm - f.compensation * f.stiction_nm).max(0.0)
+        }
+        _ => hold_nm,
+    };
     let dead_zone_counts = proportional_stiffness_nm_per_rad(&first.controller)
         .map_or(f64::NAN, |k| hold_nm / k / count_rad);
     // Each finished run's hold; the runs the device stopped are counted.

@@ -69,6 +69,8 @@ struct Experiments {
     /// Table 2.
     pd: Group,
     vs_pid: Group,
+    /// Beyond the paper: the friction-compensated loop on Table 2's runs.
+    fc: Group,
     /// The friction sweep beyond the rig's own stiction.
     sweep: Vec<SweepGroups>,
     /// Tables 3 and 4: the ARC over the device servo.
@@ -87,6 +89,7 @@ impl Experiments {
     fn add(batch: &mut Batch, sim: &SimConfig, g: &GainSets, fine_factor: u32) -> Self {
         let pd = batch.add(position_jobs(sim, &g.pd));
         let vs_pid = batch.add(position_jobs(sim, &g.vs_pid));
+        let fc = batch.add(position_jobs(sim, &g.fc));
         let sweep = STICTION_SCALES[1..]
             .iter()
             .map(|&scale| {
@@ -119,6 +122,7 @@ impl Experiments {
         Self {
             pd,
             vs_pid,
+            fc,
             sweep,
             constant,
             staircase,
@@ -199,6 +203,7 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
 
     let pd_res = position_controller(traces.of(e.pd))?;
     let vs_res = position_controller(traces.of(e.vs_pid))?;
+    let fc_res = position_controller(traces.of(e.fc))?;
     let mut friction_sweep = vec![FrictionRow {
         stiction_scale: 1.0,
         stiction_nm: sim.rig.effective_motor_friction().stiction_nm,
@@ -393,6 +398,7 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
             position: PositionResults {
                 pd: pd_res,
                 vs_pid: vs_res,
+                fc: fc_res,
                 friction_sweep,
             },
             torque_constant,
@@ -409,4 +415,54 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
         },
         figures,
     ))
+}
+
+/// The clutch-rotor inertias of the inertia sweep (`loadrig reproduce
+/// --inertia-sweep`), kg·m²: from 0.2e-3 to 1.3e-2, the catalogue range of
+/// 20-35 N·m powder clutches and below it (a lighter clutch than the rig
+/// file's estimate), in a 1-2-5 series.
+pub const INERTIA_SWEEP_KG_M2: [f64; 7] = [0.2e-3, 0.5e-3, 1e-3, 2e-3, 5e-3, 1e-2, 1.3e-2];
+
+/// The hold spread of the position controllers named in `controllers`
+/// (`PD`, `VS-PID`, `FC`; all when empty) with the clutch not mounted and
+/// mounted at each of `inertias_kg_m2`, at all
+/// [`hold_spread_targets_deg`] targets: one [`HoldSpread`] per controller
+/// and configuration, controllers in that order.
+///
+/// [`HoldSpread`]: super::HoldSpread
+pub fn inertia_sweep(
+    sim: &SimConfig,
+    g: &GainSets,
+    controllers: &[&str],
+    inertias_kg_m2: &[f64],
+    threads: usize,
+    progress: Option<&Progress>,
+) -> Result<Vec<super::HoldSpread>, RunError> {
+    let mut clutches = vec![(false, sim.rig.clutch.rotor_inertia_kg_m2)];
+    clutches.extend(inertias_kg_m2.iter().map(|&j| (true, j)));
+    let cases: Vec<HoldCase> = hold_cases(sim, g, &hold_spread_targets_deg(), &clutches)
+        .into_iter()
+        .filter(|c| {
+            controllers.is_empty()
+                || controllers
+                    .iter()
+                    .any(|n| n.eq_ignore_ascii_case(&c.controller))
+        })
+        .collect();
+    let mut batch = Batch::default();
+    let groups: Vec<Group> = cases
+        .iter()
+        .map(|c| batch.add(c.jobs.iter().cloned()))
+        .collect();
+    let tell = |n: usize, total: usize| {
+        if let Some(p) = progress {
+            (p.0)("inertia sweep", n, total)
+        }
+    };
+    let ran = batch.run(threads, &tell);
+    cases
+        .iter()
+        .zip(groups)
+        .map(|(case, group)| hold_spread(case, ran.results(group)))
+        .collect()
 }

@@ -65,6 +65,9 @@ pub struct PositionResults {
     pub pd: PositionController,
     /// The velocity-sensitive PID.
     pub vs_pid: PositionController,
+    /// Beyond the paper: the friction-compensated loop
+    /// (`loadrig_control::fc`) on the same runs.
+    pub fc: PositionController,
     /// Both at each of [`STICTION_SCALES`](super::STICTION_SCALES).
     pub friction_sweep: Vec<FrictionRow>,
 }

@@ -31,6 +31,15 @@ pub enum GainKey {
     VsCutoff,
     VsTorqueLimit,
     VsTracking,
+    FcKp,
+    FcApproach,
+    FcKv,
+    FcKi,
+    FcCoulomb,
+    FcStiction,
+    FcCompensation,
+    FcBreakawayVelocity,
+    FcTorqueLimit,
     ArcK1,
     ArcEpsilon1,
     ArcDelta,
@@ -69,6 +78,19 @@ impl GainKey {
             (K::VsCutoff, LowerConfig::VsPid(c), _) => Some(&mut c.derivative_cutoff_hz),
             (K::VsTorqueLimit, LowerConfig::VsPid(c), _) => Some(&mut c.torque_limit_nm),
             (K::VsTracking, LowerConfig::VsPid(c), _) => Some(&mut c.tracking_gain_per_s),
+            (K::FcKp, LowerConfig::FrictionComp(c), _) => Some(&mut c.kp_per_s),
+            (K::FcApproach, LowerConfig::FrictionComp(c), _) => {
+                Some(&mut c.approach_velocity_rad_s)
+            }
+            (K::FcKv, LowerConfig::FrictionComp(c), _) => Some(&mut c.kv_nm_s_per_rad),
+            (K::FcKi, LowerConfig::FrictionComp(c), _) => Some(&mut c.ki_nm_per_rad),
+            (K::FcCoulomb, LowerConfig::FrictionComp(c), _) => Some(&mut c.coulomb_nm),
+            (K::FcStiction, LowerConfig::FrictionComp(c), _) => Some(&mut c.stiction_nm),
+            (K::FcCompensation, LowerConfig::FrictionComp(c), _) => Some(&mut c.compensation),
+            (K::FcBreakawayVelocity, LowerConfig::FrictionComp(c), _) => {
+                Some(&mut c.breakaway_velocity_rad_s)
+            }
+            (K::FcTorqueLimit, LowerConfig::FrictionComp(c), _) => Some(&mut c.torque_limit_nm),
             (K::ArcK1, _, Some(u)) => Some(&mut u.k1_per_s),
             (K::ArcEpsilon1, _, Some(u)) => Some(&mut u.epsilon1_nm2_s),
             (K::ArcDelta, _, Some(u)) => Some(&mut u.delta_nm),
@@ -159,6 +181,15 @@ pub const FIELDS: &[GainField] = &[
     row("VS-PID", "derivative cutoff", "Hz", (1.0, 500.0), Log, K::VsCutoff),
     row("VS-PID", "torque limit", "N·m", (0.0, 18.0), Linear, K::VsTorqueLimit),
     row("VS-PID", "anti-windup tracking", "1/s", (0.0, 200.0), Log, K::VsTracking),
+    row("Friction-compensated", "Kp", "1/s", (0.0, 500.0), Log, K::FcKp),
+    row("Friction-compensated", "approach speed", "rad/s", (0.001, 5.0), Log, K::FcApproach),
+    row("Friction-compensated", "Kv", "N·m·s/rad", (0.0, 20.0), Log, K::FcKv),
+    row("Friction-compensated", "Ki", "N·m/rad", (0.0, 100.0), Log, K::FcKi),
+    row("Friction-compensated", "Coulomb friction", "N·m", (0.0, 2.0), Linear, K::FcCoulomb),
+    row("Friction-compensated", "breakaway friction", "N·m", (0.0, 2.0), Linear, K::FcStiction),
+    row("Friction-compensated", "compensation", "", (0.0, 1.5), Linear, K::FcCompensation),
+    row("Friction-compensated", "breakaway speed", "rad/s", (0.001, 1.0), Log, K::FcBreakawayVelocity),
+    row("Friction-compensated", "torque limit", "N·m", (0.0, 18.0), Linear, K::FcTorqueLimit),
     row("ARC", "k1", "1/s", (0.01, 200.0), Log, K::ArcK1),
     row("ARC", "ε1", "N²·m²·s", (1.0, 1e7), Log, K::ArcEpsilon1),
     row("ARC", "δ", "N·m", (0.0, 10.0), Linear, K::ArcDelta),
@@ -285,9 +316,11 @@ pub fn describe(c: &ChainConfig) -> &'static str {
     match (c.upper.is_some(), &c.lower) {
         (false, LowerConfig::Pd(_)) => "position PD",
         (false, LowerConfig::VsPid(_)) => "position VS-PID",
+        (false, LowerConfig::FrictionComp(_)) => "position friction-compensated",
         (false, LowerConfig::Device(_)) => "device servo",
         (true, LowerConfig::Pd(_)) => "ARC over PD",
         (true, LowerConfig::VsPid(_)) => "ARC over VS-PID",
+        (true, LowerConfig::FrictionComp(_)) => "ARC over friction-compensated",
         (true, LowerConfig::Device(_)) => "ARC over the device servo",
     }
 }

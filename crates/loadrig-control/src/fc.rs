@@ -1,0 +1,264 @@
+//! Friction-compensated position controller (beyond the paper): a
+//! position loop that asks for a slow, bounded approach speed, an inner
+//! velocity loop on the drive side, and a feed-forward of the identified
+//! dry friction (Coulomb while sliding, breakaway at rest), all switched
+//! off inside a hold band of half an encoder count around the target.
+//!
+//! ```text
+//! x̂    = x + c/2                  (c: one shaft-encoder count; the reading is floor-quantized)
+//! e    = x_d − x̂
+//! hold = ẋ_d = 0 and |e| ≤ c/2
+//! v_d  = ẋ_d + clamp(Kp·e, ±v_a)  (0 in hold)
+//! e_v  = v_d − v                  (v: the drive side's velocity, low-passed)
+//! I    = ∫Ki·e_v dt               (cleared in hold)
+//! u_f  = α·sgn(v_d)·(F_c + (F_s − F_c)·exp(−|v|/v_s)) + α·b·v_d
+//! u    = Kv·e_v + I + u_f + J_ff·ẍ_d  (clamped to ±torque_limit_nm; 0 feed-forward in hold)
+//! ```
+//!
+//! Why this and not an integrator alone, dither or a LuGre observer: the
+//! dead zone of PD (eq. 15) and VS-PID (eq. 16) is the breakaway torque
+//! over the loop's stiffness, and `loadrig characterize` identifies
+//! exactly that breakaway and the Coulomb level, so feeding them forward
+//! cancels the dead zone without an integrator's slow wind-up and
+//! stick-slip hunting, without a dither's permanent ripple (the goal is a
+//! quiet shaft), and without the LuGre model's bristle parameters, which
+//! the characterization does not identify. Cancelling friction also
+//! removes the damping it gave, and the loaded shaft sits behind the
+//! reducer's backlash with almost no friction of its own: pushed fast, it
+//! leaves the motor and coasts past a one-count band. Hence the bounded
+//! approach speed `v_a` (a shaft arriving that slowly stops within a
+//! fraction of a count once the motor stops), and the damping on the
+//! drive side's velocity, collocated with the torque, not across the
+//! backlash. In the hold band only the velocity loop's braking remains and
+//! friction holds the shaft still. `α` (`compensation`) scales the
+//! identified friction: below one it leaves a margin for a friction lower
+//! than identified; `Ki` makes up for friction above it.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{self, ConfigError};
+use crate::filters::{LowPass, clamp_sym};
+use crate::types::{LoopFeedback, LoopReference, LowerInternals};
+
+fn default_velocity_cutoff_hz() -> f64 {
+    50.0
+}
+
+fn default_compensation() -> f64 {
+    1.0
+}
+
+fn default_breakaway_velocity_rad_s() -> f64 {
+    0.05
+}
+
+fn default_approach_velocity_rad_s() -> f64 {
+    0.05
+}
+
+/// Gains of the friction-compensated position loop (TOML table
+/// `[lower.friction_comp]`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FrictionCompConfig {
+    /// Kp: approach speed asked per radian of position error.
+    pub kp_per_s: f64,
+    /// v_a: the approach speed's limit (default 0.05 rad/s).
+    #[serde(default = "default_approach_velocity_rad_s")]
+    pub approach_velocity_rad_s: f64,
+    /// Kv: torque per rad/s of velocity error.
+    pub kv_nm_s_per_rad: f64,
+    /// Ki: torque per radian of integrated velocity error (default 0).
+    #[serde(default)]
+    pub ki_nm_per_rad: f64,
+    /// Cutoff of the low-pass on the measured velocity (default 50 Hz).
+    #[serde(default = "default_velocity_cutoff_hz")]
+    pub velocity_cutoff_hz: f64,
+    /// Identified Coulomb (sliding) friction felt at the loop's output, N·m.
+    pub coulomb_nm: f64,
+    /// Identified breakaway (static) friction, N·m (≥ `coulomb_nm`).
+    pub stiction_nm: f64,
+    /// Identified viscous friction, N·m·s/rad (default 0).
+    #[serde(default)]
+    pub viscous_nm_s_per_rad: f64,
+    /// The fraction α of the identified friction fed forward (default 1).
+    #[serde(default = "default_compensation")]
+    pub compensation: f64,
+    /// Below about this speed the breakaway level applies, above it the
+    /// Coulomb level (the exponential's scale; default 0.05 rad/s).
+    #[serde(default = "default_breakaway_velocity_rad_s")]
+    pub breakaway_velocity_rad_s: f64,
+    /// One count of the feedback's encoder, rad: the reading is taken as
+    /// the middle of its count and the hold band is half a count either
+    /// side. 0: a continuous reading and no hold band.
+    pub encoder_count_rad: f64,
+    /// Acceleration feed-forward inertia: adds `J_ff·ẍ_d` (default 0).
+    #[serde(default)]
+    pub inertia_ff_kg_m2: f64,
+    /// Output limit: the torque command is clamped to ±this.
+    pub torque_limit_nm: f64,
+}
+
+impl FrictionCompConfig {
+    /// Check every field; the error names the first bad one.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        error::non_negative("kp_per_s", self.kp_per_s)?;
+        error::positive("approach_velocity_rad_s", self.approach_velocity_rad_s)?;
+        error::non_negative("kv_nm_s_per_rad", self.kv_nm_s_per_rad)?;
+        error::non_negative("ki_nm_per_rad", self.ki_nm_per_rad)?;
+        error::positive("velocity_cutoff_hz", self.velocity_cutoff_hz)?;
+        error::non_negative("coulomb_nm", self.coulomb_nm)?;
+        error::non_negative("stiction_nm", self.stiction_nm)?;
+        if self.stiction_nm < self.coulomb_nm {
+            return Err(ConfigError::OutOfRange {
+                field: "stiction_nm",
+                value: self.stiction_nm,
+                requirement: ">= coulomb_nm (breakaway is not below sliding friction)",
+            });
+        }
+        error::non_negative("viscous_nm_s_per_rad", self.viscous_nm_s_per_rad)?;
+        error::non_negative("compensation", self.compensation)?;
+        error::positive("breakaway_velocity_rad_s", self.breakaway_velocity_rad_s)?;
+        error::non_negative("encoder_count_rad", self.encoder_count_rad)?;
+        error::finite("inertia_ff_kg_m2", self.inertia_ff_kg_m2)?;
+        error::positive("torque_limit_nm", self.torque_limit_nm)?;
+        Ok(())
+    }
+
+    /// Half a count: the hold band's half width and the reading's offset.
+    pub fn half_count_rad(&self) -> f64 {
+        0.5 * self.encoder_count_rad
+    }
+
+    /// The friction feed-forward for the velocity asked `v_d` at the drive
+    /// side's velocity `v` (N·m, before the output clamp): none when no
+    /// motion is asked.
+    pub fn friction_ff_nm(&self, v_d: f64, v: f64) -> f64 {
+        if v_d == 0.0 {
+            return 0.0;
+        }
+        let breakaway = (self.stiction_nm - self.coulomb_nm)
+            * libm::exp(-libm::fabs(v) / self.breakaway_velocity_rad_s);
+        self.compensation
+            * (sign(v_d) * (self.coulomb_nm + breakaway) + self.viscous_nm_s_per_rad * v_d)
+    }
+}
+
+fn sign(x: f64) -> f64 {
+    if x > 0.0 {
+        1.0
+    } else if x < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}
+
+/// The friction-compensated position loop. Output: a torque command.
+#[derive(Debug, Clone)]
+pub struct FrictionComp {
+    config: FrictionCompConfig,
+    velocity: LowPass,
+    drive_velocity_rad_s: Option<f64>,
+    integral_nm: f64,
+    last: LowerInternals,
+}
+
+impl FrictionComp {
+    /// A loop with these gains.
+    pub fn new(config: FrictionCompConfig) -> Result<Self, ConfigError> {
+        config.validate()?;
+        Ok(FrictionComp {
+            config,
+            velocity: LowPass::new(Some(config.velocity_cutoff_hz)),
+            drive_velocity_rad_s: None,
+            integral_nm: 0.0,
+            last: LowerInternals::default(),
+        })
+    }
+
+    /// The gains in use.
+    pub fn config(&self) -> &FrictionCompConfig {
+        &self.config
+    }
+
+    /// Change the gains, keeping the velocity filter (for live tuning).
+    pub fn set_config(&mut self, config: FrictionCompConfig) -> Result<(), ConfigError> {
+        config.validate()?;
+        self.velocity.set_cutoff(Some(config.velocity_cutoff_hz));
+        self.config = config;
+        Ok(())
+    }
+
+    /// The velocity of the drive side (the reducer output, where the
+    /// friction and the torque act) for the next [`FrictionComp::update`]:
+    /// the damping and the breakaway test use it, so that the damping is
+    /// collocated with the torque and not across the backlash. Not set: the
+    /// feedback's velocity.
+    pub fn set_drive_velocity(&mut self, velocity_rad_s: f64) {
+        self.drive_velocity_rad_s = Some(velocity_rad_s).filter(|v| v.is_finite());
+    }
+
+    /// Start bumplessly: the filter at the present velocity.
+    pub fn reset(&mut self, _reference: &LoopReference, feedback: &LoopFeedback) {
+        self.velocity
+            .reset(self.drive_velocity_rad_s.unwrap_or(feedback.velocity_rad_s));
+        self.integral_nm = 0.0;
+        self.last = LowerInternals::default();
+    }
+
+    /// One step; returns the torque command (N·m).
+    pub fn update(&mut self, reference: &LoopReference, feedback: &LoopFeedback, dt_s: f64) -> f64 {
+        let c = &self.config;
+        let velocity = self.velocity.update(
+            self.drive_velocity_rad_s
+                .take()
+                .unwrap_or(feedback.velocity_rad_s),
+            dt_s,
+        );
+        let error_rad = reference.angle_rad - (feedback.angle_rad + c.half_count_rad());
+        let hold = reference.velocity_rad_s == 0.0 && libm::fabs(error_rad) <= c.half_count_rad();
+        let approach = if hold {
+            0.0
+        } else {
+            (c.kp_per_s * error_rad).clamp(-c.approach_velocity_rad_s, c.approach_velocity_rad_s)
+        };
+        let v_d = reference.velocity_rad_s + approach;
+        let e_v = v_d - velocity;
+        let p = c.kv_nm_s_per_rad * e_v;
+        let limit = c.torque_limit_nm;
+        self.integral_nm = if hold {
+            0.0
+        } else {
+            (self.integral_nm + c.ki_nm_per_rad * e_v * dt_s).clamp(-limit, limit)
+        };
+        let friction = c.friction_ff_nm(v_d, velocity);
+        let ff = friction + c.inertia_ff_kg_m2 * reference.accel_rad_s2;
+        let unclamped = p + self.integral_nm + ff;
+        let (output, saturated) = clamp_sym(unclamped, limit);
+        self.last = LowerInternals {
+            reference_angle_rad: reference.angle_rad,
+            reference_velocity_rad_s: reference.velocity_rad_s,
+            reference_accel_rad_s2: reference.accel_rad_s2,
+            measured_angle_rad: feedback.angle_rad,
+            measured_velocity_rad_s: velocity,
+            position_error_rad: error_rad,
+            position_error_rate_rad_s: reference.velocity_rad_s - velocity,
+            velocity_reference_rad_s: v_d,
+            velocity_error_rad_s: e_v,
+            p_term_nm: p,
+            i_term_nm: self.integral_nm,
+            d_term_nm: 0.0,
+            ff_term_nm: ff,
+            unclamped_output_nm: unclamped,
+            output_nm: output,
+            saturated,
+        };
+        output
+    }
+
+    /// Internals of the last step.
+    pub fn internals(&self) -> LowerInternals {
+        self.last
+    }
+}
