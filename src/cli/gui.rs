@@ -23,7 +23,7 @@ pub struct GuiArgs {
     #[arg(long)]
     pub no_connect: bool,
     /// The controller at the start (default: the last one used).
-    #[arg(long, value_parser = ["position-pd", "position-vspid", "torque-arc"])]
+    #[arg(long, value_parser = ["position-pd", "position-vspid", "position-fc", "torque-arc"])]
     pub mode: Option<String>,
     /// The ARC's lower loop (torque-arc only; default device).
     #[arg(long, value_parser = ["pd", "vspid", "device"], requires = "mode")]

@@ -97,6 +97,12 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
         }
         return Ok(());
     }
+    for w in gains.rig_warnings(
+        sim.rig.clutch.rotor_inertia_kg_m2,
+        sim.rig.stiffness_nm_per_rad(),
+    ) {
+        eprintln!("warning: {w}");
+    }
     let (results, figures) = paper::reproduce(&Options {
         sim,
         gains,
@@ -131,6 +137,9 @@ fn opt_s(v: Option<f64>) -> String {
 /// The tables, laid out like the paper's Tables 2-4.
 pub fn tables(r: &Reproduction) -> String {
     let mut s = String::new();
+    for w in &r.rig_warnings {
+        let _ = writeln!(s, "warning: {w}\n");
+    }
     let p = &r.position;
     let _ = writeln!(
         s,
@@ -179,6 +188,19 @@ pub fn tables(r: &Reproduction) -> String {
     );
     let _ = writeln!(
         s,
+        "\nBeyond the paper, the friction-compensated loop (FC) on the same runs: \
+         {:.3}°, {:.3}°, {:.3}° (true {:.3}°, {:.3}°, {:.3}°), mean {:.3}° (true {:.3}°)",
+        p.fc.per_target[0].abs_error_deg,
+        p.fc.per_target[1].abs_error_deg,
+        p.fc.per_target[2].abs_error_deg,
+        p.fc.per_target[0].abs_error_true_deg,
+        p.fc.per_target[1].abs_error_true_deg,
+        p.fc.per_target[2].abs_error_true_deg,
+        p.fc.mean_error_deg,
+        p.fc.mean_error_true_deg,
+    );
+    let _ = writeln!(
+        s,
         "\nStep metrics (true shaft angle; settling to ±2 % of the step; RMS over the last 1 s, measured)\n"
     );
     let _ = writeln!(
@@ -186,7 +208,7 @@ pub fn tables(r: &Reproduction) -> String {
         "{:>8} {:>8} | {:>10} {:>10} {:>10} {:>10} {:>12}",
         "ctrl", "target", "rise (s)", "settle (s)", "overshoot", "RMS (°)", "peak τ (N·m)"
     );
-    for (name, c) in [("PD", &p.pd), ("VS-PID", &p.vs_pid)] {
+    for (name, c) in [("PD", &p.pd), ("VS-PID", &p.vs_pid), ("FC", &p.fc)] {
         for t in &c.per_target {
             let _ = writeln!(
                 s,

@@ -38,7 +38,7 @@ pub struct RunArgs {
     #[arg(long, default_value_t = loadrig_session::DEFAULT_BAUD)]
     pub baud: u32,
     /// The controller.
-    #[arg(long, value_parser = ["position-pd", "position-vspid", "torque-arc"])]
+    #[arg(long, value_parser = ["position-pd", "position-vspid", "position-fc", "torque-arc"])]
     pub mode: String,
     /// The ARC's lower loop (torque-arc only; default device).
     #[arg(long, value_parser = ["pd", "vspid", "device"])]
@@ -136,6 +136,31 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         ),
         None => None,
     };
+    // The rig file in play (the simulated rig's, or one given for the
+    // record): its clutch rotor and stiffness against the gains' range.
+    let rig_params = match &rig_text {
+        Some(text) => Some(
+            SimConfig::from_toml_str(text)
+                .with_context(|| {
+                    format!(
+                        "cannot use rig file {}",
+                        args.rig
+                            .as_deref()
+                            .unwrap_or_else(|| "?".as_ref())
+                            .display()
+                    )
+                })?
+                .rig,
+        ),
+        None if args.sim => Some(SimConfig::ht04().rig),
+        None => None,
+    };
+    let rig_warnings: Vec<String> = rig_params.as_ref().map_or_else(Vec::new, |r| {
+        gains.rig_warnings(r.clutch.rotor_inertia_kg_m2, r.stiffness_nm_per_rad())
+    });
+    for w in &rig_warnings {
+        eprintln!("warning: {w}");
+    }
     let port = if args.sim {
         let config = match &rig_text {
             Some(text) => SimConfig::from_toml_str(text).with_context(|| {
@@ -234,6 +259,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         let value = serde_json::json!({
             "mode": mode.describe(),
             "port": port_shown,
+            "rig_warnings": rig_warnings,
             "armed_s": run.armed_s,
             "interrupted": run.interrupted,
             "foxglove": bridge.as_ref().map(|b| serde_json::json!({

@@ -10,7 +10,8 @@
 //! hold = ẋ_d = 0 and |e| ≤ c/2
 //! v_d  = ẋ_d + clamp(Kp·e, ±v_a)  (0 in hold)
 //! e_v  = v_d − v                  (v: the drive side's velocity, low-passed)
-//! I    = ∫Ki·e_v dt               (cleared in hold)
+//! I    = ∫Ki·e_v dt               (cleared in hold and while the reference moves;
+//!                                   kept of the sign of v_d: it only pushes the asked way)
 //! u_f  = α·sgn(v_d)·(F_c + (F_s − F_c)·exp(−|v|/v_s)) + α·b·v_d
 //! u    = Kv·e_v + I + u_f + J_ff·ẍ_d  (clamped to ±torque_limit_nm; 0 feed-forward in hold)
 //! ```
@@ -227,10 +228,23 @@ impl FrictionComp {
         let e_v = v_d - velocity;
         let p = c.kv_nm_s_per_rad * e_v;
         let limit = c.torque_limit_nm;
-        self.integral_nm = if hold {
+        // The integral makes up for a friction above the feed-forward
+        // where the loop would otherwise stick: on the approach to a still
+        // target. While the reference moves the feed-forward carries the
+        // friction; in the hold band nothing is asked.
+        // It only ever pushes the way the motion is asked (braking is the
+        // velocity loop's), so it cannot wind up against an overshoot.
+        self.integral_nm = if hold || reference.velocity_rad_s != 0.0 {
             0.0
         } else {
-            (self.integral_nm + c.ki_nm_per_rad * e_v * dt_s).clamp(-limit, limit)
+            let i = self.integral_nm + c.ki_nm_per_rad * e_v * dt_s;
+            if v_d > 0.0 {
+                i.clamp(0.0, limit)
+            } else if v_d < 0.0 {
+                i.clamp(-limit, 0.0)
+            } else {
+                0.0
+            }
         };
         let friction = c.friction_ff_nm(v_d, velocity);
         let ff = friction + c.inertia_ff_kg_m2 * reference.accel_rad_s2;

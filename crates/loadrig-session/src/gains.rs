@@ -22,6 +22,52 @@ pub const ARC_PD_TOML: &str = include_str!("../../../configs/gains/arc_pd.toml")
 /// `arc_vs_pid.toml`: the ARC over the VS-PID as its lower loop.
 pub const ARC_VS_PID_TOML: &str = include_str!("../../../configs/gains/arc_vs_pid.toml");
 
+/// `validated.toml`: the rig range the shipped gains were validated on.
+pub const VALIDATED_TOML: &str = include_str!("../../../configs/gains/validated.toml");
+
+/// The rig range a gain set was validated on (`validated.toml` beside the
+/// gain files): a rig outside it runs on gains nobody has checked there.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ValidatedRange {
+    /// Lightest clutch rotor validated, kg·m².
+    pub clutch_rotor_inertia_min_kg_m2: f64,
+    /// Heaviest clutch rotor validated, kg·m².
+    pub clutch_rotor_inertia_max_kg_m2: f64,
+    /// Softest torsional stiffness (transducer and coupling) validated, N·m/rad.
+    pub stiffness_min_nm_per_rad: f64,
+    /// Stiffest torsional stiffness validated, N·m/rad.
+    pub stiffness_max_nm_per_rad: f64,
+}
+
+impl ValidatedRange {
+    /// One line per way a rig with this clutch rotor and stiffness lies
+    /// outside the range (none: inside), saying what to do.
+    pub fn warnings(
+        &self,
+        clutch_rotor_inertia_kg_m2: f64,
+        stiffness_nm_per_rad: f64,
+    ) -> Vec<String> {
+        let mut out = Vec::new();
+        let (j_min, j_max) = (
+            self.clutch_rotor_inertia_min_kg_m2,
+            self.clutch_rotor_inertia_max_kg_m2,
+        );
+        if !(j_min..=j_max).contains(&clutch_rotor_inertia_kg_m2) {
+            out.push(format!(
+                "the rig file's clutch-rotor inertia {clutch_rotor_inertia_kg_m2:.3e} kg·m² lies outside                  {j_min:.1e} .. {j_max:.1e} kg·m², the range the gains were validated on:                  check the position loops hold quietly, or retune them with `loadrig tune` on this rig"
+            ));
+        }
+        let (k_min, k_max) = (self.stiffness_min_nm_per_rad, self.stiffness_max_nm_per_rad);
+        if !(k_min..=k_max).contains(&stiffness_nm_per_rad) {
+            out.push(format!(
+                "the rig file's torsional stiffness {stiffness_nm_per_rad:.0} N·m/rad lies outside                  {k_min:.0} .. {k_max:.0} N·m/rad, the range the gains were validated on:                  retune them with `loadrig tune` on this rig"
+            ));
+        }
+        out
+    }
+}
+
 /// The device's lower-loop strategy, which has gains of its own
 /// ([`GainSets::device`], [`GainSets::device_cascade`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -100,6 +146,9 @@ pub struct GainSets {
     pub arc_pd: ChainConfig,
     /// VS-PID as the ARC's lower loop (torque loading, figure 15).
     pub arc_vs_pid: ChainConfig,
+    /// The rig range these gains were validated on (None: not known, a
+    /// gain folder without `validated.toml`).
+    pub validated: Option<ValidatedRange>,
 }
 
 /// Why a gain set could not be loaded.
@@ -143,6 +192,7 @@ impl GainSets {
             device_cascade: servo,
             arc_pd: chain,
             arc_vs_pid: chain,
+            validated: None,
         }
     }
 
@@ -156,7 +206,25 @@ impl GainSets {
             ("configs/gains/device.toml", DEVICE_TOML),
             ("configs/gains/arc_pd.toml", ARC_PD_TOML),
             ("configs/gains/arc_vs_pid.toml", ARC_VS_PID_TOML),
+            Some(("configs/gains/validated.toml", VALIDATED_TOML)),
         )
+    }
+
+    /// Warnings for a rig of this clutch rotor and stiffness outside the
+    /// range these gains were validated on, or for gains whose range is not
+    /// known.
+    pub fn rig_warnings(
+        &self,
+        clutch_rotor_inertia_kg_m2: f64,
+        stiffness_nm_per_rad: f64,
+    ) -> Vec<String> {
+        match &self.validated {
+            Some(v) => v.warnings(clutch_rotor_inertia_kg_m2, stiffness_nm_per_rad),
+            None => vec![
+                "the gain folder has no validated.toml: the rig range these gains hold on is not known"
+                    .to_string(),
+            ],
+        }
     }
 
     /// Gain sets from a folder holding pd.toml, vs_pid.toml, fc.toml,
@@ -176,6 +244,12 @@ impl GainSets {
         let fc = read("fc.toml")?;
         let dev = read("device.toml")?;
         let (apd, avs) = (read("arc_pd.toml")?, read("arc_vs_pid.toml")?);
+        let validated = dir.join("validated.toml");
+        let validated = if validated.exists() {
+            Some(read("validated.toml")?)
+        } else {
+            None
+        };
         Self::from_texts(
             ("pd.toml", &pd),
             ("vs_pid.toml", &vs),
@@ -184,6 +258,7 @@ impl GainSets {
             ("device.toml", &dev),
             ("arc_pd.toml", &apd),
             ("arc_vs_pid.toml", &avs),
+            validated.as_deref().map(|t| ("validated.toml", t)),
         )
     }
 
@@ -195,6 +270,7 @@ impl GainSets {
         dev: (&str, &str),
         arc_pd: (&str, &str),
         arc_vs_pid: (&str, &str),
+        validated: Option<(&str, &str)>,
     ) -> Result<Self, GainsError> {
         let parse = |(file, text): (&str, &str)| {
             ChainConfig::from_toml_str(text).map_err(|source| GainsError::File {
@@ -215,6 +291,14 @@ impl GainSets {
             device_cascade: device.servo_cascade.unwrap_or(device.servo),
             arc_pd: parse(arc_pd)?,
             arc_vs_pid: parse(arc_vs_pid)?,
+            validated: validated
+                .map(|(file, text)| {
+                    toml::from_str::<ValidatedRange>(text).map_err(|e| GainsError::Device {
+                        file: file.to_string(),
+                        message: e.to_string(),
+                    })
+                })
+                .transpose()?,
         };
         if sets.arc.upper.is_none() {
             return Err(GainsError::NoUpper {
@@ -250,7 +334,10 @@ impl GainSets {
             ("arc_pd.toml", toml::to_string(&self.arc_pd)),
             ("arc_vs_pid.toml", toml::to_string(&self.arc_vs_pid)),
         ];
-        for (name, text) in files {
+        let validated = self
+            .validated
+            .map(|v| ("validated.toml", toml::to_string(&v)));
+        for (name, text) in files.into_iter().chain(validated) {
             let path = dir.join(name);
             let text = text.map_err(|e| GainsError::Device {
                 file: path.display().to_string(),

@@ -462,6 +462,13 @@ impl StationApp {
         for text in &options.startup_messages {
             messages.push(Level::Warning, text.clone());
         }
+        // The rig file against the range the gains were validated on.
+        let rig = &options.sim_config.rig;
+        for text in
+            gain_sets.rig_warnings(rig.clutch.rotor_inertia_kg_m2, rig.stiffness_nm_per_rad())
+        {
+            messages.push(Level::Warning, text);
+        }
         let capacity = (options.history_s.max(1.0) * 1000.0) as usize;
         let mut app = StationApp {
             view: options.start_view,

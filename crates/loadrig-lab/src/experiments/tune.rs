@@ -22,6 +22,8 @@ pub enum Tunable {
     Pd,
     /// The velocity-sensitive PID (position).
     VsPid,
+    /// The friction-compensated position loop (beyond the paper).
+    Fc,
     /// The ARC with the observer over the device servo (torque).
     Arc,
     /// The device servo alone under the ARC (ARC gains fixed): for the
@@ -35,9 +37,10 @@ pub enum Tunable {
 
 impl Tunable {
     /// Every one, with its command-line name.
-    pub const ALL: [(Tunable, &'static str); 6] = [
+    pub const ALL: [(Tunable, &'static str); 7] = [
         (Tunable::Pd, "pd"),
         (Tunable::VsPid, "vs-pid"),
+        (Tunable::Fc, "fc"),
         (Tunable::Arc, "arc"),
         (Tunable::Device, "device"),
         (Tunable::ArcPd, "arc-pd"),
@@ -142,6 +145,21 @@ fn vs_params() -> Vec<Param> {
     ]
 }
 
+fn fc_params() -> Vec<Param> {
+    vec![
+        lower_param!("fc.kp_per_s", fc, FrictionComp, kp_per_s),
+        lower_param!(
+            "fc.approach_velocity_rad_s",
+            fc,
+            FrictionComp,
+            approach_velocity_rad_s
+        ),
+        lower_param!("fc.kv_nm_s_per_rad", fc, FrictionComp, kv_nm_s_per_rad),
+        lower_param!("fc.ki_nm_per_rad", fc, FrictionComp, ki_nm_per_rad),
+        lower_param!("fc.compensation", fc, FrictionComp, compensation),
+    ]
+}
+
 fn arc_pd_params() -> Vec<Param> {
     vec![
         lower_param!("arc_pd.kp_nm_per_rad", arc_pd, Pd, kp_nm_per_rad),
@@ -202,6 +220,7 @@ pub fn params(t: Tunable) -> Vec<Param> {
     match t {
         Tunable::Pd => pd_params(),
         Tunable::VsPid => vs_params(),
+        Tunable::Fc => fc_params(),
         Tunable::Arc => arc_params(),
         Tunable::Device => device_params(),
         Tunable::ArcPd => arc_pd_params(),
@@ -213,6 +232,20 @@ const TUNE_TARGETS_DEG: [f64; 5] = [50.0, 130.0, 170.0, 250.0, 330.0];
 const TUNE_LEVELS_NM: [f64; 5] = [0.0, 4.0, 9.0, 6.0, 2.0];
 const TUNE_STEP_S: f64 = 1.5;
 const TUNE_SEED: u64 = 7;
+/// The friction-compensated loop's scenario: the clutch mounted with these
+/// rotor inertias (beside not mounted), the bench's range and the rig's
+/// estimate, kg·m².
+/// The friction-compensated loop's targets: the others' five and five
+/// more, none of them a paper or hold-spread target (its one-count goal
+/// depends on where each target falls on the encoder's counts).
+const TUNE_FC_TARGETS_DEG: [f64; 10] = [
+    50.0, 130.0, 170.0, 250.0, 330.0, 20.0, 90.0, 110.0, 210.0, 290.0,
+];
+const TUNE_FC_CLUTCH_ROTORS_KG_M2: [f64; 3] = [0.2e-3, 2.0e-3, 1.3e-2];
+/// The friction-compensated loop's cost per shaft-encoder count by which
+/// the true shaft strays beyond one count of its target while holding:
+/// its goal is one count.
+const ONE_COUNT_COST_DEG_PER_COUNT: f64 = 0.5;
 /// Noise seeds of the torque scenario: 7, 8, ... (16 runs per candidate).
 pub const TUNE_TORQUE_SEED_FIRST: u64 = 7;
 /// How many noise seeds the torque scenario runs per candidate.
@@ -240,6 +273,31 @@ fn jobs(t: Tunable, sim: &SimConfig, g: &GainSets) -> Vec<Job> {
                         let mut j = template.clone();
                         j.setup.seed = TUNE_SEED;
                         j.setup.sim.rig.clutch.mounted = mounted;
+                        j.target = TargetSpec::AngleStep {
+                            to_rad: d.to_radians(),
+                        };
+                        j
+                    })
+                })
+                .collect()
+        }
+        Tunable::Fc => {
+            // The tuning targets with the clutch not mounted and mounted
+            // (released) at the rig's rotor inertia and at both ends of the
+            // bench's range (TUNE_FC_CLUTCH_ROTORS_KG_M2): the loop must hold
+            // within one count with any of them.
+            let template = position_jobs(sim, &g.fc).swap_remove(0);
+            let mut clutches = vec![(false, sim.rig.clutch.rotor_inertia_kg_m2)];
+            clutches.extend(TUNE_FC_CLUTCH_ROTORS_KG_M2.iter().map(|&j| (true, j)));
+            clutches
+                .into_iter()
+                .flat_map(|(mounted, inertia_kg_m2)| {
+                    let template = template.clone();
+                    TUNE_FC_TARGETS_DEG.iter().map(move |d| {
+                        let mut j = template.clone();
+                        j.setup.seed = TUNE_SEED;
+                        j.setup.sim.rig.clutch.mounted = mounted;
+                        j.setup.sim.rig.clutch.rotor_inertia_kg_m2 = inertia_kg_m2;
                         j.target = TargetSpec::AngleStep {
                             to_rad: d.to_radians(),
                         };
@@ -280,6 +338,18 @@ fn jobs(t: Tunable, sim: &SimConfig, g: &GainSets) -> Vec<Job> {
                 .collect()
         }
     }
+}
+
+/// The position cost and, for the friction-compensated loop, what the
+/// shaft strays beyond one count.
+fn fc_cost(trace: &Trace, target_rad: f64, count_rad: f64) -> Result<f64, RunError> {
+    let f = position_figures(trace, target_rad)?;
+    let angle = TraceSeries::of(trace, Quantity::Angle);
+    let dev_counts = metrics::max_deviation(angle.truth(), target_rad, f.hold.window.span)
+        .map_err(|e| RunError::Target(e.to_string()))?
+        / count_rad;
+    Ok(position_cost(trace, target_rad)?
+        + ONE_COUNT_COST_DEG_PER_COUNT * (dev_counts - 1.0).max(0.0))
 }
 
 fn position_cost(trace: &Trace, target_rad: f64) -> Result<f64, RunError> {
@@ -338,6 +408,13 @@ fn costs(t: Tunable, sim: &SimConfig, candidates: &[GainSets], threads: usize) -
                         Tunable::Arc | Tunable::Device | Tunable::ArcPd | Tunable::ArcVsPid,
                         Ok(tr),
                     ) => torque_cost(tr, torque_seed(i)).unwrap_or(f64::INFINITY),
+                    (Tunable::Fc, Ok(tr)) => fc_cost(
+                        tr,
+                        TUNE_FC_TARGETS_DEG[i % TUNE_FC_TARGETS_DEG.len()].to_radians(),
+                        2.0 * std::f64::consts::PI
+                            / f64::from(sim.rig.shaft.encoder_counts_per_rev),
+                    )
+                    .unwrap_or(f64::INFINITY),
                     (_, Ok(tr)) => position_cost(
                         tr,
                         TUNE_TARGETS_DEG[i % TUNE_TARGETS_DEG.len()].to_radians(),
@@ -412,7 +489,7 @@ pub fn tune(
                     g
                 })
                 .filter(|g| {
-                    [g.pd, g.vs_pid, g.arc, g.arc_pd, g.arc_vs_pid]
+                    [g.pd, g.vs_pid, g.fc, g.arc, g.arc_pd, g.arc_vs_pid]
                         .iter()
                         .all(|c| c.validate().is_ok())
                         && within_motor_ranges(sim, g)

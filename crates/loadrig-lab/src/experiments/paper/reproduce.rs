@@ -390,6 +390,10 @@ pub fn reproduce(opts: &Options) -> Result<(Reproduction, Figures), RunError> {
     };
     Ok((
         Reproduction {
+            rig_warnings: g.rig_warnings(
+                sim.rig.clutch.rotor_inertia_kg_m2,
+                sim.rig.stiffness_nm_per_rad(),
+            ),
             lower_loop_strategy: sim.device.lower_loop.as_str().to_string(),
             floors: floors(sim),
             hold_ripple: hold_ripples,

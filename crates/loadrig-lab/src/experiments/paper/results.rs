@@ -303,6 +303,9 @@ pub struct RobustnessRow {
 /// Everything `loadrig reproduce` reports.
 #[derive(Debug, Clone, Serialize)]
 pub struct Reproduction {
+    /// Where the rig lies outside the range the gains were validated on
+    /// (`configs/gains/validated.toml`); empty: inside.
+    pub rig_warnings: Vec<String>,
     /// The device's lower-loop strategy of every result below that runs
     /// over the device servo (the rig file's `[device] lower_loop`).
     pub lower_loop_strategy: String,
