@@ -701,3 +701,56 @@ fn a_device_of_another_protocol_version_is_refused() {
         "{text}"
     );
 }
+
+/// The friction-compensated position loop (`position-fc`, issue 21 item
+/// 3) end to end on the live path: `loadrig run --sim` over the pty holds
+/// a target within one count of the shaft's encoder (true angle, from the
+/// recording), its recording and summary name the mode, and the shipped
+/// rig raises no range warning.
+#[test]
+fn friction_compensated_position_run_holds_within_one_count() {
+    let _pty = one_pty_at_a_time();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let record = dir.path().join("fc.mcap");
+    let out = Process::new(BIN)
+        .args([
+            "run",
+            "--sim",
+            "--mode",
+            "position-fc",
+            "--target-deg",
+            "55",
+        ])
+        .args(["--duration", "3", "--json"])
+        .arg("--record")
+        .arg(&record)
+        .output()
+        .expect("loadrig run runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON summary");
+    assert_eq!(summary["mode"], "position-fc", "{summary}");
+    assert_eq!(summary["rig_warnings"], serde_json::json!([]), "{summary}");
+    let count_deg = 360.0 / f64::from(SimConfig::ht04().rig.shaft.encoder_counts_per_rev);
+    let true_error = summary["report"]["mean_abs_error_true"]
+        .as_f64()
+        .expect("true mean error");
+    assert!(
+        true_error < count_deg,
+        "held {true_error}° from the target, one count is {count_deg}°\n{stderr}"
+    );
+    let r = Recording::open(&record).expect("the recording opens");
+    assert!(r.is_complete(), "{:?}", r.status);
+    let report = Report::from_recording(&r).expect("report");
+    assert!(report.mean_abs_error_true.is_some_and(|e| e < count_deg));
+    let lower: Vec<&str> = r
+        .lower_loop
+        .iter()
+        .map(|l| l.value.controller.as_str())
+        .collect();
+    assert!(
+        !lower.is_empty() && lower.iter().all(|c| *c == "friction_comp"),
+        "{:?}",
+        &lower[..lower.len().min(3)]
+    );
+}

@@ -174,3 +174,45 @@ fn a_closed_stdout_ends_quietly() {
     assert_eq!(out.status.code(), Some(141), "{err}");
     assert!(err.is_empty(), "{err}");
 }
+
+/// A rig file whose clutch rotor lies outside the range the gains were
+/// validated on (configs/gains/validated.toml): `run` says so on stderr
+/// and in its JSON summary, and runs.
+#[test]
+fn run_warns_of_a_rig_outside_the_validated_range() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let shipped = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/rig/ht04.toml"),
+    )
+    .expect("the rig file");
+    let light = shipped.replace(
+        "rotor_inertia_kg_m2 = 2.0e-3",
+        "rotor_inertia_kg_m2 = 1.0e-4",
+    );
+    assert_ne!(light, shipped, "the clutch rotor line was found");
+    let rig = dir.path().join("light-clutch.toml");
+    std::fs::write(&rig, light).expect("written");
+    let out = Command::new(env!("CARGO_BIN_EXE_loadrig"))
+        .args(["run", "--sim", "--mode", "position-pd", "--target-deg", "5"])
+        .args(["--duration", "0.3", "--json", "--log-dir"])
+        .arg(dir.path())
+        .arg("--rig")
+        .arg(&rig)
+        .output()
+        .expect("loadrig runs");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let said = "the rig file's clutch-rotor inertia 1.000e-4 kg·m² lies outside";
+    assert!(
+        err.lines()
+            .any(|l| l.starts_with("warning: ") && l.contains(said)),
+        "{err}"
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let warnings = summary["rig_warnings"].as_array().expect("a list");
+    assert_eq!(warnings.len(), 1, "{warnings:?}");
+    assert!(
+        warnings[0].as_str().is_some_and(|w| w.contains(said)),
+        "{warnings:?}"
+    );
+}

@@ -276,3 +276,159 @@ impl FrictionComp {
         self.last
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const COUNT_RAD: f64 = 0.0015339807878856412;
+    const DT: f64 = 0.001;
+
+    fn config() -> FrictionCompConfig {
+        FrictionCompConfig {
+            kp_per_s: 30.0,
+            approach_velocity_rad_s: 0.07,
+            kv_nm_s_per_rad: 0.3,
+            ki_nm_per_rad: 4.0,
+            velocity_cutoff_hz: 50.0,
+            coulomb_nm: 0.22,
+            stiction_nm: 0.33,
+            viscous_nm_s_per_rad: 0.01,
+            compensation: 0.9,
+            breakaway_velocity_rad_s: 0.05,
+            encoder_count_rad: COUNT_RAD,
+            inertia_ff_kg_m2: 0.0,
+            torque_limit_nm: 18.0,
+        }
+    }
+
+    fn still(angle_rad: f64) -> LoopReference {
+        LoopReference {
+            angle_rad,
+            ..LoopReference::default()
+        }
+    }
+
+    fn at(angle_rad: f64) -> LoopFeedback {
+        LoopFeedback {
+            angle_rad,
+            velocity_rad_s: 0.0,
+        }
+    }
+
+    #[test]
+    fn a_stuck_shaft_outside_its_count_gets_the_breakaway_the_way_of_its_error() {
+        let mut fc = FrictionComp::new(config()).expect("valid");
+        // Three counts short of the target, at rest: breakaway (α·F_s) plus
+        // the velocity loop's push towards it.
+        let u = fc.update(&still(0.1), &at(0.1 - 3.0 * COUNT_RAD), DT);
+        let i = fc.internals();
+        assert!(
+            (i.ff_term_nm - 0.9 * 0.33 - 0.9 * 0.01 * 0.07).abs() < 1e-9,
+            "{i:?}"
+        );
+        assert!(u > 0.9 * 0.33, "{u}");
+        // The other side: the same the other way.
+        let mut fc = FrictionComp::new(config()).expect("valid");
+        let u = fc.update(&still(0.1), &at(0.1 + 3.0 * COUNT_RAD), DT);
+        assert!(u < -0.9 * 0.33, "{u}");
+    }
+
+    #[test]
+    fn within_the_target_count_nothing_is_asked() {
+        let mut fc = FrictionComp::new(config()).expect("valid");
+        // The reading is floor-quantized: the target lies 0.3 count above
+        // the reading of its own count.
+        let u = fc.update(&still(0.3 * COUNT_RAD), &at(0.0), DT);
+        assert_eq!(u, 0.0);
+        assert_eq!(fc.internals().velocity_reference_rad_s, 0.0);
+        // One count lower the target is outside: the loop pushes.
+        let u = fc.update(&still(1.3 * COUNT_RAD), &at(0.0), DT);
+        assert!(u > 0.2, "{u}");
+    }
+
+    #[test]
+    fn sliding_gets_the_coulomb_level_and_a_moving_reference_its_sign() {
+        let c = config();
+        // At rest: the breakaway level; sliding fast: the Coulomb level.
+        assert!((c.friction_ff_nm(0.07, 0.0) - 0.9 * (0.33 + 0.01 * 0.07)).abs() < 1e-12);
+        let sliding = c.friction_ff_nm(0.07, 2.0);
+        assert!(
+            (sliding - 0.9 * (0.22 + 0.01 * 0.07)).abs() < 1e-6,
+            "{sliding}"
+        );
+        // A reference moving backwards: friction fed forward backwards.
+        let mut fc = FrictionComp::new(c).expect("valid");
+        let reference = LoopReference {
+            angle_rad: 1.0,
+            velocity_rad_s: -6.0,
+            accel_rad_s2: 0.0,
+            torque_ff_nm: 0.0,
+        };
+        fc.update(&reference, &at(1.0), DT);
+        let i = fc.internals();
+        assert!(i.ff_term_nm < -0.2, "{i:?}");
+        assert_eq!(i.i_term_nm, 0.0, "no integral while the reference moves");
+    }
+
+    #[test]
+    fn the_integral_pushes_the_asked_way_only_and_clears_in_the_band() {
+        let mut fc = FrictionComp::new(config()).expect("valid");
+        let target = 0.1;
+        // Stuck three counts short: the integral grows towards the target.
+        for _ in 0..200 {
+            fc.update(&still(target), &at(target - 3.0 * COUNT_RAD), DT);
+        }
+        let grown = fc.internals().i_term_nm;
+        assert!(grown > 0.05, "{grown}");
+        // Still short of the target but arriving faster than the approach
+        // speed: the velocity error is large and negative, yet the integral
+        // does not turn against the motion asked (forwards): it comes down
+        // to zero, not below, so no wound-up torque is left to unwind.
+        let arriving = LoopFeedback {
+            angle_rad: target - 3.0 * COUNT_RAD,
+            velocity_rad_s: 1.0,
+        };
+        for _ in 0..50 {
+            fc.update(&still(target), &arriving, DT);
+        }
+        assert_eq!(fc.internals().i_term_nm, 0.0);
+        // In the band: cleared.
+        fc.update(&still(target), &at(target - 0.5 * COUNT_RAD), DT);
+        assert_eq!(fc.internals().i_term_nm, 0.0);
+    }
+
+    #[test]
+    fn the_damping_uses_the_drive_side_velocity_when_given() {
+        let mut a = FrictionComp::new(config()).expect("valid");
+        let mut b = FrictionComp::new(config()).expect("valid");
+        let fb = LoopFeedback {
+            angle_rad: 0.0,
+            velocity_rad_s: 0.0,
+        };
+        for _ in 0..100 {
+            a.update(&still(1.0), &fb, DT);
+            b.set_drive_velocity(1.0);
+            b.update(&still(1.0), &fb, DT);
+        }
+        // The drive moving at 1 rad/s, far above the approach speed: b brakes.
+        assert!(b.internals().output_nm < a.internals().output_nm - 0.2);
+    }
+
+    #[test]
+    fn a_breakaway_below_the_sliding_friction_is_refused() {
+        let mut c = config();
+        c.stiction_nm = 0.1;
+        let e = FrictionComp::new(c).expect_err("refused");
+        assert!(
+            matches!(
+                e,
+                ConfigError::OutOfRange {
+                    field: "stiction_nm",
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+    }
+}

@@ -383,6 +383,34 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_rig_outside_the_validated_range_is_named_and_the_shipped_rig_is_inside() {
+        let g = GainSets::shipped().expect("shipped gains");
+        let v = g.validated.expect("the shipped gains carry their range");
+        // The shipped rig file: 2e-3 kg·m², 1500 N·m/rad.
+        assert!(g.rig_warnings(2.0e-3, 1500.0).is_empty());
+        // The ends are inside.
+        assert!(
+            g.rig_warnings(v.clutch_rotor_inertia_min_kg_m2, v.stiffness_max_nm_per_rad)
+                .is_empty()
+        );
+        let light = g.rig_warnings(1.0e-4, 1500.0);
+        assert_eq!(light.len(), 1, "{light:?}");
+        assert!(
+            light[0].contains("clutch-rotor inertia 1.000e-4 kg·m²"),
+            "{light:?}"
+        );
+        let both = g.rig_warnings(2.0e-2, 5000.0);
+        assert_eq!(both.len(), 2, "{both:?}");
+        assert!(both[1].contains("stiffness 5000 N·m/rad"), "{both:?}");
+        // Gains of unknown range say so.
+        let unknown = GainSets {
+            validated: None,
+            ..g
+        };
+        assert_eq!(unknown.rig_warnings(2.0e-3, 1500.0).len(), 1);
+    }
+
+    #[test]
     fn written_gain_files_load_back_as_the_same_sets() {
         let mut g = GainSets::shipped().expect("shipped gains");
         g.device_cascade.pos_kp_per_s *= 1.5;

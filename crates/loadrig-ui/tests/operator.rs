@@ -633,3 +633,52 @@ fn two_plan_runs_align_on_a_chosen_step() {
     h.state_mut().panels.review.align_step = Some((7, "step 7".into()));
     assert!(h.state().panels.review.b_offset().abs() < 1e-9);
 }
+
+/// The friction-compensated position loop is a mode of the selector like
+/// the others: chosen there, the station runs it and the Gains panel shows
+/// its gains (issue 21 item 3).
+#[test]
+fn the_friction_compensated_loop_is_chosen_in_the_mode_selector() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let app = StationApp::new(options(dir.path(), ControlMode::PositionPd));
+    let mut h = harness(app);
+    h.run();
+    assert!(
+        !shows(&h, "approach speed (rad/s)"),
+        "PD has no approach speed"
+    );
+    h.get_by_label("Mode").click();
+    h.run();
+    h.get_by_label("Position: friction-compensated PD").click();
+    h.run();
+    assert_eq!(h.state().panels.operate.mode, ControlMode::PositionFc);
+    assert!(shows(&h, "approach speed (rad/s)"), "its gains show");
+    assert!(shows(&h, "breakaway friction (N·m)"));
+    assert!(!shows(&h, "Kd1 (N·m·s/rad)"), "PD's gains do not");
+}
+
+/// A rig file whose clutch rotor lies outside the range the gains were
+/// validated on (configs/gains/validated.toml) is said in the window; the
+/// shipped rig is not.
+#[test]
+fn a_rig_outside_the_validated_range_is_said_in_the_window() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let mut h = harness(StationApp::new(options(
+        dir.path(),
+        ControlMode::PositionPd,
+    )));
+    h.run();
+    assert!(shows(&h, "Position: PD"), "the window is drawn");
+    assert!(!shows(&h, "the range the gains were validated on"));
+    let mut o = options(dir.path(), ControlMode::PositionPd);
+    o.sim_config.rig.clutch.rotor_inertia_kg_m2 = 1.0e-4;
+    let mut h = harness(StationApp::new(o));
+    h.run();
+    let said = "the rig file's clutch-rotor inertia 1.000e-4 kg·m² lies outside";
+    let lines: Vec<String> = h.state().messages.iter().map(|l| l.display()).collect();
+    assert!(lines.iter().any(|l| l.contains(said)), "{lines:?}");
+    // Shown in the window: the list under "messages (N)".
+    h.get_by_label_contains("messages (").click();
+    h.run();
+    assert!(shows(&h, said), "the warning in the window");
+}
