@@ -1003,7 +1003,7 @@ impl Parser<'_> {
         let Some(m) = &raw.mode else {
             return Err(self.error(
                 at,
-                "this step needs mode = \"position-pd\", \"position-vspid\" or \"torque-arc\""
+                "this step needs mode = \"position-pd\", \"position-vspid\", \"position-fc\" or \"torque-arc\""
                     .into(),
             ));
         };

@@ -199,13 +199,15 @@ impl GainSets {
     /// The shipped gain sets.
     pub fn shipped() -> Result<Self, GainsError> {
         Self::from_texts(
-            ("configs/gains/pd.toml", PD_TOML),
-            ("configs/gains/vs_pid.toml", VS_PID_TOML),
-            ("configs/gains/fc.toml", FC_TOML),
-            ("configs/gains/arc.toml", ARC_TOML),
-            ("configs/gains/device.toml", DEVICE_TOML),
-            ("configs/gains/arc_pd.toml", ARC_PD_TOML),
-            ("configs/gains/arc_vs_pid.toml", ARC_VS_PID_TOML),
+            [
+                ("configs/gains/pd.toml", PD_TOML),
+                ("configs/gains/vs_pid.toml", VS_PID_TOML),
+                ("configs/gains/fc.toml", FC_TOML),
+                ("configs/gains/arc.toml", ARC_TOML),
+                ("configs/gains/device.toml", DEVICE_TOML),
+                ("configs/gains/arc_pd.toml", ARC_PD_TOML),
+                ("configs/gains/arc_vs_pid.toml", ARC_VS_PID_TOML),
+            ],
             Some(("configs/gains/validated.toml", VALIDATED_TOML)),
         )
     }
@@ -251,25 +253,23 @@ impl GainSets {
             None
         };
         Self::from_texts(
-            ("pd.toml", &pd),
-            ("vs_pid.toml", &vs),
-            ("fc.toml", &fc),
-            ("arc.toml", &arc),
-            ("device.toml", &dev),
-            ("arc_pd.toml", &apd),
-            ("arc_vs_pid.toml", &avs),
+            [
+                ("pd.toml", &pd),
+                ("vs_pid.toml", &vs),
+                ("fc.toml", &fc),
+                ("arc.toml", &arc),
+                ("device.toml", &dev),
+                ("arc_pd.toml", &apd),
+                ("arc_vs_pid.toml", &avs),
+            ],
             validated.as_deref().map(|t| ("validated.toml", t)),
         )
     }
 
+    /// Each gain file's name and text, in the order pd, vs_pid, fc, arc,
+    /// device, arc_pd, arc_vs_pid; and the optional validated range's.
     fn from_texts(
-        pd: (&str, &str),
-        vs: (&str, &str),
-        fc: (&str, &str),
-        arc: (&str, &str),
-        dev: (&str, &str),
-        arc_pd: (&str, &str),
-        arc_vs_pid: (&str, &str),
+        [pd, vs, fc, arc, dev, arc_pd, arc_vs_pid]: [(&str, &str); 7],
         validated: Option<(&str, &str)>,
     ) -> Result<Self, GainsError> {
         let parse = |(file, text): (&str, &str)| {

@@ -77,7 +77,7 @@ pub fn scenario(
     };
     let mode = ControlMode::parse(&name, lower.as_deref()).map_err(|e| {
         err(format!(
-            "the recording's mode `{described}` cannot be replayed ({e}); only position-pd, position-vspid and torque-arc sessions can"
+            "the recording's mode `{described}` cannot be replayed ({e}); only position-pd, position-vspid, position-fc and torque-arc sessions can"
         ))
     })?;
     let recorded_simulated = !rec.sim_truth.is_empty();
