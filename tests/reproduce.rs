@@ -97,7 +97,7 @@ fn reproduce_json_has_every_experiment_and_plots_are_written() {
         .collect();
     assert_eq!(strategies, ["cascade", "motor_pd"]);
     let ripple = v["hold_ripple"].as_array().expect("hold_ripple");
-    assert_eq!(ripple.len(), 4);
+    assert_eq!(ripple.len(), 6, "PD, VS-PID and FC, clutch off and on");
     for h in ripple {
         assert!(num(h, &["torque_rms_true_nm"]) >= 0.0);
         assert!(num(h, &["shaft_max_dev_counts"]) >= 0.0);
@@ -115,12 +115,15 @@ fn reproduce_json_has_every_experiment_and_plots_are_written() {
     };
     let pd = gains("pd.toml");
     let vs = gains("vs_pid.toml");
+    let fc = gains("fc.toml");
+    let fc_field = |key: &str| field(&fc, "friction_comp", key);
     let stiffness = [
         ("PD", field(&pd, "pd", "kp_nm_per_rad")),
         (
             "VS-PID",
             field(&vs, "vs_pid", "outer_kp_per_s") * field(&vs, "vs_pid", "inner_kp_nm_s_per_rad"),
         ),
+        ("FC", fc_field("kp_per_s") * fc_field("kv_nm_s_per_rad")),
     ];
     let rig: toml::Table = toml::from_str(
         &std::fs::read_to_string(concat!(
@@ -145,9 +148,9 @@ fn reproduce_json_has_every_experiment_and_plots_are_written() {
         .as_float()
         .expect("number");
     let cases = [None, Some(rig_inertia), Some(1.0e-3), Some(1.3e-2)];
-    assert_eq!(spread.len(), 8);
+    assert_eq!(spread.len(), 12);
     for (i, h) in spread.iter().enumerate() {
-        let name = if i < 4 { "PD" } else { "VS-PID" };
+        let name = ["PD", "VS-PID", "FC"][i / 4];
         assert_eq!(h["controller"], name);
         let inertia = cases[i % 4];
         assert_eq!(h["clutch_mounted"], inertia.is_some(), "{h}");
@@ -174,12 +177,33 @@ fn reproduce_json_has_every_experiment_and_plots_are_written() {
             .find(|(n, _)| *n == name)
             .expect("a position controller")
             .1;
+        // The friction-compensated loop's dead zone is what its
+        // feed-forward leaves of the breakaway.
+        let left_nm = if name == "FC" {
+            (stiction_nm - fc_field("compensation") * fc_field("stiction_nm")).max(0.0)
+        } else {
+            stiction_nm
+        };
         let dead_zone = num(h, &["dead_zone_counts"]);
-        assert!(
-            (dead_zone - stiction_nm / k / count_rad).abs() < 1e-9,
-            "{h}"
-        );
+        assert!((dead_zone - left_nm / k / count_rad).abs() < 1e-9, "{h}");
+        if name == "FC" {
+            // Its goal (issue 21 item 3): within one count at 34 of the 35
+            // targets or more, quiet, no stopped run.
+            assert!(over <= 1.0, "{h}");
+            assert_eq!(num(h, &["trips"]), 0.0, "{h}");
+            assert!(num(h, &["torque_rms_true_max_nm"]) <= 0.05, "{h}");
+        }
     }
+    // Its Table 2 error is no worse than VS-PID's, and the shipped rig lies
+    // in the range the gains were validated on.
+    let mean = |c: &str| num(&v["position"][c], &["mean_error_true_deg"]);
+    assert!(
+        mean("fc") <= mean("vs_pid"),
+        "{} vs {}",
+        mean("fc"),
+        mean("vs_pid")
+    );
+    assert_eq!(v["rig_warnings"], serde_json::json!([]));
 
     // Tables 3 and 4 at the ends of the ARC's stiffness box and of the
     // clutch-rotor range: the rigs are the ones named, every run finished,
@@ -235,7 +259,15 @@ fn reproduce_json_has_every_experiment_and_plots_are_written() {
 fn reproduce_refuses_a_broken_gain_folder_with_a_clear_message() {
     let dir = std::env::temp_dir().join(format!("loadrig-badgains-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
-    for f in ["pd", "vs_pid", "arc", "device", "arc_pd", "arc_vs_pid"] {
+    for f in [
+        "pd",
+        "vs_pid",
+        "fc",
+        "arc",
+        "device",
+        "arc_pd",
+        "arc_vs_pid",
+    ] {
         let text =
             std::fs::read_to_string(format!("configs/gains/{f}.toml")).expect("shipped gains");
         std::fs::write(dir.join(format!("{f}.toml")), text).expect("copy");

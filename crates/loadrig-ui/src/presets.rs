@@ -48,14 +48,24 @@ pub fn preset_label(path: &Path) -> String {
 
 /// The names of the shipped gain files: a preset may not take one (it
 /// would read as the shipped set).
-pub const SHIPPED_NAMES: [&str; 6] = ["pd", "vs_pid", "arc", "device", "arc_pd", "arc_vs_pid"];
+pub const SHIPPED_NAMES: [&str; 8] = [
+    "pd",
+    "vs_pid",
+    "fc",
+    "arc",
+    "device",
+    "arc_pd",
+    "arc_vs_pid",
+    "validated",
+];
 
 /// The shipped gain files, compiled in (read-only: the same the CLI uses).
-pub fn shipped_files() -> [(&'static str, &'static str); 6] {
+pub fn shipped_files() -> [(&'static str, &'static str); 7] {
     use loadrig_session::gains as g;
     [
         ("pd.toml", g::PD_TOML),
         ("vs_pid.toml", g::VS_PID_TOML),
+        ("fc.toml", g::FC_TOML),
         ("arc.toml", g::ARC_TOML),
         ("device.toml", g::DEVICE_TOML),
         ("arc_pd.toml", g::ARC_PD_TOML),
