@@ -287,3 +287,52 @@ fn reproduce_refuses_a_broken_gain_folder_with_a_clear_message() {
     assert!(err.contains("pd.toml"), "names the file: {err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `reproduce --inertia-sweep` on a rig file whose clutch rotor lies
+/// outside the range the gains were validated on: the warning on stderr,
+/// and the sweep's rows (clutch not mounted, then each rotor of
+/// `INERTIA_SWEEP_KG_M2`) for the controller asked.
+#[test]
+fn the_inertia_sweep_runs_and_warns_of_a_rig_outside_the_validated_range() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let shipped = std::fs::read_to_string("configs/rig/ht04.toml").expect("rig file");
+    let light = shipped.replace(
+        "rotor_inertia_kg_m2 = 2.0e-3",
+        "rotor_inertia_kg_m2 = 1.0e-4",
+    );
+    assert_ne!(light, shipped, "the clutch rotor line was found");
+    let rig = dir.path().join("light.toml");
+    std::fs::write(&rig, light).expect("written");
+    let out = Command::new(env!("CARGO_BIN_EXE_loadrig"))
+        .args([
+            "reproduce",
+            "--json",
+            "--inertia-sweep",
+            "--controllers",
+            "FC",
+            "--rig",
+        ])
+        .arg(&rig)
+        .output()
+        .expect("loadrig reproduce runs");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.lines().any(|l| l.starts_with("warning: ")
+            && l.contains("clutch-rotor inertia 1.000e-4 kg·m² lies outside")),
+        "{err}"
+    );
+    let rows: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let rows = rows.as_array().expect("rows");
+    let inertias: Vec<Option<f64>> = rows
+        .iter()
+        .map(|r| r["clutch_rotor_inertia_kg_m2"].as_f64())
+        .collect();
+    let mut expected = vec![None];
+    expected.extend(loadrig_lab::experiments::paper::reproduce::INERTIA_SWEEP_KG_M2.map(Some));
+    assert_eq!(inertias, expected);
+    for r in rows {
+        assert_eq!(r["controller"], "FC", "{r}");
+        assert_eq!(num(r, &["targets"]), 35.0, "{r}");
+    }
+}

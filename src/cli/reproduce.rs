@@ -79,6 +79,12 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
             },
         ))
     });
+    for w in gains.rig_warnings(
+        sim.rig.clutch.rotor_inertia_kg_m2,
+        sim.rig.stiffness_nm_per_rad(),
+    ) {
+        eprintln!("warning: {w}");
+    }
     if args.inertia_sweep {
         let names: Vec<&str> = args.controllers.iter().map(String::as_str).collect();
         let rows = paper::reproduce::inertia_sweep(
@@ -96,12 +102,6 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
             print!("{}", spread_table(&rows));
         }
         return Ok(());
-    }
-    for w in gains.rig_warnings(
-        sim.rig.clutch.rotor_inertia_kg_m2,
-        sim.rig.stiffness_nm_per_rad(),
-    ) {
-        eprintln!("warning: {w}");
     }
     let (results, figures) = paper::reproduce(&Options {
         sim,
