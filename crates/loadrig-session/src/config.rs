@@ -132,6 +132,9 @@ impl ControlMode {
             (true, LowerConfig::VsPid(_)) => ControlMode::TorqueArc {
                 lower: ArcLower::VsPid,
             },
+            // The station has no ARC over the friction-compensated loop
+            // (it is a position loop for the loaded shaft): a chain that
+            // puts one there is torque loading over a PD-like PC loop.
             (true, LowerConfig::FrictionComp(_)) => ControlMode::TorqueArc {
                 lower: ArcLower::Pd,
             },
@@ -406,4 +409,40 @@ pub struct GainUpdate {
     pub chain: Option<ChainConfig>,
     /// The device's own servo loop gains (sent with `SetServoGains`).
     pub device_servo: Option<ServoGainsToml>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_friction_compensated_mode_parses_names_itself_and_finds_its_gains() {
+        let mode = ControlMode::parse("position-fc", None).expect("parses");
+        assert_eq!(mode, ControlMode::PositionFc);
+        assert_eq!(mode.name(), "position-fc");
+        assert_eq!(mode.describe(), "position-fc");
+        assert!(!mode.is_torque());
+        assert!(ControlMode::parse("position-fc", Some("pd")).is_err());
+        let unknown = ControlMode::parse("position-xyz", None).expect_err("unknown");
+        assert!(unknown.contains("position-fc"), "{unknown}");
+        let mut gains = GainSets::shipped().expect("shipped gains");
+        let chain = mode.chain_config(&gains);
+        assert!(matches!(chain.lower, LowerConfig::FrictionComp(_)));
+        assert_eq!(ControlMode::of_chain(&chain), mode);
+        // Retuned live and stored back: found again, the others untouched.
+        let mut retuned = chain;
+        if let LowerConfig::FrictionComp(c) = &mut retuned.lower {
+            c.kv_nm_s_per_rad *= 2.0;
+        }
+        let before = gains;
+        mode.store_chain_config(&mut gains, retuned);
+        assert_eq!(mode.chain_config(&gains), retuned);
+        assert_eq!(
+            GainSets {
+                fc: before.fc,
+                ..gains
+            },
+            before
+        );
+    }
 }
