@@ -32,6 +32,15 @@ pub struct ReproduceArgs {
     /// Physics step divisor of the step-independence check.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(2..=100))]
     pub fine_factor: u32,
+    /// Instead of the paper's experiments: the hold spread of the position
+    /// controllers at every clutch-rotor inertia of
+    /// `INERTIA_SWEEP_KG_M2` (0.2e-3 to 1.3e-2 kg·m²) and with the clutch
+    /// not mounted (about a minute on two cores).
+    #[arg(long)]
+    pub inertia_sweep: bool,
+    /// With --inertia-sweep: only these controllers (PD, VS-PID, FC).
+    #[arg(long, value_delimiter = ',', requires = "inertia_sweep")]
+    pub controllers: Vec<String>,
 }
 
 pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
@@ -70,6 +79,30 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
             },
         ))
     });
+    for w in gains.rig_warnings(
+        sim.rig.clutch.rotor_inertia_kg_m2,
+        sim.rig.stiffness_nm_per_rad(),
+    ) {
+        eprintln!("warning: {w}");
+    }
+    if args.inertia_sweep {
+        let names: Vec<&str> = args.controllers.iter().map(String::as_str).collect();
+        let rows = paper::reproduce::inertia_sweep(
+            &sim,
+            &gains,
+            &names,
+            &paper::reproduce::INERTIA_SWEEP_KG_M2,
+            threads,
+            progress.as_ref(),
+        )
+        .context("the inertia sweep failed")?;
+        if args.json {
+            println!("{}", serde_json::to_string_pretty(&rows)?);
+        } else {
+            print!("{}", spread_table(&rows));
+        }
+        return Ok(());
+    }
     let (results, figures) = paper::reproduce(&Options {
         sim,
         gains,
@@ -104,6 +137,9 @@ fn opt_s(v: Option<f64>) -> String {
 /// The tables, laid out like the paper's Tables 2-4.
 pub fn tables(r: &Reproduction) -> String {
     let mut s = String::new();
+    for w in &r.rig_warnings {
+        let _ = writeln!(s, "warning: {w}\n");
+    }
     let p = &r.position;
     let _ = writeln!(
         s,
@@ -152,6 +188,19 @@ pub fn tables(r: &Reproduction) -> String {
     );
     let _ = writeln!(
         s,
+        "\nBeyond the paper, the friction-compensated loop (FC) on the same runs: \
+         {:.3}°, {:.3}°, {:.3}° (true {:.3}°, {:.3}°, {:.3}°), mean {:.3}° (true {:.3}°)",
+        p.fc.per_target[0].abs_error_deg,
+        p.fc.per_target[1].abs_error_deg,
+        p.fc.per_target[2].abs_error_deg,
+        p.fc.per_target[0].abs_error_true_deg,
+        p.fc.per_target[1].abs_error_true_deg,
+        p.fc.per_target[2].abs_error_true_deg,
+        p.fc.mean_error_deg,
+        p.fc.mean_error_true_deg,
+    );
+    let _ = writeln!(
+        s,
         "\nStep metrics (true shaft angle; settling to ±2 % of the step; RMS over the last 1 s, measured)\n"
     );
     let _ = writeln!(
@@ -159,7 +208,7 @@ pub fn tables(r: &Reproduction) -> String {
         "{:>8} {:>8} | {:>10} {:>10} {:>10} {:>10} {:>12}",
         "ctrl", "target", "rise (s)", "settle (s)", "overshoot", "RMS (°)", "peak τ (N·m)"
     );
-    for (name, c) in [("PD", &p.pd), ("VS-PID", &p.vs_pid)] {
+    for (name, c) in [("PD", &p.pd), ("VS-PID", &p.vs_pid), ("FC", &p.fc)] {
         for t in &c.per_target {
             let _ = writeln!(
                 s,
@@ -414,35 +463,7 @@ pub fn tables(r: &Reproduction) -> String {
             .unwrap_or(f64::NAN),
         paper::HOLD_SPREAD_STEP_DEG,
     );
-    for h in &r.hold_spread {
-        let trips = if h.trips > 0 {
-            format!(
-                ", {} runs stopped: {}",
-                h.trips,
-                h.first_trip.as_deref().unwrap_or("")
-            )
-        } else {
-            String::new()
-        };
-        let _ = writeln!(
-            s,
-            "{:>7}, clutch {:<27} {:>2} of {} beyond one count, {:.2} / {:.2} counts (at {:.0}°), \
-             ripple ≤ {:.4} N·m (true {:.4}), dead zone {:.2} counts{trips}",
-            h.controller,
-            match h.clutch_rotor_inertia_kg_m2 {
-                Some(j) => format!("mounted, rotor {j:.1e} kg·m²"),
-                None => "not mounted".to_string(),
-            },
-            h.targets_over_one_count,
-            h.targets,
-            h.shaft_median_dev_counts,
-            h.shaft_max_dev_counts,
-            h.worst_target_deg,
-            h.torque_rms_max_nm,
-            h.torque_rms_true_max_nm,
-            h.dead_zone_counts,
-        );
-    }
+    s.push_str(&spread_table(&r.hold_spread));
     let _ = writeln!(
         s,
         "\nARC over the device servo per lower-loop strategy (results above: {})\n",
@@ -500,5 +521,41 @@ pub fn tables(r: &Reproduction) -> String {
         "\n{:.0} s of rig time simulated in {:.2} s of wall time",
         r.simulated_time_s, r.wall_time_s
     );
+    s
+}
+
+/// One line per hold spread: targets beyond one count, deviations, ripple,
+/// dead zone, stopped runs.
+fn spread_table(rows: &[paper::HoldSpread]) -> String {
+    let mut s = String::new();
+    for h in rows {
+        let trips = if h.trips > 0 {
+            format!(
+                ", {} runs stopped: {}",
+                h.trips,
+                h.first_trip.as_deref().unwrap_or("")
+            )
+        } else {
+            String::new()
+        };
+        let _ = writeln!(
+            s,
+            "{:>7}, clutch {:<27} {:>2} of {} beyond one count, {:.2} / {:.2} counts (at {:.0}°), \
+             ripple ≤ {:.4} N·m (true {:.4}), dead zone {:.2} counts{trips}",
+            h.controller,
+            match h.clutch_rotor_inertia_kg_m2 {
+                Some(j) => format!("mounted, rotor {j:.1e} kg·m²"),
+                None => "not mounted".to_string(),
+            },
+            h.targets_over_one_count,
+            h.targets,
+            h.shaft_median_dev_counts,
+            h.shaft_max_dev_counts,
+            h.worst_target_deg,
+            h.torque_rms_max_nm,
+            h.torque_rms_true_max_nm,
+            h.dead_zone_counts,
+        );
+    }
     s
 }

@@ -41,6 +41,9 @@ pub enum ControlMode {
     PositionPd,
     /// Position loading with the velocity-sensitive PID (eq. 16) on the PC.
     PositionVsPid,
+    /// Position loading with the friction-compensated PD on the PC (beyond
+    /// the paper: `loadrig_control::fc`).
+    PositionFc,
     /// Torque loading: ARC + differential observer over `lower`.
     TorqueArc {
         /// The loop under the ARC.
@@ -49,11 +52,13 @@ pub enum ControlMode {
 }
 
 impl ControlMode {
-    /// `position-pd`, `position-vspid` or `torque-arc` (the recording's mode).
+    /// `position-pd`, `position-vspid`, `position-fc` or `torque-arc` (the
+    /// recording's mode).
     pub fn name(self) -> &'static str {
         match self {
             ControlMode::PositionPd => "position-pd",
             ControlMode::PositionVsPid => "position-vspid",
+            ControlMode::PositionFc => "position-fc",
             ControlMode::TorqueArc { .. } => "torque-arc",
         }
     }
@@ -66,7 +71,7 @@ impl ControlMode {
         }
     }
 
-    /// Parse `position-pd | position-vspid | torque-arc` and the optional
+    /// Parse `position-pd | position-vspid | position-fc | torque-arc` and the optional
     /// lower loop (`device | pd | vspid`, torque-arc only; default device).
     pub fn parse(mode: &str, lower: Option<&str>) -> Result<ControlMode, String> {
         let lower = match lower {
@@ -83,14 +88,17 @@ impl ControlMode {
         match (mode, lower) {
             ("position-pd", None) => Ok(ControlMode::PositionPd),
             ("position-vspid" | "position-vs-pid", None) => Ok(ControlMode::PositionVsPid),
-            ("position-pd" | "position-vspid" | "position-vs-pid", Some(_)) => Err(format!(
-                "--lower applies to torque-arc only: {mode} closes its own position loop on the PC"
-            )),
+            ("position-fc", None) => Ok(ControlMode::PositionFc),
+            ("position-pd" | "position-vspid" | "position-vs-pid" | "position-fc", Some(_)) => {
+                Err(format!(
+                    "--lower applies to torque-arc only: {mode} closes its own position loop on the PC"
+                ))
+            }
             ("torque-arc", lower) => Ok(ControlMode::TorqueArc {
                 lower: lower.unwrap_or(ArcLower::Device),
             }),
             (other, _) => Err(format!(
-                "unknown mode `{other}`: use position-pd, position-vspid or torque-arc"
+                "unknown mode `{other}`: use position-pd, position-vspid, position-fc or torque-arc"
             )),
         }
     }
@@ -124,7 +132,14 @@ impl ControlMode {
             (true, LowerConfig::VsPid(_)) => ControlMode::TorqueArc {
                 lower: ArcLower::VsPid,
             },
+            // The station has no ARC over the friction-compensated loop
+            // (it is a position loop for the loaded shaft): a chain that
+            // puts one there is torque loading over a PD-like PC loop.
+            (true, LowerConfig::FrictionComp(_)) => ControlMode::TorqueArc {
+                lower: ArcLower::Pd,
+            },
             (false, LowerConfig::VsPid(_)) => ControlMode::PositionVsPid,
+            (false, LowerConfig::FrictionComp(_)) => ControlMode::PositionFc,
             (false, LowerConfig::Pd(_) | LowerConfig::Device(_)) => ControlMode::PositionPd,
         }
     }
@@ -134,6 +149,7 @@ impl ControlMode {
         match self {
             ControlMode::PositionPd => gains.pd,
             ControlMode::PositionVsPid => gains.vs_pid,
+            ControlMode::PositionFc => gains.fc,
             ControlMode::TorqueArc {
                 lower: ArcLower::Device,
             } => gains.arc,
@@ -163,6 +179,7 @@ impl ControlMode {
         match self {
             ControlMode::PositionPd => gains.pd = config,
             ControlMode::PositionVsPid => gains.vs_pid = config,
+            ControlMode::PositionFc => gains.fc = config,
             ControlMode::TorqueArc {
                 lower: ArcLower::Device,
             } => gains.arc = config,
@@ -392,4 +409,40 @@ pub struct GainUpdate {
     pub chain: Option<ChainConfig>,
     /// The device's own servo loop gains (sent with `SetServoGains`).
     pub device_servo: Option<ServoGainsToml>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_friction_compensated_mode_parses_names_itself_and_finds_its_gains() {
+        let mode = ControlMode::parse("position-fc", None).expect("parses");
+        assert_eq!(mode, ControlMode::PositionFc);
+        assert_eq!(mode.name(), "position-fc");
+        assert_eq!(mode.describe(), "position-fc");
+        assert!(!mode.is_torque());
+        assert!(ControlMode::parse("position-fc", Some("pd")).is_err());
+        let unknown = ControlMode::parse("position-xyz", None).expect_err("unknown");
+        assert!(unknown.contains("position-fc"), "{unknown}");
+        let mut gains = GainSets::shipped().expect("shipped gains");
+        let chain = mode.chain_config(&gains);
+        assert!(matches!(chain.lower, LowerConfig::FrictionComp(_)));
+        assert_eq!(ControlMode::of_chain(&chain), mode);
+        // Retuned live and stored back: found again, the others untouched.
+        let mut retuned = chain;
+        if let LowerConfig::FrictionComp(c) = &mut retuned.lower {
+            c.kv_nm_s_per_rad *= 2.0;
+        }
+        let before = gains;
+        mode.store_chain_config(&mut gains, retuned);
+        assert_eq!(mode.chain_config(&gains), retuned);
+        assert_eq!(
+            GainSets {
+                fc: before.fc,
+                ..gains
+            },
+            before
+        );
+    }
 }

@@ -65,6 +65,9 @@ pub struct PositionResults {
     pub pd: PositionController,
     /// The velocity-sensitive PID.
     pub vs_pid: PositionController,
+    /// Beyond the paper: the friction-compensated loop
+    /// (`loadrig_control::fc`) on the same runs.
+    pub fc: PositionController,
     /// Both at each of [`STICTION_SCALES`](super::STICTION_SCALES).
     pub friction_sweep: Vec<FrictionRow>,
 }
@@ -300,6 +303,9 @@ pub struct RobustnessRow {
 /// Everything `loadrig reproduce` reports.
 #[derive(Debug, Clone, Serialize)]
 pub struct Reproduction {
+    /// Where the rig lies outside the range the gains were validated on
+    /// (`configs/gains/validated.toml`); empty: inside.
+    pub rig_warnings: Vec<String>,
     /// The device's lower-loop strategy of every result below that runs
     /// over the device servo (the rig file's `[device] lower_loop`).
     pub lower_loop_strategy: String,
