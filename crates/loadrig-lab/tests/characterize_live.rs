@@ -1,7 +1,7 @@
 //! `characterize` on the live path a bench uses: the serial link to the
 //! simulated rig served in real time on a pty, the whole sequence to its
 //! end, its results against the rig file with the lockstep test's
-//! tolerances (`tests/characterize.rs`; the 3 σ coverage is printed). A real-time test of about 95 s:
+//! tolerances (`tests/lab/characterize.rs`; the 3 σ coverage is printed). A real-time test of about 95 s:
 //! alone in its test binary, so that nothing else of the suite runs beside
 //! it (cargo runs the binaries one after another).
 

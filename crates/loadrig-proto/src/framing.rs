@@ -27,7 +27,7 @@ pub const CRC_LEN: usize = 4;
 
 /// Largest postcard payload of any message (CRC excluded). The largest
 /// message, `DeviceMsg::HelloReply`, is at most 84 bytes with worst-case
-/// varints (`DeviceMsg::Telemetry` 53; `tests/sizes.rs` checks every
+/// varints (`DeviceMsg::Telemetry` 53; `tests/proto/sizes.rs` checks every
 /// message); the rest is headroom.
 pub const MAX_PAYLOAD_LEN: usize = 96;
 

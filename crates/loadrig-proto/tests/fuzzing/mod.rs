@@ -1,4 +1,4 @@
-//! The fuzz driver shared by `tests/fuzz_decoders.rs` (both decoders) and
+//! The fuzz driver shared by `tests/proto/fuzz_decoders.rs` (both decoders) and
 //! `loadrig-device/tests/fuzz_device.rs` (the device core, which includes
 //! this file by path): a seeded generator of valid, corrupted and foreign
 //! frames, and a checker that feeds them to a [`Decoder`] and counts what it
