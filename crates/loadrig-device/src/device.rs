@@ -1283,8 +1283,37 @@ impl Device {
         }
     }
 
+    /// One host frame: counts a sequence gap, then answers the message.
+    /// Hello, Heartbeat, EStop and Disable are answered at any time;
+    /// anything else needs a completed handshake.
     fn handle(&mut self, frame: HostFrame) {
         let seq = frame.seq;
+        self.note_host_seq(seq);
+        match frame.msg {
+            HostMsg::Hello { protocol_version } => self.hello(protocol_version),
+            HostMsg::Heartbeat { host_time_us } => {
+                self.queue(DeviceMsg::HeartbeatEcho { seq, host_time_us })
+            }
+            // Stopping is always allowed: before a handshake, after the
+            // watchdog dropped it, from a host of any version.
+            HostMsg::EStop => self.estop(seq),
+            HostMsg::Disable => self.disable(seq),
+            _ if !self.host.handshake_done => self.reject(seq, RejectReason::NoHandshake),
+            HostMsg::Enable => self.enable(seq),
+            HostMsg::ClearFault => self.clear_fault(seq),
+            HostMsg::SetDriveMode(mode) => self.set_drive_mode(seq, mode),
+            HostMsg::SetPoint(sp) => self.set_point(seq, sp),
+            HostMsg::SetServoGains(g) => self.set_servo_gains(seq, g),
+            HostMsg::SetTelemetryRate { rate_hz } => self.set_telemetry_rate(seq, rate_hz),
+            HostMsg::ZeroMotor => self.zero_motor(seq),
+            HostMsg::TareTorque => self.tare_torque(seq),
+            HostMsg::SetClutch { engaged, torque_nm } => self.set_clutch(seq, engaged, torque_nm),
+        }
+    }
+
+    /// Any frame from a handshaken host feeds the watchdog; a sequence
+    /// number that does not follow the last one is counted as a gap.
+    fn note_host_seq(&mut self, seq: u32) {
         if self.host.handshake_done {
             self.feed_watchdog();
         }
@@ -1294,195 +1323,180 @@ impl Device {
             self.stats.host_seq_gaps += 1;
         }
         self.host.last_host_seq = Some(seq);
+    }
 
-        match frame.msg {
-            HostMsg::Hello { protocol_version } => {
-                // Always answer with our own version, so that the host can
-                // say what is wrong; but a host of another version does not
-                // complete the handshake (it may not read our telemetry or
-                // mean what we read in its commands): no commands, no
-                // telemetry, and a host that was connected is dropped.
-                let same = protocol_version == self.cfg.protocol_version;
-                self.host.handshake_done = same;
-                if same {
-                    self.drive.status |= status::HANDSHAKE_DONE;
-                    self.feed_watchdog();
-                    if !self.host.streaming {
-                        self.host.streaming = true;
-                        self.telemetry.telemetry_restart = true;
-                    }
-                } else {
-                    self.drive.status &= !status::HANDSHAKE_DONE;
-                    self.host.streaming = false;
-                }
-                let reply = HandshakeReply {
-                    protocol_version: self.cfg.protocol_version,
-                    firmware: self.cfg.firmware,
-                    device_id: self.cfg.device_id,
-                    capabilities: self.capabilities(),
-                    board: self.board_health,
-                };
-                self.queue(DeviceMsg::HelloReply(reply));
-                return;
+    /// Always answers with our own version, so that the host can say what
+    /// is wrong; but a host of another version does not complete the
+    /// handshake (it may not read our telemetry or mean what we read in its
+    /// commands): no commands, no telemetry, and a host that was connected
+    /// is dropped.
+    fn hello(&mut self, protocol_version: u16) {
+        let same = protocol_version == self.cfg.protocol_version;
+        self.host.handshake_done = same;
+        if same {
+            self.drive.status |= status::HANDSHAKE_DONE;
+            self.feed_watchdog();
+            if !self.host.streaming {
+                self.host.streaming = true;
+                self.telemetry.telemetry_restart = true;
             }
-            HostMsg::Heartbeat { host_time_us } => {
-                self.queue(DeviceMsg::HeartbeatEcho { seq, host_time_us });
-                return;
-            }
-            // Stopping is always allowed: before a handshake, after the
-            // watchdog dropped it, from a host of any version.
-            HostMsg::EStop => {
-                self.estop(seq);
-                return;
-            }
-            HostMsg::Disable => {
-                if self.drive.state == DriveState::Enabled {
-                    self.drive.state = DriveState::Disabled;
-                }
-                self.ack(seq);
-                return;
-            }
-            _ if !self.host.handshake_done => {
-                self.reject(seq, RejectReason::NoHandshake);
-                return;
-            }
-            _ => {}
+        } else {
+            self.drive.status &= !status::HANDSHAKE_DONE;
+            self.host.streaming = false;
         }
+        let reply = HandshakeReply {
+            protocol_version: self.cfg.protocol_version,
+            firmware: self.cfg.firmware,
+            device_id: self.cfg.device_id,
+            capabilities: self.capabilities(),
+            board: self.board_health,
+        };
+        self.queue(DeviceMsg::HelloReply(reply));
+    }
 
-        match frame.msg {
-            HostMsg::Hello { .. }
-            | HostMsg::Heartbeat { .. }
-            | HostMsg::EStop
-            | HostMsg::Disable => {}
-            HostMsg::Enable => match self.drive.state {
-                DriveState::Disabled if !self.motor_online() => {
-                    self.reject(seq, RejectReason::MotorOffline)
-                }
-                DriveState::Disabled => {
-                    self.drive.state = DriveState::Enabled;
-                    // A zero not confirmed by now is dropped: it must not
-                    // run when this session ends.
-                    self.motor.zero_requested = false;
-                    self.motor.zero_attempts = 0;
-                    self.motor.zero_verify_ticks = 0;
-                    self.servo.reset();
-                    self.drive.setpoint = self.holding_setpoint();
-                    self.restart_setpoint_timer();
-                    self.drive.status &= !status::SETPOINT_STALE;
-                    self.ack(seq);
-                }
-                DriveState::Enabled => self.ack(seq),
-                DriveState::Fault | DriveState::EStop => {
-                    self.reject(seq, RejectReason::FaultLatched)
-                }
-            },
-            HostMsg::ClearFault => {
-                self.drive.faults = 0;
-                if self.drive.state != DriveState::Enabled {
-                    self.drive.state = DriveState::Disabled;
-                }
+    fn disable(&mut self, seq: u32) {
+        if self.drive.state == DriveState::Enabled {
+            self.drive.state = DriveState::Disabled;
+        }
+        self.ack(seq);
+    }
+
+    fn enable(&mut self, seq: u32) {
+        match self.drive.state {
+            DriveState::Disabled if !self.motor_online() => {
+                self.reject(seq, RejectReason::MotorOffline)
+            }
+            DriveState::Disabled => {
+                self.drive.state = DriveState::Enabled;
+                // A zero not confirmed by now is dropped: it must not run
+                // when this session ends.
+                self.motor.zero_requested = false;
+                self.motor.zero_attempts = 0;
+                self.motor.zero_verify_ticks = 0;
+                self.servo.reset();
+                self.drive.setpoint = self.holding_setpoint();
+                self.restart_setpoint_timer();
+                self.drive.status &= !status::SETPOINT_STALE;
                 self.ack(seq);
             }
-            HostMsg::SetDriveMode(mode) => {
-                if mode != DriveMode::Torque && !self.has(capability::SERVO_LOOPS) {
-                    self.reject(seq, RejectReason::Unsupported);
-                } else if self.drive.state == DriveState::Enabled {
-                    self.reject(seq, RejectReason::NotDisabled);
-                } else {
-                    self.drive.mode = mode;
-                    self.drive.setpoint = self.holding_setpoint();
-                    self.servo.reset();
-                    self.ack(seq);
-                }
+            DriveState::Enabled => self.ack(seq),
+            DriveState::Fault | DriveState::EStop => self.reject(seq, RejectReason::FaultLatched),
+        }
+    }
+
+    fn clear_fault(&mut self, seq: u32) {
+        self.drive.faults = 0;
+        if self.drive.state != DriveState::Enabled {
+            self.drive.state = DriveState::Disabled;
+        }
+        self.ack(seq);
+    }
+
+    fn set_drive_mode(&mut self, seq: u32, mode: DriveMode) {
+        if mode != DriveMode::Torque && !self.has(capability::SERVO_LOOPS) {
+            self.reject(seq, RejectReason::Unsupported);
+        } else if self.drive.state == DriveState::Enabled {
+            self.reject(seq, RejectReason::NotDisabled);
+        } else {
+            self.drive.mode = mode;
+            self.drive.setpoint = self.holding_setpoint();
+            self.servo.reset();
+            self.ack(seq);
+        }
+    }
+
+    /// A set point is not acknowledged (the telemetry's `setpoint_seq`
+    /// shows it), only refused.
+    fn set_point(&mut self, seq: u32, sp: SetPoint) {
+        if !sp.is_finite() {
+            self.reject(seq, RejectReason::NotFinite);
+        } else if sp.mode() != self.drive.mode {
+            self.reject(seq, RejectReason::WrongMode);
+        } else if self.drive.state != DriveState::Enabled {
+            self.reject(seq, RejectReason::NotEnabled);
+        } else {
+            let (sp, clamped) = self.clamp_setpoint(sp);
+            if clamped {
+                self.drive.status |= status::LIMIT_CLAMPED;
+            } else {
+                self.drive.status &= !status::LIMIT_CLAMPED;
             }
-            HostMsg::SetPoint(sp) => {
-                if !sp.is_finite() {
-                    self.reject(seq, RejectReason::NotFinite);
-                } else if sp.mode() != self.drive.mode {
-                    self.reject(seq, RejectReason::WrongMode);
-                } else if self.drive.state != DriveState::Enabled {
-                    self.reject(seq, RejectReason::NotEnabled);
-                } else {
-                    let (sp, clamped) = self.clamp_setpoint(sp);
-                    if clamped {
-                        self.drive.status |= status::LIMIT_CLAMPED;
-                    } else {
-                        self.drive.status &= !status::LIMIT_CLAMPED;
-                    }
-                    self.drive.setpoint = sp;
-                    self.host.last_setpoint_seq = seq;
-                    self.restart_setpoint_timer();
-                }
+            self.drive.setpoint = sp;
+            self.host.last_setpoint_seq = seq;
+            self.restart_setpoint_timer();
+        }
+    }
+
+    fn set_servo_gains(&mut self, seq: u32, g: ServoGains) {
+        let vals = [
+            g.pos_kp_per_s,
+            g.vel_kp_nm_s_per_rad,
+            g.vel_ki_nm_per_rad,
+            g.inertia_ff_kg_m2,
+        ];
+        if !self.has(capability::SERVO_LOOPS) {
+            self.reject(seq, RejectReason::Unsupported);
+        } else if vals.iter().any(|v| !v.is_finite()) {
+            self.reject(seq, RejectReason::NotFinite);
+        } else if vals.iter().any(|v| *v < 0.0) {
+            self.reject(seq, RejectReason::OutOfRange);
+        } else {
+            self.servo.gains = g;
+            self.ack(seq);
+        }
+    }
+
+    fn set_telemetry_rate(&mut self, seq: u32, rate_hz: u16) {
+        if rate_hz == 0 || rate_hz > self.cfg.max_telemetry_rate_hz {
+            self.reject(seq, RejectReason::OutOfRange);
+        } else {
+            self.telemetry.telemetry_period_us = period_us(rate_hz);
+            self.telemetry.next_telemetry_us = self.now_us + self.telemetry.telemetry_period_us;
+            self.ack(seq);
+        }
+    }
+
+    fn zero_motor(&mut self, seq: u32) {
+        if self.drive.state == DriveState::Enabled {
+            self.reject(seq, RejectReason::NotDisabled);
+        } else {
+            self.motor.zero_requested = true;
+            self.motor.zero_attempts = 0;
+            self.ack(seq);
+        }
+    }
+
+    fn tare_torque(&mut self, seq: u32) {
+        if !self.has(capability::TORQUE_SENSOR) {
+            self.reject(seq, RejectReason::Unsupported);
+        } else if self.drive.state == DriveState::Enabled {
+            self.reject(seq, RejectReason::NotDisabled);
+        } else if libm::fabsf(self.sensors.torque_filtered_raw_nm) <= self.cfg.tare_max_nm {
+            self.sensors.tare_nm = self.sensors.torque_filtered_raw_nm;
+            self.ack(seq);
+        } else {
+            // More than a zero offset (or NaN): a load on the shaft, or a
+            // faulty transducer. Taring it would hide it.
+            self.reject(seq, RejectReason::OutOfRange);
+        }
+    }
+
+    fn set_clutch(&mut self, seq: u32, engaged: bool, torque_nm: f32) {
+        if !self.has(capability::CLUTCH) {
+            self.reject(seq, RejectReason::Unsupported);
+        } else if !torque_nm.is_finite() {
+            self.reject(seq, RejectReason::NotFinite);
+        } else if !(0.0..=self.cfg.clutch_max_nm).contains(&torque_nm) {
+            self.reject(seq, RejectReason::OutOfRange);
+        } else {
+            self.drive.clutch_engaged = engaged;
+            self.drive.clutch_torque_nm = torque_nm;
+            if engaged {
+                self.drive.status |= status::CLUTCH_ENGAGED;
+            } else {
+                self.drive.status &= !status::CLUTCH_ENGAGED;
             }
-            HostMsg::SetServoGains(g) => {
-                let vals = [
-                    g.pos_kp_per_s,
-                    g.vel_kp_nm_s_per_rad,
-                    g.vel_ki_nm_per_rad,
-                    g.inertia_ff_kg_m2,
-                ];
-                if !self.has(capability::SERVO_LOOPS) {
-                    self.reject(seq, RejectReason::Unsupported);
-                } else if vals.iter().any(|v| !v.is_finite()) {
-                    self.reject(seq, RejectReason::NotFinite);
-                } else if vals.iter().any(|v| *v < 0.0) {
-                    self.reject(seq, RejectReason::OutOfRange);
-                } else {
-                    self.servo.gains = g;
-                    self.ack(seq);
-                }
-            }
-            HostMsg::SetTelemetryRate { rate_hz } => {
-                if rate_hz == 0 || rate_hz > self.cfg.max_telemetry_rate_hz {
-                    self.reject(seq, RejectReason::OutOfRange);
-                } else {
-                    self.telemetry.telemetry_period_us = period_us(rate_hz);
-                    self.telemetry.next_telemetry_us =
-                        self.now_us + self.telemetry.telemetry_period_us;
-                    self.ack(seq);
-                }
-            }
-            HostMsg::ZeroMotor => {
-                if self.drive.state == DriveState::Enabled {
-                    self.reject(seq, RejectReason::NotDisabled);
-                } else {
-                    self.motor.zero_requested = true;
-                    self.motor.zero_attempts = 0;
-                    self.ack(seq);
-                }
-            }
-            HostMsg::TareTorque => {
-                if !self.has(capability::TORQUE_SENSOR) {
-                    self.reject(seq, RejectReason::Unsupported);
-                } else if self.drive.state == DriveState::Enabled {
-                    self.reject(seq, RejectReason::NotDisabled);
-                } else if libm::fabsf(self.sensors.torque_filtered_raw_nm) <= self.cfg.tare_max_nm {
-                    self.sensors.tare_nm = self.sensors.torque_filtered_raw_nm;
-                    self.ack(seq);
-                } else {
-                    // More than a zero offset (or NaN): a load on the shaft,
-                    // or a faulty transducer. Taring it would hide it.
-                    self.reject(seq, RejectReason::OutOfRange);
-                }
-            }
-            HostMsg::SetClutch { engaged, torque_nm } => {
-                if !self.has(capability::CLUTCH) {
-                    self.reject(seq, RejectReason::Unsupported);
-                } else if !torque_nm.is_finite() {
-                    self.reject(seq, RejectReason::NotFinite);
-                } else if !(0.0..=self.cfg.clutch_max_nm).contains(&torque_nm) {
-                    self.reject(seq, RejectReason::OutOfRange);
-                } else {
-                    self.drive.clutch_engaged = engaged;
-                    self.drive.clutch_torque_nm = torque_nm;
-                    if engaged {
-                        self.drive.status |= status::CLUTCH_ENGAGED;
-                    } else {
-                        self.drive.status &= !status::CLUTCH_ENGAGED;
-                    }
-                    self.ack(seq);
-                }
-            }
+            self.ack(seq);
         }
     }
 
