@@ -2,7 +2,7 @@
 //! serial link to the simulated rig served in real time on a pty, the
 //! sequence its frame client, the whole sequence to its end, its results
 //! against the rig file with the lockstep test's tolerances
-//! (`tests/characterize.rs`; the 3 σ coverage is printed), and the
+//! (`tests/lab/characterize.rs`; the 3 σ coverage is printed), and the
 //! session's one recording with the phase markers. A real-time test of about 95 s:
 //! alone in its test binary, so that nothing else of the suite runs beside
 //! it (cargo runs the binaries one after another).
