@@ -242,6 +242,13 @@ const TUNE_FC_TARGETS_DEG: [f64; 10] = [
     50.0, 130.0, 170.0, 250.0, 330.0, 20.0, 90.0, 110.0, 210.0, 290.0,
 ];
 const TUNE_FC_CLUTCH_ROTORS_KG_M2: [f64; 3] = [0.2e-3, 2.0e-3, 1.3e-2];
+/// PD's and VS-PID's scenario: the clutch mounted with these rotor
+/// inertias (beside not mounted), kg·m²: the ends of the bench's range,
+/// the rig's estimate, and one between each (1e-3: where the VS-PID tuned
+/// at the rig's estimate alone chattered most, 0.61 N·m RMS; 5e-3) — the
+/// loop must be quiet over the whole range, and it is the inertia that
+/// moves its resonances.
+const TUNE_POSITION_CLUTCH_ROTORS_KG_M2: [f64; 5] = [0.2e-3, 1.0e-3, 2.0e-3, 5.0e-3, 1.3e-2];
 /// The friction-compensated loop's cost per shaft-encoder count by which
 /// the true shaft strays beyond one count of its target while holding:
 /// its goal is one count.
@@ -262,17 +269,21 @@ fn jobs(t: Tunable, sim: &SimConfig, g: &GainSets) -> Vec<Job> {
             // Where a stick-slip loop comes to rest depends on the target
             // (encoder counts, friction), so the sweep uses five of them.
             // Each target with the clutch not mounted (the paper's tests)
-            // and mounted, released (the live rig): operators hold targets
-            // in both, and the loop must be quiet in both.
+            // and mounted, released (the live rig), with the clutch rotors
+            // of TUNE_POSITION_CLUTCH_ROTORS_KG_M2: operators hold targets
+            // in all of them, and the loop must be quiet in all of them.
             let template = position_jobs(sim, c).swap_remove(0);
-            [false, true]
-                .iter()
-                .flat_map(|&mounted| {
+            let mut clutches = vec![(false, sim.rig.clutch.rotor_inertia_kg_m2)];
+            clutches.extend(TUNE_POSITION_CLUTCH_ROTORS_KG_M2.iter().map(|&j| (true, j)));
+            clutches
+                .into_iter()
+                .flat_map(|(mounted, inertia_kg_m2)| {
                     let template = template.clone();
                     TUNE_TARGETS_DEG.iter().map(move |d| {
                         let mut j = template.clone();
                         j.setup.seed = TUNE_SEED;
                         j.setup.sim.rig.clutch.mounted = mounted;
+                        j.setup.sim.rig.clutch.rotor_inertia_kg_m2 = inertia_kg_m2;
                         j.target = TargetSpec::AngleStep {
                             to_rad: d.to_radians(),
                         };
