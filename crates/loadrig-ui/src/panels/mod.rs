@@ -65,7 +65,8 @@ pub struct PanelContext<'a> {
     /// The mode the session runs (as of this frame), else the one
     /// selected in the operate panel.
     pub mode: ControlMode,
-    /// A characterization runs (the live session is ended meanwhile).
+    /// A characterization runs (within the live session when it was
+    /// connected, else on a link of its own).
     pub characterizing: bool,
     /// Which view fills the window (the top bar switches it).
     pub view: &'a mut View,

@@ -138,12 +138,20 @@ impl PanelView for StatusBar {
             }
             let mut new_recording = false;
             ui.horizontal_wrapped(|ui| {
-                let Some(s) = ctx.snapshot else {
-                    ui.label(if ctx.characterizing {
-                        "live session ended while the characterization runs (it has its own link: see Characterize)"
-                    } else {
-                        "no session"
+                let on_its_own_link = ctx.characterizing
+                    && ctx.snapshot.is_none_or(|s| {
+                        matches!(s.state, loadrig_session::SessionState::Disconnected)
                     });
+                if on_its_own_link {
+                    // Not the live session's figures: it is not connected,
+                    // and the sequence has a link of its own.
+                    ui.label(
+                        "not connected: the characterization runs on its own link (see Characterize)",
+                    );
+                    return;
+                }
+                let Some(s) = ctx.snapshot else {
+                    ui.label("no session");
                     return;
                 };
                 ui.label(format!("link: {}", s.state.label()));

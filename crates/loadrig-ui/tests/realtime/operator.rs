@@ -430,10 +430,11 @@ fn the_characterization_panel_tells_the_truth_while_running_and_after_a_stop() {
             && p.index < p.count
         {
             assert!(shows(&h, "transducer: done"), "phase {} running", p.index);
-            // The status bar does not show the ended session's figures.
+            // Not connected, the sequence has its own link: the status bar
+            // does not show the disconnected session's figures.
             assert!(shows(
                 &h,
-                "live session ended while the characterization runs"
+                "not connected: the characterization runs on its own link"
             ));
             assert!(shows(&h, &format!("{}: running", p.phase)));
             assert!(!shows(&h, "transducer: to do"));
