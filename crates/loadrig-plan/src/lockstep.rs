@@ -11,7 +11,7 @@ use std::time::{Duration, Instant, SystemTime};
 use loadrig_control::Chain;
 use loadrig_lab::experiments::harness::LockstepHost;
 use loadrig_link::{LinkError, LinkStats};
-use loadrig_proto::{DeviceMsg, HostMsg, PROTOCOL_VERSION};
+use loadrig_proto::{HostMsg, PROTOCOL_VERSION};
 use loadrig_record::{
     FileAttachment, Record, RecorderHandle, RecorderOptions, SessionMetadata, SimTruth, TestMark,
 };
@@ -245,14 +245,7 @@ impl LockstepBench {
     ) -> Result<(), String> {
         let t = self.host.next_telemetry().map_err(|e| e.to_string())?;
         self.now = self.epoch + Duration::from_micros(t.time_us);
-        let others: Vec<DeviceMsg> = self
-            .host
-            .messages()
-            .iter()
-            .filter(|m| !matches!(m, DeviceMsg::Telemetry(_)))
-            .copied()
-            .collect();
-        for m in others {
+        for m in self.host.replies() {
             self.feed(Input::Device(m));
         }
         self.feed(Input::Telemetry {

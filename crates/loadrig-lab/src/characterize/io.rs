@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use loadrig_control::Chain;
 use loadrig_link::{LinkError, LinkStats};
-use loadrig_proto::{Capabilities, DeviceMsg, HostMsg, PROTOCOL_VERSION, Telemetry};
+use loadrig_proto::{Capabilities, HostMsg, PROTOCOL_VERSION, Telemetry};
 use loadrig_session::core::{
     Connected, CoreConfig, Input, LinkSink, PublishSink, RecordSink, SessionCore,
 };
@@ -193,14 +193,7 @@ impl LockstepIo {
             .next_telemetry()
             .map_err(|e| IoError::Rig(e.to_string()))?;
         self.now = self.epoch + Duration::from_micros(t.time_us);
-        let messages: Vec<DeviceMsg> = self
-            .host
-            .messages()
-            .iter()
-            .filter(|m| !matches!(m, DeviceMsg::Telemetry(_)))
-            .copied()
-            .collect();
-        for m in messages {
+        for m in self.host.replies() {
             self.feed(Input::Device(m));
         }
         self.feed(Input::Telemetry {
@@ -214,16 +207,7 @@ impl LockstepIo {
 
     /// A refusal that came with the device's answer.
     fn answers(&mut self) -> Result<(), IoError> {
-        let mut refused = None;
-        self.pending.retain(|(command, rx)| match rx.try_recv() {
-            Ok(Ok(())) | Err(TryRecvError::Disconnected) => false,
-            Ok(Err(source)) => {
-                refused.get_or_insert(IoError::Refused { command, source });
-                false
-            }
-            Err(TryRecvError::Empty) => true,
-        });
-        refused.map_or(Ok(()), Err)
+        first_refusal(&mut self.pending)
     }
 }
 
@@ -320,4 +304,21 @@ impl RigIo for LockstepIo {
         let rig = self.host.rig();
         Some(rig.truth_at_telemetry().unwrap_or_else(|| rig.truth()))
     }
+}
+
+/// Drops the answered commands of `pending` (named, with the channel of
+/// their reply) and returns the first refusal among them.
+pub(super) fn first_refusal(
+    pending: &mut Vec<(&'static str, Receiver<Result<(), CommandError>>)>,
+) -> Result<(), IoError> {
+    let mut refused = None;
+    pending.retain(|(command, rx)| match rx.try_recv() {
+        Ok(Ok(())) | Err(TryRecvError::Disconnected) => false,
+        Ok(Err(source)) => {
+            refused.get_or_insert(IoError::Refused { command, source });
+            false
+        }
+        Err(TryRecvError::Empty) => true,
+    });
+    refused.map_or(Ok(()), Err)
 }

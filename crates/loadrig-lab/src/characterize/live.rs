@@ -7,7 +7,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, TryRecvError, sync_channel};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, sync_channel};
 use std::time::Duration;
 
 use loadrig_proto::{Capabilities, Telemetry};
@@ -71,16 +71,7 @@ impl SessionIo {
 
     /// A refusal that came with the device's answer.
     fn answers(&mut self) -> Result<(), IoError> {
-        let mut refused = None;
-        self.pending.retain(|(command, rx)| match rx.try_recv() {
-            Ok(Ok(())) | Err(TryRecvError::Disconnected) => false,
-            Ok(Err(source)) => {
-                refused.get_or_insert(IoError::Refused { command, source });
-                false
-            }
-            Err(TryRecvError::Empty) => true,
-        });
-        refused.map_or(Ok(()), Err)
+        super::io::first_refusal(&mut self.pending)
     }
 }
 

@@ -235,6 +235,17 @@ impl LockstepHost {
         &self.inbox
     }
 
+    /// The messages of the latest batch other than telemetry (replies,
+    /// faults), in order: what a host hands its session core beside the
+    /// telemetry frame itself.
+    pub fn replies(&self) -> Vec<DeviceMsg> {
+        self.inbox
+            .iter()
+            .filter(|m| !matches!(m, DeviceMsg::Telemetry(_)))
+            .copied()
+            .collect()
+    }
+
     /// The device's last handshake reply.
     pub fn handshake_reply(&self) -> Option<&loadrig_proto::HandshakeReply> {
         self.handshake_reply.as_ref()
