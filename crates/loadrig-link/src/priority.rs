@@ -63,3 +63,27 @@ pub fn raise_this_thread() -> Priority {
     }
     Priority::Unchanged
 }
+
+/// Keep the calling thread on one CPU (`cpu`, counted from 0), for
+/// measurements that need to tell the CPUs apart (the `wakeups` bench).
+/// False where that is refused or not supported.
+pub fn pin_this_thread(cpu: usize) -> bool {
+    #[cfg(target_os = "linux")]
+    {
+        if cpu >= libc::CPU_SETSIZE as usize {
+            return false;
+        }
+        // SAFETY: a zeroed cpu_set_t is an empty set; CPU_SET writes within
+        // it (cpu is below CPU_SETSIZE); the call reads the set it is given.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        let _ = cpu;
+        false
+    }
+}
