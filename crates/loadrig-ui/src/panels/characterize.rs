@@ -431,7 +431,8 @@ impl CharacterizePanel {
         } else {
             Plot::new("characterize_twist")
                 .height(h)
-                .legend(Legend::default())
+                // Top left: the flanks run from bottom left to top right.
+                .legend(Legend::default().position(egui_plot::Corner::LeftTop))
                 .custom_x_axes(vec![crate::panels::axes::x_axis("twist (°)")])
                 .y_axis_label("torque (N·m)")
                 .x_grid_spacer(crate::panels::axes::x_marks)
@@ -493,7 +494,8 @@ impl CharacterizePanel {
         }
         Plot::new("characterize_bode")
             .height(h)
-            .legend(Legend::default())
+            // Bottom left: at low frequency every response is near 0 dB.
+            .legend(Legend::default().position(egui_plot::Corner::LeftBottom))
             .custom_x_axes(vec![crate::panels::axes::x_axis("log10 frequency (Hz)")])
             .y_axis_label("gain (dB)")
             .x_grid_spacer(crate::panels::axes::x_marks)
