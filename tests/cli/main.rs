@@ -13,3 +13,4 @@ mod common;
 mod replay_cli;
 mod report_cli;
 mod reproduce;
+mod test_layout;
