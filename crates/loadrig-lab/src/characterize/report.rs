@@ -157,12 +157,16 @@ fn bode(
         for (k, (area, (desc, lo, hi))) in areas.iter().zip(panels).enumerate() {
             let mut c = ChartBuilder::on(area)
                 .margin(8)
+                // Room for half of the last frequency's label.
+                .margin_right(24)
                 .x_label_area_size(if k == 2 { 40 } else { 20 })
                 .y_label_area_size(72)
                 .build_cartesian_2d((f0..f1).log_scale(), lo..hi)
                 .map_err(|e| err(path, e))?;
             let mut mesh = c.configure_mesh();
-            mesh.y_desc(desc).label_style(("sans-serif", 14));
+            mesh.y_desc(desc)
+                .label_style(("sans-serif", 14))
+                .x_label_formatter(&|f| format!("{f}"));
             if k == 2 {
                 mesh.x_desc("frequency (Hz)");
             }
