@@ -1,8 +1,8 @@
 //! Are 1 kHz frames over a pty late where nothing else is? Issue 24's
 //! stale-set-point episodes remained with no window open (headless `run`),
 //! so this looks below the station: a writer thread sends a 40-byte frame
-//! every millisecond to a pty (read through `serialport`, as the station
-//! reads the rig) and to a Unix socket pair, while two plain 1 ms sleep
+//! every millisecond to a pty (read through the station's own
+//! `SerialTransport`, as it reads the rig) and to a Unix socket pair, while two plain 1 ms sleep
 //! loops run, one pinned to each CPU. Every thread takes the station's
 //! scheduling (`priority::raise_this_thread`). It counts the gaps over
 //! 5 ms (the device's set-point timeout in `configs/rig/ht04.toml`) per
@@ -24,6 +24,7 @@ use std::time::{Duration, Instant};
 
 use loadrig_link::priority::{pin_this_thread, raise_this_thread};
 use loadrig_link::pty::Pty;
+use loadrig_link::{SerialTransport, Transport};
 
 /// A gap longer than this is counted (the device's set-point timeout).
 const LATE_S: f64 = 0.005;
@@ -58,13 +59,11 @@ fn run(secs: f64) -> std::io::Result<()> {
     let start = Instant::now();
     let stop = Arc::new(AtomicBool::new(false));
     let mut pty = Pty::open()?;
-    let mut slave = serialport::new(pty.path().to_string_lossy(), 115_200)
-        .timeout(Duration::from_millis(20))
-        .open_native()
-        .map_err(std::io::Error::other)?;
+    let mut slave = SerialTransport::open(&pty.path().to_string_lossy(), 115_200)
+        .map_err(|e| std::io::Error::other(e.to_string()))?;
     let (mut sock_tx, mut sock_rx) = UnixStream::pair()?;
-    sock_rx.set_read_timeout(Some(Duration::from_millis(20)))?;
-    let names: Vec<String> = ["pty (serialport)".to_string(), "unix socket".to_string()]
+    sock_rx.set_read_timeout(Some(loadrig_link::DEFAULT_READ_TIMEOUT))?;
+    let names: Vec<String> = ["pty (serial port)".to_string(), "unix socket".to_string()]
         .into_iter()
         .chain((0..cpus).map(|c| format!("sleep loop, CPU {c}")))
         .collect();
@@ -74,13 +73,13 @@ fn run(secs: f64) -> std::io::Result<()> {
     {
         let (stop, gaps) = (stop.clone(), gaps[0].clone());
         threads.push(std::thread::spawn(move || {
-            read_loop(&mut slave, start, &stop, &gaps, reader_cpu)
+            read_loop(|b| slave.read(b), start, &stop, &gaps, reader_cpu)
         }));
     }
     {
         let (stop, gaps) = (stop.clone(), gaps[1].clone());
         threads.push(std::thread::spawn(move || {
-            read_loop(&mut sock_rx, start, &stop, &gaps, reader_cpu)
+            read_loop(|b| sock_rx.read(b), start, &stop, &gaps, reader_cpu)
         }));
     }
     for cpu in 0..cpus {
@@ -98,7 +97,7 @@ fn run(secs: f64) -> std::io::Result<()> {
         }));
     }
     let priority = raise_this_thread();
-    pin_this_thread(0);
+    let pinned = pin_this_thread(0);
     let frame = [0x55u8; 40];
     let mut next = Instant::now();
     while start.elapsed().as_secs_f64() < secs {
@@ -120,12 +119,24 @@ fn run(secs: f64) -> std::io::Result<()> {
         .map(|g| g.lock().map(|g| g.clone()).unwrap_or_default())
         .collect();
     println!(
-        "{secs:.0} s, a frame every 1 ms from CPU 0, read on CPU {reader_cpu}; threads {priority}"
+        "{secs:.0} s, a frame every 1 ms from CPU 0, read on CPU {reader_cpu}; threads {priority}{}",
+        if pinned {
+            ""
+        } else {
+            "; pinning refused: the CPU numbers mean nothing"
+        }
     );
     for (name, g) in names.iter().zip(&all) {
         let late = g.iter().filter(|x| x.1 > LATE_S).count();
-        let max_ms = 1e3 * g.iter().map(|x| x.1).fold(0.0, f64::max);
-        println!("{name:>17}: {late} gaps over 5 ms, longest {max_ms:.1} ms");
+        // Only gaps over KEPT_S are kept: with none, say so.
+        let longest = g
+            .iter()
+            .map(|x| x.1)
+            .reduce(f64::max)
+            .map_or("none over 3 ms".to_string(), |s| {
+                format!("{:.1} ms", 1e3 * s)
+            });
+        println!("{name:>17}: {late} gaps over 5 ms, longest {longest}");
     }
     let pty_late: Vec<(f64, f64)> = all[0].iter().copied().filter(|x| x.1 > LATE_S).collect();
     let mut with_sleep_stall = 0;
@@ -156,13 +167,19 @@ fn run(secs: f64) -> std::io::Result<()> {
     Ok(())
 }
 
-fn read_loop(port: &mut impl Read, start: Instant, stop: &AtomicBool, gaps: &Gaps, cpu: usize) {
+fn read_loop(
+    mut read: impl FnMut(&mut [u8]) -> std::io::Result<usize>,
+    start: Instant,
+    stop: &AtomicBool,
+    gaps: &Gaps,
+    cpu: usize,
+) {
     raise_this_thread();
     pin_this_thread(cpu);
     let mut buf = [0u8; 4096];
     let mut last: Option<f64> = None;
     while !stop.load(Ordering::Relaxed) {
-        match port.read(&mut buf) {
+        match read(&mut buf) {
             Ok(n) if n > 0 => {
                 let t = start.elapsed().as_secs_f64();
                 if let Some(l) = last {
